@@ -145,6 +145,14 @@ pub fn finish(mut api: OpenApi) -> OpenApi {
     api
 }
 
+/// A path, its method, the status code, and the links that response offers.
+type ResponseLinks<'a> = (
+    &'a str,
+    &'a str,
+    &'a str,
+    Vec<(&'a str, utoipa::openapi::link::Link)>,
+);
+
 /// OpenAPI links from the operations that create resources to those that use them, so that
 /// clients (and schemathesis' stateful tests) can follow ids.
 /// A path, its method, the status code, and the links that response offers.
