@@ -9,7 +9,10 @@
 //! - [`docs`]: `/openapi.json` and the Swagger UI at `/docs`, served from the binary;
 //! - [`error`]: RFC 9457 problem+json for every error; [`middleware`]: authentication, the
 //!   concurrency limit, the request timeout; [`metrics`]: request metrics and the request log;
-//! - [`upload`]: streaming an upload to disk and storing it.
+//! - [`upload`]: streaming an upload to disk and storing it;
+//! - [`web`]: the browser dashboard at `/`, served from the binary; [`preview`]: min/max-
+//!   decimated traces for its plots; [`simulate`]: `/v1/simulate`, a server-side synthetic
+//!   trace for its demo and live view.
 //!
 //! Every route carries a utoipa annotation; [`openapi`] is the spec the code implies and
 //! `openapi/openapi.json` its committed copy (a test fails when they differ).
@@ -21,11 +24,14 @@ pub mod health;
 pub mod jobs;
 pub mod metrics;
 pub mod middleware;
+pub mod preview;
 pub mod schemas;
 pub mod shutdown;
+pub mod simulate;
 pub mod trace_io;
 pub mod traces;
 pub mod upload;
+pub mod web;
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -111,6 +117,8 @@ fn api_router() -> OpenApiRouter<AppState> {
         .merge(jobs::router())
         .merge(analyze::router())
         .merge(health::router())
+        .merge(preview::router())
+        .merge(simulate::router())
 }
 
 /// The OpenAPI document of the API as the code defines it.
@@ -133,6 +141,7 @@ pub fn router(state: AppState, cors_origins: &[String]) -> Router {
     let api = docs::finish(api);
     let mut router = routes
         .merge(docs::router(api))
+        .merge(web::router())
         .fallback(error::not_found)
         .layer(from_fn_with_state(state.clone(), middleware::timeout))
         .layer(from_fn_with_state(state.clone(), middleware::limit_concurrency))

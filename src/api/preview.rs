@@ -1,0 +1,274 @@
+//! `GET /v1/jobs/{id}/preview`: min/max-decimated raw and compensated traces for plotting.
+//!
+//! A plot is a few thousand pixels wide, a trace up to 10^7 samples long, so the dashboard
+//! asks for an envelope: the sample range `[start, end)` is cut into at most `points` buckets
+//! of `bucket_samples` consecutive samples each (the last one may be shorter) and for each
+//! bucket the minimum and the maximum are returned. Drawn as a band from min to max this shows
+//! every excursion of the signal (nothing is averaged away), which is the usual "min/max"
+//! or "peak" decimation of oscilloscopes. When the range has no more samples than `points`,
+//! every bucket is one sample and min = max = the sample: zooming in ends at the raw data.
+//!
+//! The sample files (little-endian f64, nm; see [`crate::store::files`]) are read in 1 MiB
+//! blocks from the first sample of the range, never whole into memory, on the blocking pool.
+//! A zoomed request reads only its range. The whole-file checksum is not verified here (that
+//! would mean reading the whole file for a zoomed view); the downloads verify it.
+//!
+//! Costs: O(end - start) time, O(points) memory besides one 1 MiB buffer per series.
+
+use std::fs::File;
+use std::io::{self, Read, Seek, SeekFrom};
+use std::path::{Path as FsPath, PathBuf};
+
+use axum::extract::{Path, State};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+use uuid::Uuid;
+
+use super::AppState;
+use super::error::{ApiError, ApiQuery};
+use super::traces::parse_id;
+use crate::store::JobStatus;
+use crate::store::files::SAMPLE_BYTES;
+
+/// Default number of buckets.
+pub const DEFAULT_POINTS: u64 = 2000;
+/// Largest number of buckets a client may ask for.
+pub const MAX_POINTS: u64 = 20_000;
+/// Read block, in bytes (a whole number of samples).
+const BLOCK_BYTES: usize = 1 << 20;
+
+/// The routes of this module.
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(job_preview))
+}
+
+/// Which part of the trace, how finely.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct PreviewQuery {
+    /// Buckets at most, 1 to 20000 (default 2000): about the plot's width in pixels.
+    #[param(minimum = 1, maximum = 20000)]
+    pub points: Option<u64>,
+    /// First sample of the range (0-based, default 0).
+    pub start: Option<u64>,
+    /// One past the last sample of the range (default: the trace's length).
+    pub end: Option<u64>,
+}
+
+/// The minimum and maximum of each bucket of one series, in nm.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Envelope {
+    /// Mean of the samples in the range, nm (lets a plot overlay series with other levels).
+    pub mean_nm: f64,
+    /// Minimum of each bucket, nm.
+    pub min_nm: Vec<f64>,
+    /// Maximum of each bucket, nm.
+    pub max_nm: Vec<f64>,
+}
+
+/// A decimated view of a job's raw and compensated traces.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Preview {
+    pub job_id: Uuid,
+    /// Samples of the whole trace.
+    pub samples: u64,
+    pub rate_hz: f64,
+    /// The range shown: samples `[start, end)`.
+    pub start: u64,
+    pub end: u64,
+    /// Samples per bucket; bucket `i` starts at sample `start + i * bucket_samples`.
+    pub bucket_samples: u64,
+    /// Number of buckets (the length of every `min_nm`/`max_nm`).
+    pub buckets: u64,
+    /// The uploaded trace; null when the trace has been deleted since.
+    pub raw: Option<Envelope>,
+    /// The compensated trace; null until the job is done.
+    pub compensated: Option<Envelope>,
+}
+
+/// How `[start, end)` is cut: (samples per bucket, buckets).
+pub fn bucketing(len: u64, points: u64) -> (u64, u64) {
+    if len == 0 {
+        return (1, 0);
+    }
+    let points = points.max(1);
+    let per = len.div_ceil(points);
+    (per, len.div_ceil(per))
+}
+
+/// Min/max envelope of samples `[start, end)` of a little-endian f64 file, read in blocks.
+pub fn envelope(path: &FsPath, start: u64, end: u64, per: u64) -> io::Result<Envelope> {
+    let mut file = File::open(path)?;
+    let have = file.metadata()?.len() / SAMPLE_BYTES;
+    if have < end {
+        return Err(io::Error::new(
+            io::ErrorKind::UnexpectedEof,
+            format!("{} holds {have} samples, fewer than {end}", path.display()),
+        ));
+    }
+    file.seek(SeekFrom::Start(start * SAMPLE_BYTES))?;
+    let buckets = (end - start).div_ceil(per) as usize;
+    let mut min_nm = Vec::with_capacity(buckets);
+    let mut max_nm = Vec::with_capacity(buckets);
+    let mut buf = vec![0u8; BLOCK_BYTES];
+    let mut left = end - start;
+    // State of the bucket being filled.
+    let (mut lo, mut hi, mut in_bucket) = (f64::INFINITY, f64::NEG_INFINITY, 0u64);
+    let mut sum = 0.0;
+    while left > 0 {
+        let want = (left * SAMPLE_BYTES).min(BLOCK_BYTES as u64) as usize;
+        file.read_exact(&mut buf[..want])?;
+        left -= (want as u64) / SAMPLE_BYTES;
+        let mut block_sum = 0.0;
+        for c in buf[..want].chunks_exact(8) {
+            let x = f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+            block_sum += x;
+            lo = lo.min(x);
+            hi = hi.max(x);
+            in_bucket += 1;
+            if in_bucket == per {
+                min_nm.push(lo);
+                max_nm.push(hi);
+                (lo, hi, in_bucket) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+            }
+        }
+        // Summing per block keeps the rounding error of the mean at O(block) terms.
+        sum += block_sum;
+    }
+    if in_bucket > 0 {
+        min_nm.push(lo);
+        max_nm.push(hi);
+    }
+    Ok(Envelope {
+        mean_nm: sum / (end - start) as f64,
+        min_nm,
+        max_nm,
+    })
+}
+
+/// A job's raw and compensated traces, min/max-decimated for a plot.
+///
+/// Cut `[start, end)` into at most `points` buckets and answer each bucket's minimum and
+/// maximum (see the module doc); a range no longer than `points` comes back sample by sample.
+#[utoipa::path(
+    get,
+    path = "/v1/jobs/{id}/preview",
+    tag = "jobs",
+    params(("id" = String, Path, description = "Job id"), PreviewQuery),
+    responses((status = 200, description = "The decimated traces", body = Preview))
+)]
+pub async fn job_preview(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    ApiQuery(query): ApiQuery<PreviewQuery>,
+) -> Result<axum::Json<Preview>, ApiError> {
+    let uuid = parse_id(&id, "job")?;
+    let job = state
+        .store
+        .get_job(uuid)
+        .await?
+        .ok_or_else(|| ApiError::not_found("job", &id))?;
+    let points = query.points.unwrap_or(DEFAULT_POINTS);
+    if !(1..=MAX_POINTS).contains(&points) {
+        return Err(ApiError::bad_request(
+            "invalid-query",
+            format!("points must be between 1 and {MAX_POINTS}, got {points}"),
+        ));
+    }
+    let n = job.samples;
+    let start = query.start.unwrap_or(0);
+    let end = query.end.unwrap_or(n);
+    if end > n || start >= end {
+        return Err(ApiError::bad_request(
+            "invalid-range",
+            format!(
+                "the range must satisfy 0 <= start < end <= {n} (the trace's samples), got \
+                 start={start}, end={end}"
+            ),
+        ));
+    }
+    let (per, buckets) = bucketing(end - start, points);
+    // The trace row may be gone (deleted after the job); then there is no raw series.
+    let raw_path = state
+        .store
+        .get_trace(job.trace_id)
+        .await?
+        .map(|_| state.files.trace_path(job.trace_id));
+    let done = job.status == JobStatus::Done && job.corrected_checksum_sha256.is_some();
+    let comp_path = done.then(|| state.files.result_path(job.id));
+    let read = |path: Option<PathBuf>| async move {
+        match path {
+            None => Ok(None),
+            Some(p) => tokio::task::spawn_blocking(move || envelope(&p, start, end, per))
+                .await
+                .map_err(|e| ApiError::internal("decimating the trace", e))?
+                .map(Some)
+                .map_err(|e| ApiError::internal("reading the sample file", e)),
+        }
+    };
+    let (raw, compensated) = tokio::join!(read(raw_path), read(comp_path));
+    Ok(axum::Json(Preview {
+        job_id: job.id,
+        samples: n,
+        rate_hz: job.rate_hz,
+        start,
+        end,
+        bucket_samples: per,
+        buckets,
+        raw: raw?,
+        compensated: compensated?,
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bucketing_covers_the_range_with_at_most_points_buckets() {
+        assert_eq!(bucketing(10, 20), (1, 10));
+        assert_eq!(bucketing(10, 3), (4, 3));
+        assert_eq!(bucketing(10_000_000, 2000), (5000, 2000));
+        assert_eq!(bucketing(10_000_001, 2000), (5001, 2000));
+        assert_eq!(bucketing(0, 5), (1, 0));
+        for len in 1..200u64 {
+            for points in 1..40u64 {
+                let (per, b) = bucketing(len, points);
+                assert!(b <= points && b * per >= len && (b - 1) * per < len);
+            }
+        }
+    }
+
+    #[test]
+    fn envelope_matches_a_direct_computation() {
+        let dir = std::env::temp_dir().join(format!("driftlab-preview-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("x.f64");
+        // Enough samples to span several read blocks (131072 samples each).
+        let xs: Vec<f64> = (0..300_001)
+            .map(|i| ((i as f64) * 0.37).sin() * 10.0 + (i % 7) as f64)
+            .collect();
+        let bytes: Vec<u8> = xs.iter().flat_map(|x| x.to_le_bytes()).collect();
+        std::fs::write(&path, bytes).expect("write");
+        for (start, end, points) in [(0, 300_001, 1000), (12_345, 250_000, 777), (5, 25, 100)] {
+            let (per, buckets) = bucketing(end - start, points);
+            let e = envelope(&path, start, end, per).expect("envelope");
+            let slice = &xs[start as usize..end as usize];
+            let chunks: Vec<&[f64]> = slice.chunks(per as usize).collect();
+            assert_eq!(chunks.len() as u64, buckets);
+            assert_eq!(e.min_nm.len(), chunks.len());
+            for (i, c) in chunks.iter().enumerate() {
+                assert_eq!(e.min_nm[i], c.iter().copied().fold(f64::INFINITY, f64::min));
+                assert_eq!(e.max_nm[i], c.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+            }
+            let mean = slice.iter().sum::<f64>() / slice.len() as f64;
+            assert!((e.mean_nm - mean).abs() <= 1e-12 * mean.abs().max(1.0));
+        }
+        // Asking past the end of the file is an error, not a short answer.
+        assert!(envelope(&path, 0, 300_002, 1).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
