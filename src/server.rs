@@ -24,6 +24,7 @@ use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
 use tokio::task::JoinHandle;
 
+use crate::api::stream::{StoreJobModels, StreamConfig, StreamHub};
 use crate::api::{self, AppState, Auth, Limits, Shutdown};
 use crate::jobs::{JobConfig, JobManager};
 use crate::store::files::SampleFiles;
@@ -56,6 +57,8 @@ pub struct Config {
     pub shutdown_grace: Duration,
     /// Crashes a job may survive before it is failed.
     pub max_job_attempts: u32,
+    /// Limits of the live streams (`/v1/stream`).
+    pub stream: StreamConfig,
 }
 
 impl Default for Config {
@@ -76,6 +79,7 @@ impl Default for Config {
             cors_origins: Vec::new(),
             shutdown_grace: Duration::from_secs(30),
             max_job_attempts: 3,
+            stream: StreamConfig::default(),
         }
     }
 }
@@ -230,6 +234,11 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
     jobs.start();
 
     let shutdown = Shutdown::new();
+    let streams = StreamHub::new(
+        config.stream.clone(),
+        Some(Arc::new(StoreJobModels::new(store.clone()))),
+    );
+    streams.close_on(shutdown.clone());
     let state = AppState {
         store: store.clone(),
         files,
@@ -247,6 +256,7 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
         }),
         permits: Arc::new(Semaphore::new(config.max_concurrent_requests)),
         shutdown: shutdown.clone(),
+        streams,
     };
     let app = api::router(state, &config.cors_origins);
 

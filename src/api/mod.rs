@@ -10,6 +10,8 @@
 //! - [`error`]: RFC 9457 problem+json for every error; [`middleware`]: authentication, the
 //!   concurrency limit, the request timeout; [`metrics`]: request metrics and the request log;
 //! - [`upload`]: streaming an upload to disk and storing it;
+//! - [`stream`]: `/v1/stream`, live compensation over a WebSocket (its own limits, metrics
+//!   and shutdown, in [`stream::StreamHub`]);
 //! - [`web`]: the browser dashboard at `/`, served from the binary; [`preview`]: min/max-
 //!   decimated traces for its plots; [`simulate`]: `/v1/simulate`, a server-side synthetic
 //!   trace for its demo and live view.
@@ -28,6 +30,7 @@ pub mod preview;
 pub mod schemas;
 pub mod shutdown;
 pub mod simulate;
+pub mod stream;
 pub mod trace_io;
 pub mod traces;
 pub mod upload;
@@ -87,6 +90,8 @@ pub struct AppState {
     pub permits: Arc<Semaphore>,
     /// Fired when the server stops; long requests and WebSockets watch it.
     pub shutdown: Shutdown,
+    /// The live streams: limits, metrics, their shutdown.
+    pub streams: Arc<stream::StreamHub>,
 }
 
 #[derive(OpenApi)]
@@ -140,6 +145,7 @@ pub fn router(state: AppState, cors_origins: &[String]) -> Router {
     let (routes, api) = api_router().split_for_parts();
     let api = docs::finish(api);
     let mut router = routes
+        .merge(stream::router(state.streams.clone()))
         .merge(docs::router(api))
         .merge(web::router())
         .fallback(error::not_found)

@@ -6,6 +6,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod serve;
+pub mod stream;
 
 /// Drift modelling and Kalman compensation for optical-tweezer traces.
 #[derive(Debug, Parser)]

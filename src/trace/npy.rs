@@ -122,7 +122,11 @@ fn plan(header: &NpyHeader, opts: &ReadOptions) -> Result<Plan, TraceError> {
 }
 
 /// Reads a `.npy` stream.
-pub(crate) fn read_npy<R: BufRead>(mut reader: R, opts: &ReadOptions, name: Option<String>) -> Result<Trace, TraceError> {
+pub(crate) fn read_npy<R: BufRead>(
+    mut reader: R,
+    opts: &ReadOptions,
+    name: Option<String>,
+) -> Result<Trace, TraceError> {
     let place = name.clone().unwrap_or_else(|| "input".into());
     let header = NpyHeader::from_reader(&mut reader).map_err(|e| header_error(e, &place))?;
     let plan = plan(&header, opts)?;
@@ -133,12 +137,16 @@ pub(crate) fn read_npy<R: BufRead>(mut reader: R, opts: &ReadOptions, name: Opti
         other => {
             return Err(TraceError::UnsupportedNpy {
                 what: "dtype",
-                detail: format!("{} (a structured or sub-array dtype); {SUPPORTED}", other.descr()),
+                detail: format!(
+                    "{} (a structured or sub-array dtype); {SUPPORTED}",
+                    other.descr()
+                ),
             });
         }
     };
     let file = NpyFile::with_header(header, reader);
-    let mut out = Collect::new(&plan, opts);
+    let item_size = (ts.size_field() as u64).max(1);
+    let mut out = Collect::new(&plan, item_size, opts);
     let result = match (ts.type_char(), ts.size_field()) {
         (TypeChar::Float, 8) => out.run::<f64, _>(file, &plan, resolved.factor_to_nm),
         (TypeChar::Float, 4) => out.run::<f32, _>(file, &plan, resolved.factor_to_nm),
@@ -182,8 +190,9 @@ pub(crate) fn read_npy<R: BufRead>(mut reader: R, opts: &ReadOptions, name: Opti
         (None, Some(est)) => est.rate_hz,
         (None, None) => {
             return Err(TraceError::MissingRate {
-                detail: "npy data carries no rate; give rate_hz (or a time_column index of a 2-D array)"
-                    .to_string(),
+                detail:
+                    "npy data carries no rate; give rate_hz (or a time_column index of a 2-D array)"
+                        .to_string(),
             });
         }
     };
@@ -206,11 +215,11 @@ struct Collect {
 }
 
 impl Collect {
-    fn new(plan: &Plan, opts: &ReadOptions) -> Self {
-        let itemsize_cap = opts
-            .size_hint_bytes
-            .map_or(UNTRUSTED_RESERVE as u64, |b| b / plan.cols.max(1));
-        let reserve = plan.rows.min(itemsize_cap).min(usize::MAX as u64) as usize;
+    fn new(plan: &Plan, item_size: u64, opts: &ReadOptions) -> Self {
+        let rows_that_fit = opts.size_hint_bytes.map_or(UNTRUSTED_RESERVE as u64, |b| {
+            b / (plan.cols.max(1) * item_size)
+        });
+        let reserve = plan.rows.min(rows_that_fit).min(usize::MAX as u64) as usize;
         Collect {
             samples: Vec::with_capacity(reserve),
             axis: plan.time.map(|t| TimeAxis::new(t.to_string(), 1.0, "row")),
@@ -236,7 +245,9 @@ impl Collect {
                 Err(e) if e.kind() == io::ErrorKind::UnexpectedEof => {
                     return Err(TraceError::Truncated {
                         format: "npy",
-                        detail: format!("the header declares {total} elements, the data ends after {k}"),
+                        detail: format!(
+                            "the header declares {total} elements, the data ends after {k}"
+                        ),
                     });
                 }
                 Err(e) => return Err(TraceError::io("input", e)),
@@ -251,10 +262,10 @@ impl Collect {
                     });
                 }
                 self.samples.push(nm);
-            } else if Some(col) == plan.time {
-                if let Some(axis) = self.axis.as_mut() {
-                    axis.push(value, None, row as usize, None)?;
-                }
+            } else if Some(col) == plan.time
+                && let Some(axis) = self.axis.as_mut()
+            {
+                axis.push(value, None, row as usize, None)?;
             }
             match plan.order {
                 Order::C => {
