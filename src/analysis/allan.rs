@@ -26,22 +26,30 @@
 //!   (sorted, duplicates removed), each of which must leave at least one term (`2m < Np`).
 //!   Stable32's "all tau" tables list a thinned subset of `1..=m_max`; compare with them by
 //!   passing their `AF` column as `Explicit`.
-//! - Confidence interval: `alpha` (the exponent of `S_y(f) ~ f^alpha`) from, in order of
-//!   precedence, [`AllanOptions::alpha_per_m`], [`AllanOptions::alpha`], or the lag-1
-//!   autocorrelation noise identification at each `m` (B1 ratio when fewer than 30 points
-//!   remain; the previous tau's alpha, or white FM `alpha = 0` for the first, when not even
-//!   3 averages remain); `edf` by Greenhall's algorithm (`d = 2`, `F = m`, `S = m`), bounds
+//!   `All` costs O(N m_max) and is meant for short records.
+//! - Confidence interval: `alpha` (the exponent of `S_y(f) ~ f^alpha`, clamped to the
+//!   Allan variance's range -2..=2) from, in order of precedence,
+//!   [`AllanOptions::alpha_per_m`], [`AllanOptions::alpha`], or Stable32's noise
+//!   identification at each `m`: the lag-1 autocorrelation method with at least 30 points,
+//!   else the B1 ratio, with R(n) to separate white from flicker PM (plus one guard Stable32
+//!   lacks, see `allan/noise_id.rs`); at the last tau, where Stable32 does not identify the
+//!   noise, the previous tau's alpha (white FM, 0, if there is none). The EDF follows
+//!   Greenhall's algorithm (`d = 2`, `F = m`, `S = m`, `N = Np`), the bounds are
 //!   `deviation * sqrt(edf / chi2(q, edf))` with `q = (1 + c)/2` for the lower and
 //!   `(1 - c)/2` for the upper bound.
 //!
 //! # Accuracy and cost
-//! The phase is kept in a compensated two-part form (see `allan/phase.rs`), so the sums
-//! match an exact computation to ~1e-14 relative on 1e7 samples regardless of offset and
-//! drift. Time O(N) per tau (all taus in one blocked pass, two threads), plus O(N/m) per tau
-//! for the noise identification and O(1) for the EDF; memory 12 bytes per sample.
+//! The phase is kept in a compensated two-part form (`allan/phase.rs`): on 1e7 samples with
+//! a 1e6 offset and a slow drift the deviations match an exact integer computation to
+//! ~1e-15 relative, where a plain f64 prefix sum is off by ~5e-9. Time: two passes over the
+//! samples to build the phase, one blocked pass for the Allan sums of all taus (O(N) per
+//! tau, on two threads for a single curve; [`overlapping_adev_pair`] puts one curve on each
+//! thread), one or two streaming passes for the noise identification of all taus (O(N/m)
+//! per tau), O(1) per tau for the EDF. Memory: 12 bytes per phase point plus O(taus).
 
 mod ci;
 mod edf;
+mod levels;
 mod noise_id;
 mod phase;
 mod sums;
@@ -181,9 +189,13 @@ pub struct AllanCurve {
 impl AllanCurve {
     /// The point with the smallest deviation (the first of equal minima), if any.
     pub fn minimum(&self) -> Option<&AllanPoint> {
-        self.points
-            .iter()
-            .reduce(|best, p| if p.deviation < best.deviation { p } else { best })
+        self.points.iter().reduce(|best, p| {
+            if p.deviation < best.deviation {
+                p
+            } else {
+                best
+            }
+        })
     }
 
     /// The deviation at averaging time `tau_s`: the point's value when a point has that tau
@@ -227,7 +239,7 @@ pub fn overlapping_adev(
 ) -> Result<AllanCurve, AnalysisError> {
     validate(x, rate_hz, opts)?;
     let store = PhaseStore::new(x, kind)?;
-    curve_from_store(&store, rate_hz, kind, opts, true)
+    curve_from_store(x, &store, rate_hz, kind, opts, true)
 }
 
 /// The overlapping Allan deviations of two traces of the same rate (e.g. before and after
@@ -244,13 +256,15 @@ pub fn overlapping_adev_pair(
     validate(b, rate_hz, opts)?;
     let one = |x: &[f64]| -> Result<AllanCurve, AnalysisError> {
         let store = PhaseStore::new(x, kind)?;
-        curve_from_store(&store, rate_hz, kind, opts, false)
+        curve_from_store(x, &store, rate_hz, kind, opts, false)
     };
     let (ca, cb) = std::thread::scope(|scope| {
         let handle = scope.spawn(|| one(b));
         let ca = one(a);
         // The worker runs only this module's code; a panic there is a bug, so re-raise it.
-        let cb = handle.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+        let cb = handle
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p));
         (ca, cb)
     });
     Ok((ca?, cb?))
@@ -309,13 +323,13 @@ pub fn averaging_factors(spec: &TauSpec, n_phase: usize) -> Result<Vec<usize>, A
             let mut v = list.clone();
             v.sort_unstable();
             v.dedup();
-            if let Some(&bad) = v.iter().find(|&&m| m == 0 || 2 * m >= n_phase) {
+            let largest = n_phase.saturating_sub(1) / 2;
+            if let Some(&bad) = v.iter().find(|&&m| m == 0 || m > largest) {
                 return Err(AnalysisError::InvalidOption {
                     name: "taus",
                     reason: format!(
-                        "averaging factor {bad} leaves no term: need 1 <= m <= {} for {n_phase} \
-                         phase points",
-                        n_phase.saturating_sub(1) / 2
+                        "averaging factor {bad} leaves no term: need 1 <= m <= {largest} for \
+                         {n_phase} phase points"
                     ),
                 });
             }
@@ -324,7 +338,7 @@ pub fn averaging_factors(spec: &TauSpec, n_phase: usize) -> Result<Vec<usize>, A
     };
     if ms.is_empty() {
         return Err(AnalysisError::TooFewSamples {
-            step: "overlapping Allan deviation (Stable32 stops at m = Ny/4)",
+            step: "named tau lists (Stable32 stops at m = Ny/4; counted in phase points)",
             needed: 5,
             got: n_phase,
         });
@@ -333,6 +347,7 @@ pub fn averaging_factors(spec: &TauSpec, n_phase: usize) -> Result<Vec<usize>, A
 }
 
 fn curve_from_store(
+    x: &[f64],
     store: &PhaseStore,
     rate_hz: f64,
     kind: DataKind,
@@ -342,9 +357,21 @@ fn curve_from_store(
     let np = store.len();
     let ms = averaging_factors(&opts.taus, np)?;
     let sums = sums::allan_sums(store, &ms, parallel);
-    let mut points = Vec::with_capacity(ms.len());
-    let mut previous_alpha = 0;
     let n_taus = sums.len();
+    // Stable32 does not identify the noise at the last tau when only a handful of averages
+    // remain there; it keeps the previous tau's alpha.
+    let keep_previous = |index: usize| {
+        index > 0
+            && index + 1 == n_taus
+            && noise_id::acf_points(np, kind, sums[index].m) < noise_id::MIN_POINTS_ACF
+    };
+    let given: Vec<Option<i32>> = sums.iter().map(|s| chosen_alpha(opts, s.m)).collect();
+    let wanted: Vec<bool> = (0..n_taus)
+        .map(|i| given[i].is_none() && !keep_previous(i))
+        .collect();
+    let identified = noise_id::identify_all(x, store, kind, &sums, &wanted);
+    let mut points = Vec::with_capacity(n_taus);
+    let mut previous_alpha = 0;
     for (index, s) in sums.iter().enumerate() {
         let mf = s.m as f64;
         // Deviation in the store's scaled units of x per sample step, then back to x units.
@@ -353,20 +380,7 @@ fn curve_from_store(
             DataKind::Frequency => dev_scaled / store.scale,
             DataKind::Phase => dev_scaled * rate_hz / store.scale,
         };
-        // Stable32 does not identify the noise at the last tau when only a handful of
-        // averages remain there; it keeps the previous tau's alpha.
-        let keep_previous = index > 0
-            && index + 1 == n_taus
-            && noise_id::acf_points(np, kind, s.m) < noise_id::MIN_POINTS_ACF;
-        let alpha = chosen_alpha(opts, s.m)
-            .or_else(|| {
-                if keep_previous {
-                    None
-                } else {
-                    noise_id::identify(store, kind, s.m, s).map(|id| id.alpha)
-                }
-            })
-            .unwrap_or(previous_alpha);
+        let alpha = given[index].or(identified[index]).unwrap_or(previous_alpha);
         previous_alpha = alpha;
         let edf = greenhall_edf(alpha, 2, s.m, np, true, false)?;
         let (lower, upper) = chi2_interval(deviation, edf, opts.confidence)?;

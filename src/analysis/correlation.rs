@@ -29,7 +29,7 @@ use super::ar::durbin_levinson;
 
 /// Largest lag for which direct summation is used; above it the FFT path is faster
 /// (measured on 1e7 samples: see `benches/identification.rs`).
-const DIRECT_MAX_LAG: usize = 40;
+const DIRECT_MAX_LAG: usize = 80;
 
 /// Block length (samples) for the direct lag sums: block plus look-back stays in L1/L2.
 const DIRECT_BLOCK: usize = 2048;
@@ -98,6 +98,15 @@ pub(crate) fn demeaned_lag_sums_checked(
     x: &[f64],
     max_lag: usize,
 ) -> Result<(f64, Vec<f64>), AnalysisError> {
+    demeaned_lag_sums_checked_with(x, max_lag, worker_count(x.len()))
+}
+
+/// [`demeaned_lag_sums_checked`] on at most `workers` threads.
+pub(crate) fn demeaned_lag_sums_checked_with(
+    x: &[f64],
+    max_lag: usize,
+    workers: usize,
+) -> Result<(f64, Vec<f64>), AnalysisError> {
     if x.len() < 2 {
         return Err(AnalysisError::TooFewSamples {
             step: "autocorrelation",
@@ -109,7 +118,7 @@ pub(crate) fn demeaned_lag_sums_checked(
     if !mean.is_finite() {
         return Err(non_finite());
     }
-    let sums = lag_product_sums(x, mean, max_lag);
+    let sums = lag_product_sums_with(x, mean, max_lag, workers);
     let c0 = sums[0] / x.len() as f64;
     if !c0.is_finite() {
         return Err(non_finite());
@@ -218,6 +227,16 @@ fn sum_lanes(x: &[f64]) -> f64 {
 /// Raw lag-product sums `S_k = sum_{t=k}^{N-1} (x_t - mean)(x_{t-k} - mean)`, k = 0..max_lag.
 /// Lags at or beyond N give 0.
 pub(crate) fn lag_product_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
+    lag_product_sums_with(x, mean, max_lag, worker_count(x.len()))
+}
+
+/// [`lag_product_sums`] on at most `workers` threads.
+pub(crate) fn lag_product_sums_with(
+    x: &[f64],
+    mean: f64,
+    max_lag: usize,
+    workers: usize,
+) -> Vec<f64> {
     let n = x.len();
     let mut out = vec![0.0; max_lag + 1];
     if n == 0 {
@@ -225,25 +244,54 @@ pub(crate) fn lag_product_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64>
     }
     let eff = max_lag.min(n - 1);
     let sums = if eff <= DIRECT_MAX_LAG {
-        direct_lag_sums(x, mean, eff)
+        direct_lag_sums_with(x, mean, eff, workers)
     } else {
-        fft_lag_sums(x, mean, eff)
+        fft_lag_sums_with(x, mean, eff, workers)
     };
     out[..=eff].copy_from_slice(&sums);
     out
 }
 
-/// Direct O(N L) lag sums, block by block.
+/// Direct O(N L) lag sums, block by block (two threads for long series).
 pub fn direct_lag_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
-    let k_max = max_lag;
+    direct_lag_sums_with(x, mean, max_lag, worker_count(x.len()))
+}
+
+fn direct_lag_sums_with(x: &[f64], mean: f64, max_lag: usize, workers: usize) -> Vec<f64> {
+    let n = x.len();
+    let parts = split_work(workers, n, |r| direct_lag_sums_range(x, mean, max_lag, r));
+    let mut totals = vec![0.0; max_lag + 1];
+    for part in parts {
+        for (t, p) in totals.iter_mut().zip(&part) {
+            *t += p;
+        }
+    }
+    totals
+}
+
+/// Lag sums of the products whose later factor lies in `range` (partners before the range
+/// are read from `x`; before the series start they are zero).
+fn direct_lag_sums_range(
+    x: &[f64],
+    mean: f64,
+    max_lag: usize,
+    range: std::ops::Range<usize>,
+) -> Vec<f64> {
     // Lags are summed in groups of LAG_GROUP, so pad the count up to a whole group.
-    let groups = (k_max + 1).div_ceil(LAG_GROUP);
+    let groups = (max_lag + 1).div_ceil(LAG_GROUP);
     let width = groups * LAG_GROUP;
     let mut totals = vec![0.0; width];
     let mut block_sums = vec![0.0; width];
     // buf = [look-back of `width` demeaned samples (zeros before the series start) | block]
     let mut buf = vec![0.0; width + DIRECT_BLOCK];
-    for block in x.chunks(DIRECT_BLOCK) {
+    let back = range.start.min(width);
+    for (dst, &v) in buf[width - back..width]
+        .iter_mut()
+        .zip(&x[range.start - back..range.start])
+    {
+        *dst = v - mean;
+    }
+    for block in x[range].chunks(DIRECT_BLOCK) {
         let b = block.len();
         for (dst, &v) in buf[width..width + b].iter_mut().zip(block) {
             *dst = v - mean;
@@ -256,7 +304,7 @@ pub fn direct_lag_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
         // look-back this keeps the older look-back tail, as it should).
         buf.copy_within(b..b + width, 0);
     }
-    totals.truncate(k_max + 1);
+    totals.truncate(max_lag + 1);
     totals
 }
 
@@ -275,17 +323,55 @@ fn block_lag_sums(buf: &[f64], w: usize, out: &mut [f64]) {
             return;
         }
     }
-    block_lag_sums_kernel::<false>(buf, w, out);
+    block_lag_sums_portable(buf, w, out);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn block_lag_sums_avx2(buf: &[f64], w: usize, out: &mut [f64]) {
-    block_lag_sums_kernel::<true>(buf, w, out);
+    use std::arch::x86_64::{
+        __m256d, _mm_add_pd, _mm_cvtsd_f64, _mm_unpackhi_pd, _mm256_add_pd, _mm256_castpd256_pd128,
+        _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_setzero_pd,
+    };
+    // 8 rows per step in two 4-lane registers per lag: 8 independent FMA chains hide the
+    // FMA latency, and each loaded y_t serves LAG_GROUP lags.
+    const STEP: usize = 8;
+    let b = buf.len() - w;
+    let body = b - b % STEP;
+    let cur = &buf[w..];
+    for (g, out_g) in out.chunks_exact_mut(LAG_GROUP).enumerate() {
+        let k0 = g * LAG_GROUP;
+        let lagged: [&[f64]; LAG_GROUP] =
+            std::array::from_fn(|l| &buf[w - (k0 + l)..w - (k0 + l) + b]);
+        let mut acc: [[__m256d; 2]; LAG_GROUP] = [[_mm256_setzero_pd(); 2]; LAG_GROUP];
+        let mut i = 0;
+        while i < body {
+            // SAFETY: i + STEP <= body <= b, and `cur` and every `lagged[l]` hold b values.
+            unsafe {
+                let c0 = _mm256_loadu_pd(cur.as_ptr().add(i));
+                let c1 = _mm256_loadu_pd(cur.as_ptr().add(i + 4));
+                for l in 0..LAG_GROUP {
+                    let p = lagged[l].as_ptr().add(i);
+                    acc[l][0] = _mm256_fmadd_pd(c0, _mm256_loadu_pd(p), acc[l][0]);
+                    acc[l][1] = _mm256_fmadd_pd(c1, _mm256_loadu_pd(p.add(4)), acc[l][1]);
+                }
+            }
+            i += STEP;
+        }
+        for l in 0..LAG_GROUP {
+            let v = _mm256_add_pd(acc[l][0], acc[l][1]);
+            let h = _mm_add_pd(_mm256_castpd256_pd128(v), _mm256_extractf128_pd::<1>(v));
+            let mut t = _mm_cvtsd_f64(_mm_add_pd(h, _mm_unpackhi_pd(h, h)));
+            for ii in body..b {
+                t += cur[ii] * lagged[l][ii];
+            }
+            out_g[l] = t;
+        }
+    }
 }
 
-#[inline(always)]
-fn block_lag_sums_kernel<const FMA: bool>(buf: &[f64], w: usize, out: &mut [f64]) {
+/// Portable version (SSE2 auto-vectorisation).
+fn block_lag_sums_portable(buf: &[f64], w: usize, out: &mut [f64]) {
     const LANES: usize = 4;
     let b = buf.len() - w;
     let cur = &buf[w..];
@@ -301,11 +387,7 @@ fn block_lag_sums_kernel<const FMA: bool>(buf: &[f64], w: usize, out: &mut [f64]
             for l in 0..LAG_GROUP {
                 let s: &[f64; LANES] = lagged[l][i..i + LANES].try_into().expect("chunk");
                 for j in 0..LANES {
-                    acc[l][j] = if FMA {
-                        c[j].mul_add(s[j], acc[l][j])
-                    } else {
-                        acc[l][j] + c[j] * s[j]
-                    };
+                    acc[l][j] += c[j] * s[j];
                 }
             }
             i += LANES;
@@ -322,24 +404,67 @@ fn block_lag_sums_kernel<const FMA: bool>(buf: &[f64], w: usize, out: &mut [f64]
 
 /// Blocked FFT lag sums for lags 0..=max_lag (requires max_lag < N).
 pub fn fft_lag_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
+    fft_lag_sums_with(x, mean, max_lag, worker_count(x.len()))
+}
+
+fn fft_lag_sums_with(x: &[f64], mean: f64, max_lag: usize, workers: usize) -> Vec<f64> {
     let n = x.len();
     let block = FFT_MIN_BLOCK
         .min(n.next_power_of_two())
         .max((max_lag + 1).next_power_of_two());
     let m = 2 * block;
     let bins = m / 2 + 1;
+    let n_blocks = n.div_ceil(block);
     let mut planner = RealFftPlanner::<f64>::new();
     let fwd = planner.plan_fft_forward(m);
     let inv = planner.plan_fft_inverse(m);
-    let mut input = vec![0.0; m];
+    // Power and cross spectra are sums over blocks, so block ranges can run in parallel.
+    let parts = split_work(workers, n_blocks, |blocks| {
+        block_spectra(x, mean, block, blocks, fwd.as_ref())
+    });
     let zero = Complex::new(0.0, 0.0);
+    let mut total = vec![zero; bins];
+    for (power, cross) in parts {
+        for (f, (t, (pw, cr))) in total.iter_mut().zip(power.iter().zip(&cross)).enumerate() {
+            // conj(A_i) A_{i+1} carries the shift of block i+1 by B = M/2: e^{-i pi f}.
+            let sign = if f % 2 == 0 { 1.0 } else { -1.0 };
+            t.re += pw + sign * cr.re;
+            t.im += sign * cr.im;
+        }
+    }
+    // The correlation is real: its DC and Nyquist bins are real (rounding aside).
+    total[0].im = 0.0;
+    total[bins - 1].im = 0.0;
+    let mut out = vec![0.0; m];
+    let mut scratch = vec![zero; inv.get_scratch_len()];
+    inv.process_with_scratch(&mut total, &mut out, &mut scratch)
+        .expect("FFT buffers sized by the plan");
+    let scale = 1.0 / m as f64;
+    out[..=max_lag].iter().map(|v| v * scale).collect()
+}
+
+/// For blocks `b` in `blocks`: the power spectra `sum |A_b|^2` and the cross spectra
+/// `sum conj(A_b) A_{b+1}` (the next block may lie past the range; it is transformed too).
+fn block_spectra(
+    x: &[f64],
+    mean: f64,
+    block: usize,
+    blocks: std::ops::Range<usize>,
+    fwd: &dyn realfft::RealToComplex<f64>,
+) -> (Vec<f64>, Vec<Complex<f64>>) {
+    let m = 2 * block;
+    let bins = m / 2 + 1;
+    let n_blocks = x.len().div_ceil(block);
+    let zero = Complex::new(0.0, 0.0);
+    let mut input = vec![0.0; m];
     let mut cur = vec![zero; bins];
     let mut prev = vec![zero; bins];
-    let mut partial = vec![zero; bins];
-    let mut total = vec![zero; bins];
-    let mut scratch = vec![zero; fwd.get_scratch_len().max(inv.get_scratch_len())];
-    let mut have_prev = false;
-    for (i, chunk) in x.chunks(block).enumerate() {
+    let mut scratch = vec![zero; fwd.get_scratch_len()];
+    let (mut power, mut cross) = (vec![0.0; bins], vec![zero; bins]);
+    let (mut power_tot, mut cross_tot) = (vec![0.0; bins], vec![zero; bins]);
+    let last = (blocks.end + 1).min(n_blocks); // one past the last block transformed
+    for b in blocks.start..last {
+        let chunk = &x[b * block..((b + 1) * block).min(x.len())];
         for (dst, &v) in input.iter_mut().zip(chunk) {
             *dst = v - mean;
         }
@@ -347,40 +472,81 @@ pub fn fft_lag_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
         // Lengths are fixed by construction, so the FFT cannot fail.
         fwd.process_with_scratch(&mut input, &mut cur, &mut scratch)
             .expect("FFT buffers sized by the plan");
-        if have_prev {
-            // |A_{i+1}|^2 + conj(A_i) A_{i+1} e^{-i pi f}: the second term correlates block i
-            // with block i+1 placed B samples later.
-            for (f, ((acc, c), p)) in partial.iter_mut().zip(&cur).zip(&prev).enumerate() {
-                let cross = p.conj() * c;
-                let cross = if f % 2 == 0 { cross } else { -cross };
-                acc.re += c.norm_sqr() + cross.re;
-                acc.im += cross.im;
+        if b > blocks.start {
+            for ((acc, p), c) in cross.iter_mut().zip(&prev).zip(&cur) {
+                acc.re += p.re * c.re + p.im * c.im;
+                acc.im += p.re * c.im - p.im * c.re;
             }
-        } else {
-            for (acc, c) in partial.iter_mut().zip(&cur) {
-                acc.re += c.norm_sqr();
+        }
+        if b < blocks.end {
+            for (acc, c) in power.iter_mut().zip(&cur) {
+                *acc += c.re * c.re + c.im * c.im;
             }
         }
         std::mem::swap(&mut prev, &mut cur);
-        have_prev = true;
-        if (i + 1) % FOLD_EVERY == 0 {
-            for (t, p) in total.iter_mut().zip(partial.iter_mut()) {
+        if (b + 1 - blocks.start).is_multiple_of(FOLD_EVERY) {
+            for (t, p) in power_tot.iter_mut().zip(power.iter_mut()) {
+                *t += *p;
+                *p = 0.0;
+            }
+            for (t, p) in cross_tot.iter_mut().zip(cross.iter_mut()) {
                 *t += *p;
                 *p = zero;
             }
         }
     }
-    for (t, p) in total.iter_mut().zip(&partial) {
-        *t += *p;
+    for (t, p) in power_tot.iter_mut().zip(&power) {
+        *t += p;
     }
-    // The correlation is real: its DC and Nyquist bins are real (rounding aside).
-    total[0].im = 0.0;
-    total[bins - 1].im = 0.0;
-    let mut out = vec![0.0; m];
-    inv.process_with_scratch(&mut total, &mut out, &mut scratch)
-        .expect("FFT buffers sized by the plan");
-    let scale = 1.0 / m as f64;
-    out[..=max_lag].iter().map(|v| v * scale).collect()
+    for (t, p) in cross_tot.iter_mut().zip(&cross) {
+        *t += p;
+    }
+    (power_tot, cross_tot)
+}
+
+/// Series at least this long are processed on two threads where the work splits exactly.
+pub(crate) const PARALLEL_MIN_SAMPLES: usize = 1 << 20;
+
+/// Number of worker threads for a series of `n` samples: 2 when it is long and the machine
+/// has two cores, else 1 (more would not fit the pipeline's two-core budget).
+pub(crate) fn worker_count(n: usize) -> usize {
+    if n < PARALLEL_MIN_SAMPLES {
+        return 1;
+    }
+    std::thread::available_parallelism()
+        .map(|c| c.get().min(2))
+        .unwrap_or(1)
+}
+
+/// Splits `0..units` into contiguous ranges, one per worker (at most `workers`), runs `f` on
+/// each (in scoped threads when more than one) and returns the results in order.
+pub(crate) fn split_work<T: Send>(
+    workers: usize,
+    units: usize,
+    f: impl Fn(std::ops::Range<usize>) -> T + Sync,
+) -> Vec<T> {
+    let workers = workers.min(units.max(1));
+    if workers <= 1 {
+        return vec![f(0..units)];
+    }
+    let per = units.div_ceil(workers);
+    let ranges: Vec<std::ops::Range<usize>> = (0..workers)
+        .map(|w| (w * per).min(units)..((w + 1) * per).min(units))
+        .collect();
+    std::thread::scope(|s| {
+        let f = &f;
+        let handles: Vec<_> = ranges[1..]
+            .iter()
+            .cloned()
+            .map(|r| s.spawn(move || f(r)))
+            .collect();
+        let mut out = vec![f(ranges[0].clone())];
+        for h in handles {
+            // A panic in a worker is a bug; re-raise it on the calling thread.
+            out.push(h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)));
+        }
+        out
+    })
 }
 
 #[cfg(test)]
@@ -389,7 +555,11 @@ mod tests {
 
     fn naive(x: &[f64], mean: f64, l: usize) -> Vec<f64> {
         (0..=l)
-            .map(|k| (k..x.len()).map(|t| (x[t] - mean) * (x[t - k] - mean)).sum())
+            .map(|k| {
+                (k..x.len())
+                    .map(|t| (x[t] - mean) * (x[t - k] - mean))
+                    .sum()
+            })
             .collect()
     }
 
@@ -412,10 +582,39 @@ mod tests {
                 let f = fft_lag_sums(&x, mean, l);
                 let scale = want[0].abs().max(1e-300);
                 for k in 0..=l {
-                    assert!((d[k] - want[k]).abs() <= 1e-12 * scale, "direct n={n} l={l} k={k}");
-                    assert!((f[k] - want[k]).abs() <= 1e-12 * scale, "fft n={n} l={l} k={k}");
+                    assert!(
+                        (d[k] - want[k]).abs() <= 1e-12 * scale,
+                        "direct n={n} l={l} k={k}"
+                    );
+                    assert!(
+                        (f[k] - want[k]).abs() <= 1e-12 * scale,
+                        "fft n={n} l={l} k={k}"
+                    );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn parallel_split_matches_single_pass() {
+        // Long enough for two workers: the split must not drop or double any product.
+        let n = PARALLEL_MIN_SAMPLES + 12_345;
+        let x = series(n);
+        let mean = accurate_mean(&x);
+        let d = direct_lag_sums(&x, mean, 30);
+        let f = fft_lag_sums(&x, mean, 300);
+        let single = direct_lag_sums_range(&x, mean, 30, 0..n);
+        for k in [0usize, 1, 7, 29, 30] {
+            let want: f64 = (k..n).map(|t| (x[t] - mean) * (x[t - k] - mean)).sum();
+            assert!(
+                (d[k] - want).abs() <= 1e-11 * want.abs().max(d[0] * 1e-3),
+                "direct {k}"
+            );
+            assert!((single[k] - want).abs() <= 1e-11 * want.abs().max(d[0] * 1e-3));
+        }
+        for k in [0usize, 1, 150, 299, 300] {
+            let want: f64 = (k..n).map(|t| (x[t] - mean) * (x[t - k] - mean)).sum();
+            assert!((f[k] - want).abs() <= 1e-11 * d[0], "fft {k}");
         }
     }
 

@@ -17,14 +17,16 @@
 //! its error is ~`2^-24 q`). The absolute error of `D` is thus ~`N range 2^-74`, about
 //! 5e-16 of the data range for N = 1e7, independent of offset and drift.
 //!
-//! Cost: two passes over the input (range, then the running sum), O(N); memory 12 bytes per
-//! phase point (an f64 and an f32).
+//! Cost: two passes over the input (range and mean, then the running sum, chunked so that
+//! all but one add per sample vectorises), O(N); memory 12 bytes per phase point (an f64 and
+//! an f32), on Linux advised onto transparent huge pages (a 1e7-sample store is 120 MB and
+//! faulting it in 4 KiB pages costs as much as computing it).
 
 use crate::analysis::AnalysisError;
 
 use super::DataKind;
 
-/// Compensated phase `P_k = (hi_k + lo_k) / scale`, see the module doc.
+/// Compensated phase: `hi_k + lo_k` is `P_k` of the samples scaled by `scale` (module doc).
 #[derive(Debug, Clone)]
 pub(crate) struct PhaseStore {
     /// Grid-rounded leading parts (exact multiples of a power of two).
@@ -33,13 +35,15 @@ pub(crate) struct PhaseStore {
     pub(crate) lo: Vec<f32>,
     /// The exact power of two the data were multiplied by before summing.
     pub(crate) scale: f64,
+    /// The mean of the scaled samples (a centring offset for other sums over them).
+    pub(crate) mean: f64,
 }
 
 impl PhaseStore {
     /// Builds the phase of `x` read as `kind`. `x` must have at least one sample; every
     /// sample must be finite.
     pub(crate) fn new(x: &[f64], kind: DataKind) -> Result<Self, AnalysisError> {
-        let (lo_val, hi_val) = finite_range(x)?;
+        let (lo_val, hi_val, sum) = finite_range(x)?;
         let range = hi_val - lo_val;
         let scale = power_of_two_scale(range);
         // Mid-range in scaled units: |x * scale - reference| <= 1/2 (up to one rounding).
@@ -56,38 +60,23 @@ impl PhaseStore {
             DataKind::Phase => 1.0,
         };
         let grid = grid_for(p_bound);
-        let inv_grid = 1.0 / grid;
-        let mut hi = Vec::with_capacity(n_phase);
-        let mut lo = Vec::with_capacity(n_phase);
-        // Stores the double-double value `acc + err`: `hi` is its nearest grid point, `lo`
-        // the rest. `acc - h` is exact (both are multiples of ulp(acc) and close).
-        let mut push = |acc: f64, err: f64| {
-            let h = round_to_integer((acc + err) * inv_grid) * grid;
-            hi.push(h);
-            lo.push(((acc - h) + err) as f32);
-        };
+        let mut hi = vec![0.0_f64; n_phase];
+        let mut lo = vec![0.0_f32; n_phase];
+        prefer_huge_pages(&mut hi);
+        prefer_huge_pages(&mut lo);
         match kind {
+            // P_0 = 0 is already in place.
             DataKind::Frequency => {
-                // Running sum of (x_j * scale - reference) with the rounding errors collected
-                // in `err` (Kahan-Babuska): the loop-carried chain is one add per sample.
-                let (mut acc, mut err) = (0.0_f64, 0.0_f64);
-                push(acc, err);
-                for &v in x {
-                    let (d_hi, d_lo) = two_sum(v * scale, -reference);
-                    let (s, e) = two_sum(acc, d_hi);
-                    acc = s;
-                    err += e + d_lo;
-                    push(acc, err);
-                }
+                running_sum(x, scale, reference, grid, &mut hi[1..], &mut lo[1..]);
             }
-            DataKind::Phase => {
-                for &v in x {
-                    let (d_hi, d_lo) = two_sum(v * scale, -reference);
-                    push(d_hi, d_lo);
-                }
-            }
+            DataKind::Phase => offsets(x, scale, reference, grid, &mut hi, &mut lo),
         }
-        Ok(Self { hi, lo, scale })
+        Ok(Self {
+            hi,
+            lo,
+            scale,
+            mean: sum * scale / n as f64,
+        })
     }
 
     /// Number of phase points.
@@ -100,23 +89,170 @@ impl PhaseStore {
     pub(crate) fn diff(&self, a: usize, b: usize) -> f64 {
         (self.hi[b] - self.hi[a]) + (f64::from(self.lo[b]) - f64::from(self.lo[a]))
     }
+}
 
-    /// `P_k - P_0` in scaled units.
-    #[inline]
-    pub(crate) fn at(&self, k: usize) -> f64 {
-        self.diff(0, k)
+/// Asks the kernel to back a large, not yet touched buffer with transparent huge pages
+/// (Linux `madvise(MADV_HUGEPAGE)`): a 1e7-sample store is 120 MB, and faulting it in 4 KiB
+/// pages costs more than building it. Only advice: the contents are unchanged, failure is
+/// harmless and ignored; elsewhere this is a no-op.
+fn prefer_huge_pages<T>(buf: &mut [T]) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        const MADV_HUGEPAGE: i32 = 14;
+        unsafe extern "C" {
+            fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
+        }
+        let start = buf.as_mut_ptr() as usize;
+        let end = start + std::mem::size_of_val(buf);
+        let aligned = start.next_multiple_of(HUGE);
+        if end > aligned + HUGE {
+            let len = (end - aligned) / HUGE * HUGE;
+            // SAFETY: [aligned, aligned + len) lies inside `buf`, memory this process owns
+            // for the duration of the call; MADV_HUGEPAGE only changes how the kernel backs
+            // the pages, never their contents or validity, so no Rust invariant is affected.
+            let _ = unsafe { madvise(aligned as *mut std::ffi::c_void, len, MADV_HUGEPAGE) };
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = buf;
+}
+
+/// Samples per chunk of the running sum (its buffers stay in L1).
+const CHUNK: usize = 1024;
+
+/// `hi + lo` = the running sum of `x_j * scale - reference` (Kahan-Babuska: the rounding
+/// errors are collected in a second accumulator). Done in chunks so the elementwise work
+/// (the exact input differences, the split onto the grid) vectorises and only one add per
+/// sample stays on the loop-carried chain.
+fn running_sum(x: &[f64], scale: f64, reference: f64, grid: f64, hi: &mut [f64], lo: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
+            // requirement of a `target_feature` function; its body is safe code.
+            return unsafe { running_sum_avx2(x, scale, reference, grid, hi, lo) };
+        }
+    }
+    running_sum_body(x, scale, reference, grid, hi, lo);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn running_sum_avx2(
+    x: &[f64],
+    scale: f64,
+    reference: f64,
+    grid: f64,
+    hi: &mut [f64],
+    lo: &mut [f32],
+) {
+    running_sum_body(x, scale, reference, grid, hi, lo);
+}
+
+#[inline(always)]
+fn running_sum_body(
+    x: &[f64],
+    scale: f64,
+    reference: f64,
+    grid: f64,
+    hi: &mut [f64],
+    lo: &mut [f32],
+) {
+    let mut d_hi = [0.0_f64; CHUNK];
+    let mut d_lo = [0.0_f64; CHUNK];
+    let mut err_buf = [0.0_f64; CHUNK];
+    let (mut acc, mut err) = (0.0_f64, 0.0_f64);
+    for ((xs, hs), ls) in x
+        .chunks(CHUNK)
+        .zip(hi.chunks_mut(CHUNK))
+        .zip(lo.chunks_mut(CHUNK))
+    {
+        let n = xs.len();
+        for ((v, a), b) in xs.iter().zip(&mut d_hi[..n]).zip(&mut d_lo[..n]) {
+            (*a, *b) = two_sum(v * scale, -reference);
+        }
+        // The serial part: acc += d_hi exactly as (acc, e), err += e + d_lo.
+        for (((&a, &b), h), e_out) in d_hi[..n]
+            .iter()
+            .zip(&d_lo[..n])
+            .zip(hs.iter_mut())
+            .zip(&mut err_buf[..n])
+        {
+            let (s, e) = two_sum(acc, a);
+            acc = s;
+            err += e + b;
+            *h = acc;
+            *e_out = err;
+        }
+        split_onto_grid(hs, &err_buf[..n], ls, grid);
     }
 }
 
-/// Smallest and largest sample; an error names the first non-finite sample.
-fn finite_range(x: &[f64]) -> Result<(f64, f64), AnalysisError> {
-    let mut lo = f64::INFINITY;
-    let mut hi = f64::NEG_INFINITY;
-    for &v in x {
-        lo = lo.min(v);
-        hi = hi.max(v);
+/// Phase data: `hi + lo` = `x * scale - reference`, exactly.
+fn offsets(x: &[f64], scale: f64, reference: f64, grid: f64, hi: &mut [f64], lo: &mut [f32]) {
+    let mut err_buf = [0.0_f64; CHUNK];
+    for ((xs, hs), ls) in x
+        .chunks(CHUNK)
+        .zip(hi.chunks_mut(CHUNK))
+        .zip(lo.chunks_mut(CHUNK))
+    {
+        let n = xs.len();
+        for ((v, h), e) in xs.iter().zip(hs.iter_mut()).zip(&mut err_buf[..n]) {
+            (*h, *e) = two_sum(v * scale, -reference);
+        }
+        split_onto_grid(hs, &err_buf[..n], ls, grid);
     }
-    if !(lo.is_finite() && hi.is_finite()) {
+}
+
+/// Replaces each double-double `hs[k] + errs[k]` by its nearest grid point in `hs` and the
+/// rest in `ls`. `acc - h` is exact (both are multiples of ulp(acc) and close).
+#[inline(always)]
+fn split_onto_grid(hs: &mut [f64], errs: &[f64], ls: &mut [f32], grid: f64) {
+    let inv_grid = 1.0 / grid;
+    for ((h, &err), l) in hs.iter_mut().zip(errs).zip(ls.iter_mut()) {
+        let acc = *h;
+        let g = round_to_integer((acc + err) * inv_grid) * grid;
+        *h = g;
+        *l = ((acc - g) + err) as f32;
+    }
+}
+
+/// Smallest and largest sample and the sum of all; an error names the first non-finite
+/// sample.
+fn finite_range(x: &[f64]) -> Result<(f64, f64, f64), AnalysisError> {
+    // Four lanes of plain comparisons (f64::min/max's NaN rules block vectorisation);
+    // `0 * v` is 0 for finite `v` and NaN otherwise, so a NaN `bad` flags any NaN or inf.
+    let mut lo = [f64::INFINITY; 4];
+    let mut hi = [f64::NEG_INFINITY; 4];
+    let mut bad = [0.0_f64; 4];
+    let mut sum = [0.0_f64; 4];
+    let chunks = x.chunks_exact(4);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for j in 0..4 {
+            lo[j] = if c[j] < lo[j] { c[j] } else { lo[j] };
+            hi[j] = if c[j] > hi[j] { c[j] } else { hi[j] };
+            bad[j] += 0.0 * c[j];
+            sum[j] += c[j];
+        }
+    }
+    let mut sum = sum.iter().sum::<f64>();
+    let mut lo = lo
+        .iter()
+        .fold(f64::INFINITY, |a, &b| if b < a { b } else { a });
+    let mut hi = hi
+        .iter()
+        .fold(f64::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+    let mut all_finite = bad.iter().all(|b| *b == 0.0);
+    for &v in tail {
+        lo = if v < lo { v } else { lo };
+        hi = if v > hi { v } else { hi };
+        all_finite &= v.is_finite();
+        sum += v;
+    }
+    if !all_finite {
         let (index, value) = x
             .iter()
             .enumerate()
@@ -127,7 +263,7 @@ fn finite_range(x: &[f64]) -> Result<(f64, f64), AnalysisError> {
             reason: format!("sample {index} is {value}; every sample must be finite"),
         });
     }
-    Ok((lo, hi))
+    Ok((lo, hi, sum))
 }
 
 /// A power of two `s` with `range * s` in [0.5, 1) (1 for a constant trace); exact scaling.

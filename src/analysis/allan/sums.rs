@@ -9,12 +9,13 @@
 //! for every averaging factor before moving on, so the `x_i` stream of a block is read from
 //! cache once for all taus (and for octave taus the `x_{i+2m}` stream of one tau is the
 //! `x_{i+m}` stream of the next), and every block sum is added to the per-tau total — a
-//! two-level summation whose rounding error is ~`(BLOCK/8 + Np/BLOCK) eps` relative. The
+//! two-level summation whose rounding error is ~`(BLOCK/4 + Np/BLOCK) eps` relative. The
 //! per-tau state is only `(m, sum, terms)`, so a running (streaming) version can feed the
 //! same block function as samples arrive.
 //!
-//! Cost: O(Np) per tau (one multiply-add per term after three compensated differences),
-//! memory O(number of taus). The block range is split in two fixed halves so that one curve
+//! Cost: O(Np) per tau (per term two exact f64 operations on the grid parts, two f32 ones on
+//! the remainders, one multiply-add; vectorised, AVX2 when the CPU has it), memory O(number
+//! of taus). For large `m` the three streams are far apart and the pass is memory-bound. The block range is split in two fixed halves so that one curve
 //! can use two threads, with results identical to the single-threaded order.
 
 use std::ops::Range;
@@ -23,6 +24,9 @@ use super::phase::PhaseStore;
 
 /// Terms per block: 4096 f64 + 4096 f32 of each stream stay in L1/L2.
 const BLOCK: usize = 4096;
+
+/// Below this many terms (all taus together) a second thread costs more than it saves.
+const PARALLEL_MIN_TERMS: usize = 1 << 20;
 
 /// Accumulated overlapping Allan sum of one averaging factor.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -43,13 +47,16 @@ pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Ve
     let max_terms = terms.iter().copied().max().unwrap_or(0);
     let n_blocks = max_terms.div_ceil(BLOCK);
     let split = balanced_split(&terms, n_blocks);
-    let (first, second) = if parallel && n_blocks > 1 {
+    let work: usize = terms.iter().sum();
+    let (first, second) = if parallel && work >= PARALLEL_MIN_TERMS {
         std::thread::scope(|scope| {
             let handle = scope.spawn(|| sums_over_blocks(store, ms, &terms, split..n_blocks));
             let first = sums_over_blocks(store, ms, &terms, 0..split);
             // A panic in the worker is a bug in this module (all indices are checked
             // above), so propagating it is the honest outcome.
-            let second = handle.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+            let second = handle
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
             (first, second)
         })
     } else {
@@ -61,7 +68,11 @@ pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Ve
     ms.iter()
         .zip(&terms)
         .zip(first.iter().zip(&second))
-        .map(|((&m, &t), (a, b))| TauSum { m, sum_sq: a + b, terms: t })
+        .map(|((&m, &t), (a, b))| TauSum {
+            m,
+            sum_sq: a + b,
+            terms: t,
+        })
         .collect()
 }
 
@@ -71,7 +82,10 @@ fn balanced_split(terms: &[usize], n_blocks: usize) -> usize {
     let mut done = 0usize;
     for b in 0..n_blocks {
         let start = b * BLOCK;
-        done += terms.iter().map(|&t| t.saturating_sub(start).min(BLOCK)).sum::<usize>();
+        done += terms
+            .iter()
+            .map(|&t| t.saturating_sub(start).min(BLOCK))
+            .sum::<usize>();
         if 2 * done >= total {
             return b + 1;
         }
@@ -118,35 +132,50 @@ fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64
     block_sum_body(hi, lo, m, i0, i1)
 }
 
-/// The kernel, written so the compiler vectorises it: eight independent accumulators and
-/// slices of equal length (no bounds checks in the loop).
+/// The kernel, written so the compiler vectorises it: four independent accumulators (one
+/// vector register) over fixed-size views (no bounds checks in the loop), reduced left to
+/// right at the end. (A pairwise final reduction, or a second accumulator group, makes the
+/// vectoriser split lanes and shuffle inside the loop; the loop is load-bound anyway.)
 #[inline(always)]
 fn block_sum_body(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
+    const W: usize = 4;
     let n = i1 - i0;
-    let h0 = &hi[i0..i0 + n];
-    let h1 = &hi[i0 + m..i0 + m + n];
-    let h2 = &hi[i0 + 2 * m..i0 + 2 * m + n];
-    let l0 = &lo[i0..i0 + n];
-    let l1 = &lo[i0 + m..i0 + m + n];
-    let l2 = &lo[i0 + 2 * m..i0 + 2 * m + n];
-    const LANES: usize = 8;
-    let mut acc = [0.0_f64; LANES];
-    let chunks = n / LANES;
-    for c in 0..chunks {
-        let k = c * LANES;
-        let (a0, a1, a2) = (&h0[k..k + LANES], &h1[k..k + LANES], &h2[k..k + LANES]);
-        let (b0, b1, b2) = (&l0[k..k + LANES], &l1[k..k + LANES], &l2[k..k + LANES]);
-        for j in 0..LANES {
-            let d = term(a0[j], a1[j], a2[j], b0[j], b1[j], b2[j]);
-            acc[j] += d * d;
-        }
+    let h = [
+        &hi[i0..i0 + n],
+        &hi[i0 + m..i0 + m + n],
+        &hi[i0 + 2 * m..i0 + 2 * m + n],
+    ];
+    let l = [
+        &lo[i0..i0 + n],
+        &lo[i0 + m..i0 + m + n],
+        &lo[i0 + 2 * m..i0 + 2 * m + n],
+    ];
+    let mut acc = [0.0_f64; W];
+    let full = n / W * W;
+    let mut k = 0;
+    while k < full {
+        accumulate4(&mut acc, h, l, k);
+        k += W;
     }
     let mut tail = 0.0;
-    for k in chunks * LANES..n {
-        let d = term(h0[k], h1[k], h2[k], l0[k], l1[k], l2[k]);
+    for k in full..n {
+        let d = term(h[0][k], h[1][k], h[2][k], l[0][k], l[1][k], l[2][k]);
         tail += d * d;
     }
-    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
+    acc.iter().sum::<f64>() + tail
+}
+
+/// `acc[j] += D_{k+j}^2` for `j < 4`, from fixed-size views (so no bounds checks remain).
+#[inline(always)]
+fn accumulate4(acc: &mut [f64; 4], h: [&[f64]; 3], l: [&[f32]; 3], k: usize) {
+    let view = |s: &[f64]| -> [f64; 4] { s[k..k + 4].try_into().unwrap_or([0.0; 4]) };
+    let view32 = |s: &[f32]| -> [f32; 4] { s[k..k + 4].try_into().unwrap_or([0.0; 4]) };
+    let (a0, a1, a2) = (view(h[0]), view(h[1]), view(h[2]));
+    let (b0, b1, b2) = (view32(l[0]), view32(l[1]), view32(l[2]));
+    for j in 0..4 {
+        let d = term(a0[j], a1[j], a2[j], b0[j], b1[j], b2[j]);
+        acc[j] += d * d;
+    }
 }
 
 /// `sum_j (sum_{i=j}^{j+m-1} D_i)^2` and its number of terms `Np - 3m + 1`: the sum of the
@@ -179,10 +208,13 @@ pub(crate) fn modified_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)>
     Some((total, n_terms))
 }
 
-/// `D = (h2 - h1) - (h1 - h0) + lo part`; the `hi` differences are exact (grid values).
+/// `D = (h2 - 2 h1 + h0) + (l2 - 2 l1 + l0)`. The `hi` part is exact: the values are
+/// multiples of the grid below `2^51` grid steps, so every intermediate (`2 h1`, `h2 - 2 h1`,
+/// the sum) is a representable multiple too. The `lo` part is formed in f32: its rounding
+/// (~`2^-24` of the grid) is of the order of the f32 storage error already present.
 #[inline(always)]
 fn term(h0: f64, h1: f64, h2: f64, l0: f32, l1: f32, l2: f32) -> f64 {
-    let dh = (h2 - h1) - (h1 - h0);
-    let dl = (f64::from(l2) - f64::from(l1)) - (f64::from(l1) - f64::from(l0));
-    dh + dl
+    let dh = (h2 - 2.0 * h1) + h0;
+    let dl = (l2 - 2.0 * l1) + l0;
+    dh + f64::from(dl)
 }
