@@ -33,6 +33,13 @@ export function fmtNum(v, digits = 4) {
   if (Number.isInteger(v) && a < 1e6) return String(v);
   return v.toPrecision(digits);
 }
+/** A large value whose differences matter (AIC, log-likelihood): fixed with one decimal. */
+function fmtFixed(v) {
+  if (!isNum(v)) return '\u2014';
+  if (Math.abs(v) >= 1e12) return v.toExponential(6);
+  const [i, f] = v.toFixed(1).split('.');
+  return `${i.replace(/\B(?=(\d{3})+(?!\d))/g, '\u2009')}.${f}`;
+}
 /** An integer with thin-space thousands separators. */
 function fmtInt(v) {
   if (!isNum(v)) return '\u2014';
@@ -485,9 +492,17 @@ function badge(v, label) {
   return h('span', { class: `badge ${v.ok ? 'good' : 'bad'}`, text: `${label}: ${v.text}` });
 }
 
-/** The selected candidate (selection.selected may be an index, a name or an object). */
+/** The object that holds candidates, selected, criterion and reason: the identification
+ * itself, or a `selection` inside it. */
+function selectionOf(report) {
+  const id = get(report, 'identification');
+  if (id && typeof id === 'object' && id.selection && typeof id.selection === 'object') return id.selection;
+  return id && typeof id === 'object' ? id : {};
+}
+
+/** The selected candidate (selected may be an index, a name or an object). */
 export function selectedCandidate(report) {
-  const sel = get(report, 'identification.selection');
+  const sel = selectionOf(report);
   const cands = arr(get(sel, 'candidates'));
   const s = get(sel, 'selected');
   if (isNum(s)) return { index: s, cand: cands[s] || null };
@@ -518,6 +533,22 @@ function beforeAfter(before, after, fb, fa, unit) {
     unit ? h('span', { class: 'sub', text: ` ${unit}` }) : null);
 }
 
+/** "minimum after 0.19 nm at 0.3 s" from {tau_s, deviation_nm} (or a bare number). */
+function minimumLine(which, m, field) {
+  if (m === null || m === undefined) return null;
+  const key = isNum(m) ? null : ['deviation_nm', 'deviation'].find((k) => isNum(m[k]));
+  const value = isNum(m) ? m : key ? m[key] : undefined;
+  return h('div', { class: 'sub' }, `minimum ${which} `, num(value, key ? `${field}.${key}` : field), ' nm',
+    isNum(get(m, 'tau_s')) ? ` at \u03c4 = ${fmtNum(m.tau_s)} s` : '');
+}
+
+/** "runs 17, accepted in (11, 24]" of a runs test, when the report has the counts. */
+function runsLine(label, t, field) {
+  if (!t || !isNum(t.runs)) return null;
+  return h('div', { class: 'sub' }, `runs (${label}) `, num(t.runs, `${field}.runs`),
+    isNum(t.accept_lower) && isNum(t.accept_upper) ? `, random if in (${t.accept_lower}, ${t.accept_upper}]` : '');
+}
+
 function renderCards(report, job) {
   const box = $('#cards');
   box.textContent = '';
@@ -543,21 +574,23 @@ function renderCards(report, job) {
       m ? paramList('\u03c6', m.phi, mfield ? `${mfield}.phi` : 'candidate.phi') : null,
       m ? paramList('\u03b8', m.theta, mfield ? `${mfield}.theta` : 'candidate.theta') : null,
       m ? h('span', null, '\u03c3\u00b2 = ', num(sigma2, model ? 'compensation.model.sigma2' : 'candidate.sigma2_nm2'), ' nm\u00b2') : null),
-    h('div', { class: 'sub', text: get(report, 'identification.selection.criterion') ? `selected by ${String(get(report, 'identification.selection.criterion')).toUpperCase()}` : '' })));
+    h('div', { class: 'sub', text: selectionOf(report).criterion ? `selected by ${String(selectionOf(report).criterion).toUpperCase()}` : '' })));
   const a = get(report, 'allan') || {};
   box.appendChild(card('Allan deviation at 1 s',
     beforeAfter(a.at_1s_before_nm, a.at_1s_after_nm, 'allan.at_1s_before_nm', 'allan.at_1s_after_nm', 'nm'),
-    h('div', { class: 'sub' }, 'minimum after ',
-      num(isNum(a.minimum_after) ? a.minimum_after : get(a, 'minimum_after.deviation'), isNum(a.minimum_after) ? 'allan.minimum_after' : 'allan.minimum_after.deviation'),
-      ' nm', isNum(get(a, 'minimum_after.tau_s')) ? ` at ${fmtNum(a.minimum_after.tau_s)} s` : '')));
+    minimumLine('before', a.minimum_before, 'allan.minimum_before'),
+    minimumLine('after', a.minimum_after, 'allan.minimum_after')));
   const p = get(report, 'preprocessing') || {};
   box.appendChild(card('Stationarity and normality',
     h('div', null,
       badge(verdictOf(p.runs_mean, 'stationary', 'not stationary'), 'runs test, mean'),
       badge(verdictOf(p.runs_mean_square, 'stationary', 'not stationary'), 'runs test, mean square'),
       badge(verdictOf(p.normality, 'normal', 'not normal'), 'normality')),
+    runsLine('mean', p.runs_mean, 'preprocessing.runs_mean'),
+    runsLine('mean square', p.runs_mean_square, 'preprocessing.runs_mean_square'),
     h('div', { class: 'sub' }, 'skewness ', num(get(p, 'moments.skewness'), 'preprocessing.moments.skewness'),
-      ', kurtosis ', num(get(p, 'moments.kurtosis'), 'preprocessing.moments.kurtosis'))));
+      ', kurtosis ', num(get(p, 'moments.kurtosis'), 'preprocessing.moments.kurtosis'),
+      isNum(get(p, 'normality.jarque_bera_p')) ? h('span', null, ', Jarque\u2013Bera p = ', num(p.normality.jarque_bera_p, 'preprocessing.normality.jarque_bera_p')) : null)));
 }
 
 function lagsFor(values, maxLag, first) {
@@ -619,7 +652,7 @@ function renderPsd(report) {
 function renderCandidates(report) {
   const tbody = $('#candidates tbody');
   tbody.textContent = '';
-  const cands = arr(get(report, 'identification.selection.candidates'));
+  const cands = arr(selectionOf(report).candidates);
   const { index } = selectedCandidate(report);
   const list = (xs) => (arr(xs).length ? arr(xs).map((v) => fmtNum(v)).join(', ') : '\u2014');
   cands.forEach((c, i) => {
@@ -629,12 +662,12 @@ function renderCandidates(report) {
     tbody.appendChild(h('tr', { class: sel ? 'selected' : '', 'aria-selected': sel ? 'true' : 'false', 'data-candidate': c.name },
       h('td', null, c.name || `#${i + 1}`, sel ? h('span', { class: 'visually-hidden', text: ' (selected)' }) : null),
       h('td', { text: list(c.phi) }), h('td', { text: list(c.theta) }),
-      h('td', { class: 'num', text: fmtNum(c.sigma2_nm2) }), h('td', { class: 'num', text: fmtNum(c.loglik, 6) }),
-      h('td', { class: 'num', text: fmtNum(c.aic, 6) }), h('td', { class: 'num', text: fmtNum(c.bic, 6) }),
+      h('td', { class: 'num', text: fmtNum(c.sigma2_nm2) }), h('td', { class: 'num', text: fmtFixed(c.loglik) }),
+      h('td', { class: 'num', text: fmtFixed(c.aic) }), h('td', { class: 'num', text: fmtFixed(c.bic) }),
       h('td', { text: lb }), h('td', { text: c.error ? String(c.error) : '' })));
   });
   if (!cands.length) tbody.appendChild(h('tr', null, h('td', { colspan: 9, class: 'meta', text: 'No candidate models in this report.' })));
-  const sel = get(report, 'identification.selection') || {};
+  const sel = selectionOf(report);
   const reason = sel.reason ? String(sel.reason) : '';
   $('#selection-reason').textContent = [sel.criterion ? `Selected by ${String(sel.criterion).toUpperCase()}.` : '',
     reason ? reason.charAt(0).toUpperCase() + reason.slice(1) + (/[.!]$/.test(reason) ? '' : '.') : ''].join(' ').trim();
@@ -999,7 +1032,7 @@ async function prepareLive(params) {
     $('#live-error').textContent = e.message;
   }
   fig('fig-live-trace', { xlabel: 'time (s)', ylabel: 'position (nm)', height: 300, emptyText: 'start a stream' });
-  fig('fig-live-var', { xlabel: 'stream time (s)', ylabel: 'variance (nm\u00b2)', height: 280, yscale: 'log', emptyText: 'no stats yet' });
+  fig('fig-live-var', { xlabel: 'stream time (s)', ylabel: 'variance (nm\u00b2)', height: 280, emptyText: 'no stats yet' });
   fig('fig-live-allan', { xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 280, emptyText: 'no stats yet' });
   for (const id of ['fig-live-trace', 'fig-live-var', 'fig-live-allan']) if (!figures[id].svg) figures[id].setData([]);
 }
@@ -1010,7 +1043,7 @@ function liveCards() {
   box.textContent = '';
   box.dataset.statsCount = String(live.statsCount);
   const ratio = isNum(s.variance_in_nm2) && isNum(s.variance_out_nm2) && s.variance_out_nm2 > 0 ? s.variance_in_nm2 / s.variance_out_nm2 : null;
-  box.appendChild(card('Samples streamed', h('div', { class: 'big' }, num(s.samples_in, 'stats.samples_in')),
+  box.appendChild(card('Samples streamed', h('div', { class: 'big' }, num(s.samples_in, 'stats.samples_in', '', fmtInt)),
     h('div', { class: 'sub', text: `${fmtInt(s.samples_out)} returned \u00b7 ${fmtSeconds(s.elapsed_s)}` })));
   box.appendChild(card('Variance in \u2192 out', beforeAfter(s.variance_in_nm2, s.variance_out_nm2, 'stats.variance_in_nm2', 'stats.variance_out_nm2', 'nm\u00b2'),
     h('div', { class: 'sub', text: ratio ? `ratio ${fmtNum(ratio)}` : '' })));

@@ -309,11 +309,20 @@ export class Figure {
         if (k % every === 0) label(p, '10', String(k).replace('-', '\u2212'));
       }
       if (major.length < 2) {
-        // Less than a decade: label the 2 and 5 minor ticks too, in plain numbers.
-        for (const v of minor) {
-          const d = v / Math.pow(10, Math.floor(Math.log10(v) + 1e-9));
-          if (Math.abs(d - 2) < 1e-6 || Math.abs(d - 5) < 1e-6) label(s.map(v), formatTick(v, v / 10));
+        // Less than a decade: label some minor ticks too, in plain numbers (2 and 5, else all
+        // of them, else linear ticks inside the range), so that at least two labels show.
+        const mant = (v) => Math.round(v / Math.pow(10, Math.floor(Math.log10(v) + 1e-9)));
+        let extra = minor.filter((v) => mant(v) === 2 || mant(v) === 5);
+        if (major.length + extra.length < 2) extra = minor.length > 8 ? minor.filter((v) => mant(v) % 2 === 0) : minor;
+        if (major.length + extra.length < 2) {
+          const lt = linearTicks(s.lo, s.hi, 3);
+          extra = lt.ticks.filter((v) => v > 0);
+          for (const v of extra) {
+            grid(s.map(v));
+            tick(s.map(v), 4);
+          }
         }
+        for (const v of extra) label(s.map(v), formatTick(v, v / 10));
       }
     } else {
       const { ticks, step } = linearTicks(s.lo, s.hi, isX ? Math.max(3, Math.floor((W - m.l - m.r) / 110)) : 5);

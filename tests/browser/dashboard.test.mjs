@@ -92,7 +92,8 @@ const isNum = (v) => typeof v === 'number' && Number.isFinite(v);
 
 /** The selected candidate of a report, as the page resolves it. */
 function selected(report) {
-  const sel = get(report, 'identification.selection') || {};
+  const id = get(report, 'identification') || {};
+  const sel = id.selection || id;
   const cands = Array.isArray(sel.candidates) ? sel.candidates : [];
   const s = sel.selected;
   if (isNum(s)) return cands[s];
@@ -340,7 +341,7 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
         name: tr.dataset.candidate, selected: tr.classList.contains('selected'),
         cells: Array.from(tr.cells).map((c) => c.textContent.trim()),
       })));
-      const cands = get(report, 'identification.selection.candidates');
+      const cands = get(report, 'identification.candidates') || get(report, 'identification.selection.candidates');
       assert.equal(rows.length, cands.length);
       rows.forEach((r, i) => assert.equal(r.name, cands[i].name));
       const sel = rows.filter((r) => r.selected);
