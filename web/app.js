@@ -838,6 +838,7 @@ async function loadResults(jobId) {
   const ms = performance.now() - t0;
   document.body.dataset.resultsReady = jobId;
   document.body.dataset.resultsMs = String(Math.round(ms));
+  document.body.dataset.resultsAt = String(Math.round(performance.now()));
 }
 
 /** Downloads through fetch when a token must be sent (links cannot carry the header). */
@@ -1032,7 +1033,7 @@ async function prepareLive(params) {
     $('#live-error').textContent = e.message;
   }
   fig('fig-live-trace', { xlabel: 'time (s)', ylabel: 'position (nm)', height: 300, emptyText: 'start a stream' });
-  fig('fig-live-var', { xlabel: 'stream time (s)', ylabel: 'variance (nm\u00b2)', height: 280, emptyText: 'no stats yet' });
+  fig('fig-live-var', { xlabel: 'stream time (s)', ylabel: 'variance (nm\u00b2)', height: 280, emptyText: 'no stats yet', legendLeft: true });
   fig('fig-live-allan', { xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 280, emptyText: 'no stats yet' });
   for (const id of ['fig-live-trace', 'fig-live-var', 'fig-live-allan']) if (!figures[id].svg) figures[id].setData([]);
 }

@@ -62,8 +62,10 @@ impl Auth {
 /// Routes that answer without a token: liveness/readiness probes, the API docs and the
 /// dashboard's page and assets (static; the page asks for the token itself).
 fn is_public(path: &str) -> bool {
-    matches!(path, "/healthz" | "/readyz" | "/openapi.json" | "/" | "/index.html" | "/favicon.ico")
-        || path.starts_with("/docs")
+    matches!(
+        path,
+        "/healthz" | "/readyz" | "/openapi.json" | "/" | "/index.html" | "/favicon.ico"
+    ) || path.starts_with("/docs")
         || path.starts_with("/assets/")
 }
 

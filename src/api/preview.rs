@@ -262,7 +262,10 @@ mod tests {
             assert_eq!(e.min_nm.len(), chunks.len());
             for (i, c) in chunks.iter().enumerate() {
                 assert_eq!(e.min_nm[i], c.iter().copied().fold(f64::INFINITY, f64::min));
-                assert_eq!(e.max_nm[i], c.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+                assert_eq!(
+                    e.max_nm[i],
+                    c.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                );
             }
             let mean = slice.iter().sum::<f64>() / slice.len() as f64;
             assert!((e.mean_nm - mean).abs() <= 1e-12 * mean.abs().max(1.0));

@@ -126,9 +126,9 @@ fn not_modified(headers: &HeaderMap, etag: &str) -> bool {
     else {
         return false;
     };
-    inm.split(',').map(str::trim).any(|tag| {
-        tag == "*" || tag.strip_prefix("W/").unwrap_or(tag) == etag
-    })
+    inm.split(',')
+        .map(str::trim)
+        .any(|tag| tag == "*" || tag.strip_prefix("W/").unwrap_or(tag) == etag)
 }
 
 /// A 200 (or 304) with the body, its type, cache policy and ETag.
@@ -226,7 +226,10 @@ mod tests {
     fn if_none_match_follows_rfc_9110() {
         let mut h = HeaderMap::new();
         assert!(!not_modified(&h, "\"abc\""));
-        h.insert(header::IF_NONE_MATCH, HeaderValue::from_static("\"x\", W/\"abc\""));
+        h.insert(
+            header::IF_NONE_MATCH,
+            HeaderValue::from_static("\"x\", W/\"abc\""),
+        );
         assert!(not_modified(&h, "\"abc\""));
         h.insert(header::IF_NONE_MATCH, HeaderValue::from_static("\"abcd\""));
         assert!(!not_modified(&h, "\"abc\""));
@@ -240,7 +243,11 @@ mod tests {
         assert!(!page.contains("{{ASSETS}}"));
         let base = format!("/assets/{}/", BUILT.version);
         for a in ASSETS.iter().filter(|a| a.name != "plot.js") {
-            assert!(page.contains(&format!("{base}{}", a.name)), "{} not linked", a.name);
+            assert!(
+                page.contains(&format!("{base}{}", a.name)),
+                "{} not linked",
+                a.name
+            );
         }
         // No absolute URL to anywhere else in any file the page loads.
         for text in ASSETS

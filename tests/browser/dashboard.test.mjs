@@ -244,6 +244,9 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.match(page.url(), new RegExp(`#/results/${jobId}$`));
       const upProgress = await page.evaluate(() => document.querySelector('#upload-progress').value);
       assert.equal(upProgress, 1);
+      // The job's bar followed it to the end.
+      assert.equal(await page.evaluate(() => document.querySelector('#job-progress').value), 1);
+      assert.match(await page.textContent('#job-text'), /^done in /);
       const r = await apiJson(base, 'GET', `/v1/jobs/${jobId}/result`);
       assert.equal(r.status, 200);
       report = r.json;
@@ -251,11 +254,15 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
     });
 
     await t.test('results page: a fresh load draws everything from the API', async () => {
+      // A new document (not a hash change of the open one), so everything loads again.
+      await page.goto('about:blank');
       const started = Date.now();
       await page.goto(`${base}/#/results/${jobId}`);
       await page.waitForFunction((id) => document.body.dataset.resultsReady === id, jobId, { timeout: 60000 });
       metrics.results_drawn_ms_1e6 = Date.now() - started;
-      metrics.results_drawn_in_page_ms_1e6 = Number(await page.evaluate(() => document.body.dataset.resultsMs));
+      // The page's own clock: from the start of the navigation to the last figure drawn.
+      metrics.results_drawn_since_navigation_ms_1e6 = Number(await page.evaluate(() => document.body.dataset.resultsAt));
+      metrics.results_fetch_and_draw_ms_1e6 = Number(await page.evaluate(() => document.body.dataset.resultsMs));
     });
 
     await t.test('every plot rendered with data', async () => {
@@ -403,12 +410,19 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
         status: 200, contentType: 'application/json',
         body: JSON.stringify({ software_version: 'x', trace: { samples: 10, rate_hz: 1, duration_s: 10 } }),
       }));
+      await page.goto('about:blank');
       await page.goto(`${base}/#/results/${jobId}`);
       await page.waitForFunction((id) => document.body.dataset.resultsReady === id, jobId, { timeout: 60000 });
       for (const id of ['fig-allan', 'fig-acf', 'fig-pacf', 'fig-psd']) {
         assert.equal(await page.getAttribute(`#${id} .fig-body`, 'data-rendered'), 'empty', id);
       }
       assert.equal(await page.textContent('#results-error'), '');
+      // Missing numbers show a dash, not "undefined" or "NaN".
+      const missing = await page.$$eval('#cards [data-field="compensation.variance_before_nm2"], #cards [data-field="allan.at_1s_after_nm"]',
+        (els) => els.map((e) => [e.dataset.value, e.textContent]));
+      assert.deepEqual(missing, [['', '\u2014'], ['', '\u2014']]);
+      assert.doesNotMatch(await page.textContent('#cards'), /undefined|NaN/);
+      assert.equal(await page.getAttribute('#cards [data-field="trace.samples"]', 'data-value'), '10');
       await page.unroute(`**/v1/jobs/${jobId}/result`);
     });
 
