@@ -27,18 +27,31 @@ async fn simulate(s: &TestServer, samples: u64, seed: u64) -> Value {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn page_and_assets_are_served_with_types_caching_and_etags() {
     let s = TestServer::start().await;
-    let resp = s.client.get(format!("{}/", s.base)).send().await.expect("get /");
+    let resp = s
+        .client
+        .get(format!("{}/", s.base))
+        .send()
+        .await
+        .expect("get /");
     assert_eq!(resp.status(), 200);
     let h = resp.headers().clone();
     assert_eq!(h["content-type"], "text/html; charset=utf-8");
     assert_eq!(h["cache-control"], "no-cache");
-    assert!(h["content-security-policy"].to_str().expect("csp").contains("default-src 'self'"));
+    assert!(
+        h["content-security-policy"]
+            .to_str()
+            .expect("csp")
+            .contains("default-src 'self'")
+    );
     let etag = h["etag"].to_str().expect("etag").to_string();
     assert!(etag.starts_with('"') && etag.ends_with('"'));
     let page = resp.text().await.expect("page");
     // The page names its versioned assets; each is served with its type and a long cache.
     let start = page.find("/assets/").expect("asset link");
-    let version: String = page[start + 8..].chars().take_while(|c| *c != '/').collect();
+    let version: String = page[start + 8..]
+        .chars()
+        .take_while(|c| *c != '/')
+        .collect();
     for (name, ty) in [
         ("app.js", "text/javascript; charset=utf-8"),
         ("plot.js", "text/javascript; charset=utf-8"),
@@ -132,7 +145,9 @@ async fn simulate_refuses_bad_requests_with_problems() {
             .json(&body)
             .send()
     };
-    let r = post(json!({"preset": "paper", "samples": 0})).await.expect("zero");
+    let r = post(json!({"preset": "paper", "samples": 0}))
+        .await
+        .expect("zero");
     assert_problem(r, 422, &["samples", "between 1 and"]).await;
     let r = post(json!({"preset": "paper", "samples": 20_000_000}))
         .await
@@ -140,7 +155,9 @@ async fn simulate_refuses_bad_requests_with_problems() {
     assert_problem(r, 422, &["20000000"]).await;
     let r = post(json!({"preset": "lab"})).await.expect("preset");
     assert_problem(r, 422, &["lab"]).await;
-    let r = post(json!({"preset": "paper", "rate": 5})).await.expect("field");
+    let r = post(json!({"preset": "paper", "rate": 5}))
+        .await
+        .expect("field");
     assert_problem(r, 422, &["rate"]).await;
 }
 
@@ -184,7 +201,15 @@ async fn preview_envelopes_equal_a_direct_computation() {
     assert_eq!(done["status"], "done", "{done}");
     let get = |url: String| {
         let c = s.client.clone();
-        async move { c.get(url).send().await.expect("get").bytes().await.expect("bytes") }
+        async move {
+            c.get(url)
+                .send()
+                .await
+                .expect("get")
+                .bytes()
+                .await
+                .expect("bytes")
+        }
     };
     let raw = parse_f64(&get(format!("{}/v1/traces/{tid}/samples?format=f64", s.base)).await);
     let comp = parse_f64(&get(format!("{}/v1/jobs/{jid}/corrected?format=f64", s.base)).await);
@@ -213,7 +238,10 @@ async fn preview_envelopes_equal_a_direct_computation() {
             assert_eq!(pv["buckets"], lo.len() as u64);
             let mean = xs[start..end].iter().sum::<f64>() / (end - start) as f64;
             let got = pv[key]["mean_nm"].as_f64().expect("mean");
-            assert!((got - mean).abs() <= 1e-9 * mean.abs().max(1.0), "{got} vs {mean}");
+            assert!(
+                (got - mean).abs() <= 1e-9 * mean.abs().max(1.0),
+                "{got} vs {mean}"
+            );
         }
     }
     // Errors: a bad range, too many points, an unknown job.
