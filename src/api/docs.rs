@@ -155,14 +155,6 @@ type ResponseLinks<'a> = (
 
 /// OpenAPI links from the operations that create resources to those that use them, so that
 /// clients (and schemathesis' stateful tests) can follow ids.
-/// A path, its method, the status code, and the links that response offers.
-type ResponseLinks<'a> = (
-    &'a str,
-    &'a str,
-    &'a str,
-    Vec<(&'a str, utoipa::openapi::link::Link)>,
-);
-
 fn add_links(api: &mut OpenApi) {
     let from_body = |op: &str, description: &str| {
         LinkBuilder::new()
