@@ -3,44 +3,8 @@
 
 use driftlab::analysis::AnalysisError;
 use driftlab::analysis::moments::{DEFAULT_NORMALITY_ALPHA, moments, normality};
-use serde_json::Value;
-
-/// Column `col` of `tests/data/ref_series.csv` (header skipped).
-fn ref_column(col: usize) -> Vec<f64> {
-    let text = std::fs::read_to_string("tests/data/ref_series.csv").expect("ref_series.csv");
-    text.lines()
-        .skip(1)
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            l.split(',')
-                .nth(col)
-                .expect("column")
-                .trim()
-                .parse()
-                .expect("number")
-        })
-        .collect()
-}
-
-fn ref_results() -> Value {
-    let text = std::fs::read_to_string("tests/data/ref_results.json").expect("ref_results.json");
-    serde_json::from_str(&text).expect("valid JSON")
-}
-
-fn num(v: &Value, path: &[&str]) -> f64 {
-    path.iter()
-        .fold(v, |v, k| &v[*k])
-        .as_f64()
-        .unwrap_or_else(|| panic!("missing number at {path:?}"))
-}
-
-fn assert_rel(got: f64, want: f64, tol: f64, what: &str) {
-    let rel = ((got - want) / want).abs();
-    assert!(
-        rel <= tol,
-        "{what}: got {got:e}, want {want:e}, relative error {rel:e} > {tol:e}"
-    );
-}
+mod reference_support;
+use reference_support::{assert_rel, num, ref_column, ref_results};
 
 #[test]
 fn descriptive_matches_reference_on_z() {

@@ -7,47 +7,8 @@ use driftlab::analysis::stationarity::{
     DEFAULT_ALPHA, DEFAULT_SEGMENTS, SegmentStatistic, difference, remove_mean,
     runs_acceptance_range, runs_pmf, runs_test,
 };
-use serde_json::Value;
-
-fn ref_column(col: usize) -> Vec<f64> {
-    let text = std::fs::read_to_string("tests/data/ref_series.csv").expect("ref_series.csv");
-    text.lines()
-        .skip(1)
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            l.split(',')
-                .nth(col)
-                .expect("column")
-                .trim()
-                .parse()
-                .expect("number")
-        })
-        .collect()
-}
-
-fn assert_rel(got: f64, want: f64, tol: f64, what: &str) {
-    let rel = ((got - want) / want).abs();
-    assert!(
-        rel <= tol,
-        "{what}: got {got:e}, want {want:e}, relative error {rel:e} > {tol:e}"
-    );
-}
-
-/// Small seeded generator (xorshift64*) with Box-Muller normals, independent of the crate.
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        let v = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        ((v >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    }
-}
+mod reference_support;
+use reference_support::{Rng, assert_rel, ref_column, ref_results};
 
 /// Distribution of the number of runs by enumerating every arrangement of n1 ones and n2
 /// zeros (bit masks), as exact counts over C(n1 + n2, n1).
@@ -102,8 +63,7 @@ fn region_from_counts(counts: &[u64], total: u64, num: u64, den: u64) -> (usize,
 #[test]
 fn reference_20_segment_mean_runs_test() {
     let z = ref_column(2);
-    let text = std::fs::read_to_string("tests/data/ref_results.json").unwrap();
-    let r: Value = serde_json::from_str(&text).unwrap();
+    let r = ref_results();
     let r = &r["runs_test_20seg_mean"];
     let t = runs_test(&z, DEFAULT_SEGMENTS, SegmentStatistic::Mean, DEFAULT_ALPHA).unwrap();
     assert_eq!(t.segments, r["nseg"].as_u64().unwrap() as usize);

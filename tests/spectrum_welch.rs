@@ -7,21 +7,8 @@ use driftlab::analysis::spectrum::{
 };
 use std::f64::consts::PI;
 
-/// Small seeded generator (xorshift64*) with Box-Muller normals, independent of the crate.
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        let v = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D);
-        ((v >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * PI * v).cos()
-    }
-}
+mod reference_support;
+use reference_support::Rng;
 
 fn white(n: usize, variance: f64, seed: u64) -> Vec<f64> {
     let mut rng = Rng(seed);
