@@ -361,8 +361,14 @@ async function followJob(jobId) {
 
 /** Creates a job with the default (paper) options for a stored trace and opens its results. */
 async function analyze(traceId) {
+  if (up.cancelled) throw new ApiProblem(0, 'cancelled');
   setJobProgress(null, 'submitting');
   const job = await api.post('/v1/jobs', { trace_id: traceId });
+  // Cancel pressed while the job was being created: it has no id on the page yet.
+  if (up.cancelled) {
+    await api.del(`/v1/jobs/${job.id}`).catch(() => {});
+    throw new ApiProblem(0, 'cancelled');
+  }
   const end = await followJob(job.id);
   if (end.status === 'done') location.hash = `#/results/${end.id}`;
   else if (end.status === 'failed') throw new ApiProblem(0, `The analysis failed: ${end.error || end.error_kind || 'no reason given'}`);
@@ -378,18 +384,28 @@ async function onUpload(ev) {
     return;
   }
   const file = $('#file').files[0];
-  setBusy(true);
-  up.cancelled = false;
-  setUploadProgress(0, 'starting');
-  setJobProgress(0, 'waiting for the upload');
-  try {
+  await busyRun(async () => {
+    setUploadProgress(0, 'starting');
+    setJobProgress(0, 'waiting for the upload');
     const trace = await uploadTrace(file);
     setUploadProgress(1, `stored: ${fmtInt(trace.samples)} samples at ${fmtNum(trace.rate_hz)} Hz`);
     await analyze(trace.id);
+  });
+}
+
+/** Runs one upload/simulation + analysis with the form locked and Cancel enabled; an error
+ * (or the cancel) is shown under the form. */
+async function busyRun(work) {
+  uploadError('');
+  setBusy(true);
+  up.cancelled = false;
+  try {
+    await work();
   } catch (e) {
     uploadError(up.cancelled ? 'Cancelled.' : e.message);
   } finally {
     setBusy(false);
+    up.jobId = null;
   }
 }
 
@@ -410,20 +426,13 @@ async function onCancel() {
 async function onDemo() {
   show('upload');
   if (location.hash !== '' && location.hash !== '#/') history.replaceState(null, '', '#/');
-  uploadError('');
-  setBusy(true);
-  up.cancelled = false;
-  try {
+  await busyRun(async () => {
     setUploadProgress(null, 'simulating 10\u2076 samples of the paper preset on the server\u2026');
     setJobProgress(0, 'waiting for the simulation');
     const trace = await api.post('/v1/simulate', { preset: 'paper', samples: 1000000, seed: 2014 });
     setUploadProgress(1, `simulated: ${fmtInt(trace.samples)} samples at ${fmtNum(trace.rate_hz)} Hz`);
     await analyze(trace.id);
-  } catch (e) {
-    uploadError(up.cancelled ? 'Cancelled.' : e.message);
-  } finally {
-    setBusy(false);
-  }
+  });
 }
 
 function setupUpload() {
@@ -912,16 +921,10 @@ function traceRow(t) {
         onclick: async () => {
           show('upload');
           history.replaceState(null, '', '#/');
-          setBusy(true);
-          uploadError('');
-          setUploadProgress(1, `stored trace ${t.name || shortId(t.id)}`);
-          try {
+          await busyRun(async () => {
+            setUploadProgress(1, `stored trace ${t.name || shortId(t.id)}`);
             await analyze(t.id);
-          } catch (e) {
-            uploadError(e.message);
-          } finally {
-            setBusy(false);
-          }
+          });
         },
       }),
       h('a', { class: 'button', href: `#/live?trace=${t.id}`, text: 'Live replay' }),

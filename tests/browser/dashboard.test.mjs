@@ -1,16 +1,20 @@
 // Browser test of the driftlab dashboard (issue 6 acceptance).
 //
-// Starts the built `driftlab serve` on a free loopback port with a temporary data directory,
-// drives Debian's headless Chromium with playwright-core, and checks, against the REST API
-// itself: an upload of a simulated trace through the page's form, the job's progress, every
-// plot of the results page drawn with data, the summary cards equal to the report, the
-// candidate table, downloads and figure exports, the jobs list, the demo button, the live
-// view (at least one `stats` update over /v1/stream) and that no request left localhost.
+// Starts the built `driftlab serve` on an ephemeral loopback port (--port 0) with a temporary
+// data directory, drives Debian's headless Chromium with playwright-core, and checks, against
+// the REST API itself: keyboard use and the 1280x800 layout, an upload of a simulated trace
+// through the page's form (file chooser opened from the keyboard), the upload and job
+// progress, cancelling during an upload and during a job, every plot of the results page
+// drawn with data, the summary cards and the candidate table equal to the report at the
+// precision shown, the downloads and figure exports, the jobs list with a delete, the demo
+// button, the live view (at least one `stats` update over /v1/stream), that no request left
+// localhost and that the console stayed clean.
 // Writes docs/screenshots/{results,live}.png and tests/browser/out/metrics.json (page weight
-// of the first load of /, time until a 1e6-sample job's results are drawn).
+// of the first load of /, time until a 1e6-sample job's results are drawn); the server's pid
+// goes to tests/browser/out/server.pid so run.sh can stop it if this process dies.
 //
-// Environment: DRIFTLAB_BIN (the binary; default ../../target/release/driftlab or
-// $CARGO_TARGET_DIR/release/driftlab), CHROMIUM (default /usr/bin/chromium).
+// Environment: DRIFTLAB_BIN (the binary; default $CARGO_TARGET_DIR/release/driftlab or
+// ../../target/release/driftlab), CHROMIUM (default /usr/bin/chromium).
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
@@ -36,15 +40,36 @@ function findBinary() {
   return found;
 }
 
+// Servers still running when this process ends, for whatever reason, are killed with it.
+const servers = new Set();
+process.on('exit', () => {
+  for (const c of servers) c.kill('SIGKILL');
+});
+for (const sig of ['SIGINT', 'SIGTERM', 'SIGHUP']) {
+  process.on(sig, () => {
+    for (const c of servers) c.kill('SIGKILL');
+    process.exit(128 + 2);
+  });
+}
+
 /** Starts `driftlab serve --port 0` and resolves with its base URL once it listens. */
 function startServer(dataDir) {
   const bin = findBinary();
   const child = spawn(bin, ['serve', '--host', '127.0.0.1', '--port', '0', '--data-dir', dataDir, '--log-level', 'warn'], {
     stdio: ['ignore', 'pipe', 'pipe'],
   });
+  servers.add(child);
+  child.once('exit', () => servers.delete(child));
+  if (child.pid) writeFileSync(path.join(OUT, 'server.pid'), `${child.pid}\n`);
   let log = '';
   return new Promise((resolve, reject) => {
-    const timer = setTimeout(() => reject(new Error(`driftlab did not start within 60 s:\n${log}`)), 60000);
+    const fail = (why) => {
+      clearTimeout(timer);
+      child.kill('SIGKILL');
+      reject(new Error(`${why}:\n${log}`));
+    };
+    const timer = setTimeout(() => fail('driftlab did not start within 60 s'), 60000);
+    child.on('error', (e) => fail(`driftlab could not be started (${bin}): ${e.message}`));
     child.stdout.on('data', (d) => {
       log += d;
       const m = /listening on (http:\/\/127\.0\.0\.1:\d+)/.exec(log);
@@ -56,10 +81,7 @@ function startServer(dataDir) {
     child.stderr.on('data', (d) => {
       log += d;
     });
-    child.on('exit', (code) => {
-      clearTimeout(timer);
-      reject(new Error(`driftlab exited with ${code}:\n${log}`));
-    });
+    child.on('exit', (code) => fail(`driftlab exited with ${code}`));
   });
 }
 
@@ -100,6 +122,33 @@ function selected(report) {
   const name = typeof s === 'string' ? s : get(s, 'name');
   return cands.find((c) => c && c.name === name) || (typeof s === 'object' ? s : undefined);
 }
+
+/**
+ * The number a displayed text stands for and the step of its last digit: "1.234e-4" ->
+ * [1.234e-4, 1e-7], "66.61" -> [66.61, 0.01], "7\u2009036\u2009671.3" -> [7036671.3, 0.1];
+ * null when the text is not one number.
+ */
+function shownNumber(text) {
+  const t = text.replace(/[\u2009\u202f\s]/g, '').replace(/\u2212/g, '-');
+  const m = /^([-+]?\d+)(?:\.(\d+))?(?:e([-+]?\d+))?$/i.exec(t);
+  if (!m) return null;
+  const decimals = m[2] ? m[2].length : 0;
+  const exp = m[3] ? Number(m[3]) : 0;
+  return [Number(t), 10 ** (exp - decimals)];
+}
+
+/** Asserts that `text` shows `want` rounded to the digits it displays. */
+function assertShown(text, want, what) {
+  const s = shownNumber(text);
+  assert.ok(s, `${what}: "${text}" is not a number`);
+  const [shown, step] = s;
+  // Half a unit of the last digit shown, plus the rounding of the decimal conversion itself.
+  const tol = step / 2 + 1e-12 * Math.abs(want);
+  assert.ok(Math.abs(shown - want) <= tol, `${what}: shown "${text}", the report has ${want} (tolerance ${tol})`);
+}
+
+/** How many times a path command letter occurs in an SVG path's d attribute. */
+const commands = (d, letter) => (d.match(new RegExp(letter, 'g')) || []).length;
 
 test('dashboard end to end', { timeout: 600000 }, async (t) => {
   const dataDir = mkdtempSync(path.join(tmpdir(), 'driftlab-browser-data-'));
@@ -158,16 +207,9 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
     });
     page.on('pageerror', (e) => consoleErrors.push(`page error: ${e.message}`));
 
-    await t.test('first load of / is light and keyboard-usable', async () => {
-      const sizes = [];
-      const onFinished = async (r) => {
-        try {
-          const s = await r.sizes();
-          sizes.push({ url: r.url(), bytes: s.responseBodySize + s.responseHeadersSize, body: s.responseBodySize });
-        } catch (_) {
-          /* request without a response */
-        }
-      };
+    await t.test('first load of /: page weight, everything from this server', async () => {
+      const loads = [];
+      const onFinished = (r) => loads.push(r);
       page.on('requestfinished', onFinished);
       const res = await page.goto(base + '/', { waitUntil: 'networkidle' });
       page.off('requestfinished', onFinished);
@@ -175,24 +217,120 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.match(res.headers()['content-type'], /text\/html/);
       assert.ok(res.headers().etag, 'the page has an ETag');
       assert.match(res.headers()['content-security-policy'], /default-src 'self'/);
+      const sizes = [];
+      for (const r of loads) {
+        const response = await r.response();
+        if (!response) continue;
+        const s = await r.sizes();
+        const body = await response.body();
+        sizes.push({
+          url: r.url(),
+          status: response.status(),
+          encoding: response.headers()['content-encoding'] || 'identity',
+          // On the wire: headers plus the (possibly compressed) body.
+          transferred: s.responseHeadersSize + s.responseBodySize,
+          // The body as the page uses it.
+          uncompressed: body.length,
+        });
+      }
+      assert.ok(sizes.length >= 4, `page, two scripts and the stylesheet: ${JSON.stringify(sizes)}`);
+      for (const x of sizes) assert.ok(x.url.startsWith(base + '/'), `loaded from this server: ${x.url}`);
       metrics.first_load_requests = sizes.length;
-      metrics.first_load_bytes = sizes.reduce((n, s) => n + s.bytes, 0);
-      metrics.first_load_body_bytes = sizes.reduce((n, s) => n + s.body, 0);
+      metrics.first_load_transferred_bytes = sizes.reduce((n, x) => n + x.transferred, 0);
+      metrics.first_load_uncompressed_bytes = sizes.reduce((n, x) => n + x.uncompressed, 0);
       metrics.first_load = sizes;
       // A revalidation of the page answers 304.
       const again = await fetch(base + '/', { headers: { 'If-None-Match': res.headers().etag } });
       assert.equal(again.status, 304);
-      // Keyboard: Tab reaches the skip link, the navigation and the demo button, all focusable.
-      const focused = [];
-      for (let i = 0; i < 7; i++) {
+    });
+
+    /** The layout at 1280x800: nothing wider than the window, text at readable sizes. */
+    const checkLayout = async (view) => {
+      const m = await page.evaluate(() => {
+        const visible = (e) => {
+          const r = e.getBoundingClientRect();
+          const cs = getComputedStyle(e);
+          return r.width > 1 && r.height > 1 && cs.visibility !== 'hidden' && cs.display !== 'none';
+        };
+        let htmlMin = Infinity;
+        let htmlAt = '';
+        const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+        for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+          const e = n.parentElement;
+          if (!n.textContent.trim() || !e || e.closest('svg') || e.closest('.visually-hidden') || !visible(e)) continue;
+          const px = parseFloat(getComputedStyle(e).fontSize);
+          if (px < htmlMin) {
+            htmlMin = px;
+            htmlAt = `${e.tagName}.${e.className}: ${n.textContent.trim().slice(0, 30)}`;
+          }
+        }
+        // Plot labels: the font size times the scale the SVG is drawn at (exponents excluded).
+        let svgMin = Infinity;
+        let svgAt = '';
+        for (const t of document.querySelectorAll('svg text')) {
+          if (!t.textContent.trim() || !visible(t)) continue;
+          const ctm = t.getScreenCTM();
+          const px = parseFloat(getComputedStyle(t).fontSize) * (ctm ? Math.hypot(ctm.a, ctm.b) : 1);
+          if (px < svgMin) {
+            svgMin = px;
+            svgAt = t.textContent.trim().slice(0, 30);
+          }
+        }
+        return {
+          scrollWidth: document.documentElement.scrollWidth,
+          innerWidth: window.innerWidth,
+          innerHeight: window.innerHeight,
+          htmlMin, htmlAt, svgMin, svgAt,
+        };
+      });
+      assert.equal(m.innerWidth, 1280);
+      assert.equal(m.innerHeight, 800);
+      assert.ok(m.scrollWidth <= m.innerWidth, `${view}: no horizontal scrolling at 1280 px (${m.scrollWidth})`);
+      assert.ok(m.htmlMin >= 12, `${view}: smallest text ${m.htmlMin}px (${m.htmlAt})`);
+      if (m.svgMin !== Infinity) assert.ok(m.svgMin >= 11, `${view}: smallest plot label ${m.svgMin.toFixed(1)}px (${m.svgAt})`);
+      metrics.layout = metrics.layout || {};
+      metrics.layout[view] = { smallest_text_px: m.htmlMin, smallest_plot_label_px: m.svgMin === Infinity ? null : Number(m.svgMin.toFixed(1)) };
+    };
+
+    await t.test('keyboard: every control of the upload view is reachable, focus is visible', async () => {
+      await checkLayout('upload');
+      // The submit button is on the first screen.
+      const submit = await page.locator('#upload-submit').boundingBox();
+      assert.ok(submit.y + submit.height <= 800, `upload button at y=${submit.y}`);
+      const controls = await page.evaluate(() => Array.from(document.querySelectorAll(
+        'a[href], button:not([disabled]), input:not([disabled]), select:not([disabled])'))
+        .filter((e) => !e.closest('[hidden]') && !e.closest('.skip'))
+        .map((e) => e.id || e.getAttribute('href') || e.textContent.trim()));
+      const reached = [];
+      await page.evaluate(() => document.activeElement && document.activeElement.blur());
+      for (let i = 0; i < controls.length + 3; i++) {
         await page.keyboard.press('Tab');
-        focused.push(await page.evaluate(() => {
+        reached.push(await page.evaluate(() => {
           const e = document.activeElement;
-          return { tag: e.tagName, id: e.id, text: e.textContent.trim().slice(0, 30), outline: getComputedStyle(e).outlineStyle };
+          // A visually hidden file input shows its focus on the drop box around it.
+          const shown = e.id === 'file' ? document.querySelector('#drop') : e;
+          // Past the last control the focus leaves the page (the body has it).
+          if (e === document.body) return { key: 'body' };
+          return {
+            key: e.id || e.getAttribute('href') || e.textContent.trim(),
+            outline: getComputedStyle(shown).outlineStyle,
+            width: parseFloat(getComputedStyle(shown).outlineWidth),
+          };
         }));
       }
-      assert.ok(focused.some((f) => f.id === 'demo' && f.tag === 'BUTTON'), JSON.stringify(focused));
-      assert.ok(focused.every((f) => f.outline !== 'none'), `focus is visible: ${JSON.stringify(focused)}`);
+      const keys = new Set(reached.map((r) => r.key));
+      for (const c of controls) assert.ok(keys.has(c), `Tab reaches ${c}: ${JSON.stringify([...keys])}`);
+      for (const r of reached) {
+        if (r.key === 'body') continue;
+        assert.ok(r.outline !== 'none' && r.width >= 2, `focus visible on ${r.key}: ${JSON.stringify(r)}`);
+      }
+      // The navigation works from the keyboard.
+      await page.focus('a[data-nav=jobs]');
+      await page.keyboard.press('Enter');
+      await page.waitForFunction(() => !document.querySelector('#view-jobs').hidden);
+      await page.focus('a[data-nav=upload]');
+      await page.keyboard.press('Enter');
+      await page.waitForFunction(() => !document.querySelector('#view-upload').hidden);
     });
 
     // A simulated trace written to a file, to upload through the form like a user would.
@@ -234,10 +372,16 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
     let report;
     await t.test('upload a trace, follow the job, open its results', async () => {
       await page.goto(base + '/#/', { waitUntil: 'networkidle' });
-      await page.setInputFiles('#file', tracePath);
+      // The file picker, opened from the keyboard.
+      const chooser = page.waitForEvent('filechooser');
+      await page.focus('#file');
+      await page.keyboard.press('Space');
+      await (await chooser).setFiles(tracePath);
+      assert.match(await page.textContent('#file-name'), /bead-1e6\.f64/);
       await page.fill('#f-rate', '100000');
+      await page.focus('#upload-submit');
       const started = Date.now();
-      await page.click('#upload-submit');
+      await page.keyboard.press('Enter');
       await page.waitForFunction(() => document.body.dataset.resultsReady, null, { timeout: 180000 });
       metrics.upload_to_results_ms_1e6 = Date.now() - started;
       jobId = await page.evaluate(() => document.body.dataset.resultsReady);
@@ -279,12 +423,18 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       const allan = await page.evaluate(() => {
         const body = document.querySelector('#fig-allan .fig-body');
         const count = (sel) => Array.from(body.querySelectorAll(sel)).map((p) => (p.getAttribute('d').match(/a/g) || []).length / 2);
-        return { markers: count('path.series[data-series]'), bars: body.querySelectorAll('path.errorbars').length };
+        return {
+          markers: count('path.series[data-series]'),
+          bars: Array.from(body.querySelectorAll('path.errorbars')).map((p) => p.getAttribute('d')),
+        };
       });
-      const nb = get(report, 'allan.before.points').filter((p) => isNum(p.deviation) && p.tau_s > 0).length;
-      const na = get(report, 'allan.after.points').filter((p) => isNum(p.deviation) && p.tau_s > 0).length;
-      assert.deepEqual(allan.markers, [nb, na]);
-      assert.equal(allan.bars, 2);
+      const pts = (k) => get(report, `allan.${k}.points`).filter((p) => isNum(p.deviation) && p.tau_s > 0);
+      assert.deepEqual(allan.markers, [pts('before').length, pts('after').length]);
+      // One vertical bar per point whose interval can be drawn on a log axis.
+      const withInterval = (k) => pts(k).filter((p) => p.lower > 0 && p.upper > 0).length;
+      assert.equal(allan.bars.length, 2);
+      assert.deepEqual(allan.bars.map((d) => commands(d, 'V')), [withInterval('before'), withInterval('after')]);
+      assert.ok(withInterval('before') > 5 && withInterval('after') > 5, 'the report has intervals');
       // ACF/PACF: a stem per value and the confidence band.
       for (const [id, key] of [['fig-acf', 'acf'], ['fig-pacf', 'pacf']]) {
         const n = await page.evaluate((fid) => {
@@ -293,13 +443,15 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
         }, id);
         const values = get(report, `identification.correlogram.${key}`).filter(isNum);
         assert.equal(n, values.length, `${id} stems`);
-        assert.equal(await page.locator(`#${id} path.band`).count(), 1, `${id} band`);
+        const band = await page.locator(`#${id} path.band`).getAttribute('d');
+        assert.ok(band && commands(band, 'M') >= 2, `${id}: the band's two lines drawn: ${band}`);
       }
       // The trace shows the raw and the compensated series.
       assert.equal(await page.locator('#fig-trace path.series').count(), 2);
     });
 
-    await t.test('summary cards equal the report', async () => {
+    await t.test('summary cards equal the report at the precision shown', async () => {
+      await checkLayout('results');
       const cards = await page.evaluate(() => Array.from(document.querySelectorAll('#cards [data-field]')).map((e) => ({
         field: e.dataset.field, value: e.dataset.value, text: e.textContent.trim(),
       })));
@@ -308,39 +460,47 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
         'compensation.reduction_ratio', 'allan.at_1s_before_nm', 'allan.at_1s_after_nm',
       ];
       for (const f of required) {
-        const c = cards.find((x) => x.field === f);
-        const want = get(report, f);
-        assert.ok(isNum(want), `the report has ${f}`);
-        assert.ok(c, `a card shows ${f}`);
-        assert.equal(Number(c.value), want, `${f}: card ${c.value} vs report ${want}`);
-        const shown = Number(c.text.replace(/\u2009/g, ''));
-        assert.ok(Math.abs(shown - want) <= 5e-4 * Math.abs(want), `${f}: shown "${c.text}" vs ${want}`);
+        assert.ok(isNum(get(report, f)), `the report has ${f}`);
+        assert.ok(cards.some((x) => x.field === f), `a card shows ${f}`);
       }
       // The selected model, with its parameters.
       const sel = selected(report);
       assert.ok(sel, 'the report selects a model');
       const name = cards.find((x) => x.field === 'model-name');
       assert.equal(name.text, sel.name);
-      const model = get(report, 'compensation.model') || sel;
-      for (const [k, sym] of [['phi', 'phi'], ['theta', 'theta']]) {
-        const vals = model[k] || [];
+      const model = get(report, 'compensation.model');
+      for (const k of ['phi', 'theta', 'sigma2']) {
+        const vals = [].concat(model[k]);
         vals.forEach((v, i) => {
-          const c = cards.find((x) => x.field.endsWith(`.${sym}.${i}`));
-          assert.ok(c, `${k}${i + 1} shown`);
-          assert.equal(Number(c.value), v);
+          const f = k === 'sigma2' ? 'compensation.model.sigma2' : `compensation.model.${k}.${i}`;
+          assert.ok(cards.some((x) => x.field === f), `${f} shown`);
         });
       }
-      // Every other number on the cards that names a report field equals it.
+      // Every number on the cards that names a report field shows it (the report as the
+      // test fetched it from the API, rounded to the digits on the screen).
+      let compared = 0;
       for (const c of cards) {
-        if (!c.value || !/^(trace|compensation|allan|preprocessing)\./.test(c.field)) continue;
-        assert.equal(Number(c.value), get(report, c.field), c.field);
+        if (!/^(trace|compensation|allan|preprocessing)\./.test(c.field)) continue;
+        const want = get(report, c.field);
+        assert.ok(isNum(want), `${c.field} is a number in the report`);
+        assertShown(c.text, want, c.field);
+        compared += 1;
       }
-      // Verdicts are shown when the report has the tests.
-      const badges = await page.$$eval('#cards .badge', (b) => b.map((e) => e.className));
+      assert.ok(compared >= required.length + 3, `compared ${compared} numbers`);
+      metrics.card_numbers_compared = compared;
+      // The verdicts say what the report concluded.
+      const badges = await page.$$eval('#cards .badge', (b) => b.map((e) => ({ cls: e.className, text: e.textContent })));
       assert.equal(badges.length, 3);
-      for (const [i, key] of ['runs_mean', 'runs_mean_square', 'normality'].entries()) {
-        if (get(report, `preprocessing.${key}`) !== undefined) assert.doesNotMatch(badges[i], /unknown/, key);
-      }
+      const verdicts = [
+        [get(report, 'preprocessing.runs_mean.stationary'), 'stationary', 'not stationary'],
+        [get(report, 'preprocessing.runs_mean_square.stationary'), 'stationary', 'not stationary'],
+        [get(report, 'preprocessing.normality.normal'), 'normal', 'not normal'],
+      ];
+      verdicts.forEach(([ok, yes, no], i) => {
+        assert.equal(typeof ok, 'boolean', `verdict ${i} in the report`);
+        assert.match(badges[i].cls, ok ? /\bgood\b/ : /\bbad\b/);
+        assert.ok(badges[i].text.endsWith(`: ${ok ? yes : no}`), badges[i].text);
+      });
     });
 
     await t.test('candidate table marks the selected model', async () => {
@@ -354,6 +514,19 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       const sel = rows.filter((r) => r.selected);
       assert.equal(sel.length, 1);
       assert.equal(sel[0].name, selected(report).name);
+      // sigma^2, AIC and BIC at the precision shown; the Ljung-Box p-values of each lag.
+      rows.forEach((r, i) => {
+        const c = cands[i];
+        assertShown(r.cells[3], c.sigma2_nm2, `${c.name} sigma2`);
+        assertShown(r.cells[5], c.aic, `${c.name} AIC`);
+        assertShown(r.cells[6], c.bic, `${c.name} BIC`);
+        const lb = [...r.cells[7].matchAll(/p\((\d+)\) = ([^;]+)/g)];
+        assert.equal(lb.length, c.ljung_box.length, `${c.name} Ljung-Box lags`);
+        lb.forEach((m, j) => {
+          assert.equal(Number(m[1]), c.ljung_box[j].lag);
+          assertShown(m[2], c.ljung_box[j].p_value, `${c.name} Ljung-Box p(${m[1]})`);
+        });
+      });
     });
 
     await t.test('zooming the trace fetches finer data', async () => {
@@ -376,28 +549,50 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       await resetWait;
     });
 
-    await t.test('downloads and figure exports', async () => {
-      for (const id of ['dl-report', 'dl-csv', 'dl-f64', 'dl-npy']) {
-        const href = await page.getAttribute(`#${id}`, 'href');
-        assert.ok(href, `${id} has a link`);
-        const res = await fetch(base + href);
-        assert.equal(res.status, 200, `${id} -> ${href}`);
-        await res.arrayBuffer();
+    await t.test('downloads: report JSON and the compensated trace', async () => {
+      const fetchDownload = async (id) => {
+        const dl = page.waitForEvent('download');
+        await page.click(`#${id}`);
+        const d = await dl;
+        return { name: d.suggestedFilename(), bytes: readFileSync(await d.path()) };
+      };
+      const rep = await fetchDownload('dl-report');
+      assert.match(rep.name, /\.json$/);
+      assert.deepEqual(JSON.parse(rep.bytes.toString('utf8')), report);
+      const f64 = await fetchDownload('dl-f64');
+      assert.equal(f64.bytes.length, 8 * 1000000);
+      const corrected = new Float64Array(f64.bytes.buffer, f64.bytes.byteOffset, 1000000);
+      assert.ok(corrected.every(Number.isFinite));
+      const csv = await fetchDownload('dl-csv');
+      assert.match(csv.name, /\.csv$/);
+      const rows = csv.bytes.toString('utf8').split('\n').filter((l) => l && !l.startsWith('#'));
+      assert.match(rows[0], /^[a-z_,]+$/i, `a header row: ${rows[0]}`);
+      assert.equal(rows.length - 1, 1000000);
+      // The CSV holds the same numbers as the float64 download (shortest round-trip digits).
+      for (let i = 1; i < rows.length; i += 997) {
+        assert.equal(Number(rows[i].split(',').pop()), corrected[i - 1], `row ${i}`);
       }
-      const svgDl = page.waitForEvent('download');
-      await page.click('#fig-allan [data-export=svg]');
-      const svg = await svgDl;
-      assert.match(svg.suggestedFilename(), /\.svg$/);
-      const svgText = readFileSync(await svg.path(), 'utf8');
-      assert.match(svgText, /<svg[^>]+xmlns="http:\/\/www\.w3\.org\/2000\/svg"/);
-      assert.match(svgText, /<path[^>]+d="M/);
-      const pngDl = page.waitForEvent('download');
-      await page.click('#fig-psd [data-export=png]');
-      const png = await pngDl;
-      assert.match(png.suggestedFilename(), /\.png$/);
-      const bytes = readFileSync(await png.path());
-      assert.deepEqual([...bytes.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a]);
-      assert.ok(bytes.length > 2000);
+      const npy = await fetchDownload('dl-npy');
+      assert.equal(npy.bytes.subarray(0, 6).toString('latin1'), '\x93NUMPY');
+    });
+
+    await t.test('every figure exports as SVG and PNG', async () => {
+      for (const id of ['fig-trace', 'fig-allan', 'fig-psd', 'fig-acf', 'fig-pacf']) {
+        const svgDl = page.waitForEvent('download');
+        await page.click(`#${id} [data-export=svg]`);
+        const svg = await svgDl;
+        assert.match(svg.suggestedFilename(), /\.svg$/);
+        const svgText = readFileSync(await svg.path(), 'utf8');
+        assert.match(svgText, /<svg[^>]+xmlns="http:\/\/www\.w3\.org\/2000\/svg"/, id);
+        assert.match(svgText, /<path[^>]+class="series[^"]*"[^>]+d="M|<path[^>]+d="M[^"]+"[^>]+class="series/, `${id}: the SVG has the data`);
+        const pngDl = page.waitForEvent('download');
+        await page.click(`#${id} [data-export=png]`);
+        const png = await pngDl;
+        assert.match(png.suggestedFilename(), /\.png$/);
+        const bytes = readFileSync(await png.path());
+        assert.deepEqual([...bytes.subarray(0, 8)], [0x89, 0x50, 0x4e, 0x47, 0x0d, 0x0a, 0x1a, 0x0a], id);
+        assert.ok(bytes.length > 2000, `${id}: PNG of ${bytes.length} bytes`);
+      }
     });
 
     await t.test('screenshot of the results page', async () => {
@@ -426,19 +621,37 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       await page.unroute(`**/v1/jobs/${jobId}/result`);
     });
 
-    await t.test('jobs list shows the job', async () => {
+    await t.test('jobs list: state, sizes and timings; deleting a trace', async () => {
       await page.goto(`${base}/#/jobs`);
       await page.waitForSelector(`#jobs-table tr[data-job="${jobId}"]`);
-      const row = await page.textContent(`#jobs-table tr[data-job="${jobId}"]`);
-      assert.match(row, /done/);
-      assert.match(row, /1\u2009000\u2009000/);
-      assert.ok(await page.locator('#traces-table tr[data-trace]').count() >= 2);
+      await checkLayout('jobs');
+      const job = (await apiJson(base, 'GET', `/v1/jobs/${jobId}`)).json;
+      const cells = await page.$$eval(`#jobs-table tr[data-job="${jobId}"] td`, (tds) => tds.map((td) => td.textContent.trim()));
+      assert.equal(cells[2], job.status);
+      assert.equal(cells[3], '1\u2009000\u2009000');
+      assert.equal(cells[4], '7.6 MiB');
+      const runMs = /^(\d+) ms$/.exec(cells[6]);
+      const runS = /^([\d.]+) s$/.exec(cells[6]);
+      assert.ok(runMs || runS, `run time shown: ${cells[6]}`);
+      if (runMs) assertShown(runMs[1], job.run_s * 1000, 'run time (ms)');
+      else assertShown(runS[1], job.run_s, 'run time (s)');
+      // A trace no job needs, deleted with its button (after the confirmation).
+      const spare = await apiJson(base, 'POST', '/v1/simulate', { preset: 'paper', samples: 20000, seed: 3 });
+      assert.equal(spare.status, 201);
+      await page.click('#jobs-refresh');
+      const row = `#traces-table tr[data-trace="${spare.json.id}"]`;
+      await page.waitForSelector(row);
+      page.once('dialog', (d) => d.accept());
+      await page.click(`${row} button.danger`);
+      await page.waitForSelector(row, { state: 'detached' });
+      assert.equal((await apiJson(base, 'GET', `/v1/traces/${spare.json.id}`)).status, 404);
     });
 
     await t.test('the demo button simulates, analyses and opens the result', async () => {
       await page.goto(base + '/');
+      await page.focus('#demo');
       const started = Date.now();
-      await page.click('#demo');
+      await page.keyboard.press('Enter');
       await page.waitForFunction((old) => document.body.dataset.resultsReady && document.body.dataset.resultsReady !== old, jobId, { timeout: 180000 });
       metrics.demo_click_to_results_ms = Date.now() - started;
       const demoJob = await page.evaluate(() => document.body.dataset.resultsReady);
@@ -446,6 +659,59 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.equal(job.json.status, 'done');
       assert.equal(job.json.samples, 1000000);
       assert.equal(await page.getAttribute('#fig-allan .fig-body', 'data-rendered'), 'data');
+    });
+
+    await t.test('cancel during an upload', async () => {
+      const tracesBefore = (await apiJson(base, 'GET', '/v1/traces?limit=100')).json.items.length;
+      await page.goto(base + '/#/', { waitUntil: 'networkidle' });
+      // A slow link (2 MB/s up), so the 8 MB upload is still going when Cancel is pressed.
+      const cdp = await context.newCDPSession(page);
+      await cdp.send('Network.enable');
+      await cdp.send('Network.emulateNetworkConditions', {
+        offline: false, latency: 0, downloadThroughput: -1, uploadThroughput: 2 * 1024 * 1024,
+      });
+      try {
+        await page.setInputFiles('#file', tracePath);
+        await page.fill('#f-rate', '100000');
+        await page.click('#upload-submit');
+        await page.waitForFunction(() => {
+          const p = document.querySelector('#upload-progress');
+          return p.hasAttribute('value') && p.value > 0.05 && p.value < 0.9;
+        }, null, { timeout: 30000 });
+        assert.match(await page.textContent('#upload-text'), /^[\d.]+ (KiB|MiB) of 7\.6 MiB$/);
+        await page.focus('#upload-cancel');
+        await page.keyboard.press('Enter');
+        await page.waitForFunction(() => document.querySelector('#upload-error').textContent === 'Cancelled.', null, { timeout: 30000 });
+      } finally {
+        await cdp.send('Network.emulateNetworkConditions', { offline: false, latency: 0, downloadThroughput: -1, uploadThroughput: -1 });
+        await cdp.detach();
+      }
+      assert.equal(await page.isEnabled('#upload-submit'), true);
+      assert.equal(await page.isDisabled('#upload-cancel'), true);
+      // The server dropped the partial upload.
+      await new Promise((r) => setTimeout(r, 500));
+      assert.equal((await apiJson(base, 'GET', '/v1/traces?limit=100')).json.items.length, tracesBefore);
+    });
+
+    await t.test('cancel during a job: progress shows stage and fraction, then the job stops', async () => {
+      // 10^7 samples, so the analysis runs long enough to be cancelled.
+      const big = await apiJson(base, 'POST', '/v1/simulate', { preset: 'paper', samples: 10000000, seed: 11 });
+      assert.equal(big.status, 201, big.text);
+      await page.goto(`${base}/#/jobs`);
+      const row = `#traces-table tr[data-trace="${big.json.id}"]`;
+      await page.waitForSelector(row);
+      await page.click(`${row} button:text-is("Analyze")`);
+      await page.waitForFunction(() => /\u00b7 \d+ %$/.test(document.querySelector('#job-text').textContent), null, { timeout: 60000 });
+      const shown = await page.textContent('#job-text');
+      const running = (await apiJson(base, 'GET', '/v1/jobs?limit=100')).json.items.find((j) => j.trace_id === big.json.id);
+      assert.ok(running, 'the page created a job for the trace');
+      assert.match(shown, /^[a-z][a-z _-]* \u00b7 \d+ %$/i, `stage and fraction: ${shown}`);
+      await page.focus('#upload-cancel');
+      await page.keyboard.press('Enter');
+      await page.waitForFunction(() => document.querySelector('#upload-error').textContent === 'Cancelled.', null, { timeout: 60000 });
+      assert.match(await page.textContent('#job-text'), /^cancelled/);
+      assert.equal((await apiJson(base, 'GET', `/v1/jobs/${running.id}`)).json.status, 'cancelled');
+      assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${big.json.id}`)).status, 204);
     });
 
     await t.test('live view: stats arrive over /v1/stream', async (st) => {
@@ -467,6 +733,7 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       }
       const vin = await page.getAttribute('#live-cards [data-field="stats.variance_in_nm2"]', 'data-value');
       assert.ok(Number(vin) > 0);
+      await checkLayout('live');
       await page.screenshot({ path: path.join(SHOTS, 'live.png'), fullPage: true });
       await page.click('#live-stop');
       await page.waitForFunction(() => /finished|closed/.test(document.querySelector('#live-status').textContent), null, { timeout: 30000 });

@@ -1,27 +1,43 @@
 #!/usr/bin/env bash
 # Runs the dashboard's browser test (tests/browser/dashboard.test.mjs) in headless Chromium.
 #
-# Installs Debian's chromium when it is missing (playwright's own browser download does not
-# work offline), installs playwright-core from the lockfile with `npm ci`, builds the release
-# binary unless DRIFTLAB_BIN names one, and runs the test with node's test runner. The test
-# writes docs/screenshots/{results,live}.png and tests/browser/out/metrics.json.
+# What it needs, and where it takes it from (nothing else is downloaded):
+# - Debian's chromium (apt), installed when /usr/bin/chromium is missing; playwright's own
+#   browser download is never used.
+# - node and npm, installed from Debian (apt: nodejs, npm) when node is missing.
+# - playwright-core, from the npm registry at the version and hash in package-lock.json
+#   (`npm ci`, into tests/browser/node_modules, which git ignores).
+# - the release binary: $DRIFTLAB_BIN when set (CI passes the one it built), otherwise
+#   `cargo build --release --bin driftlab`.
+# The test starts the server itself on an ephemeral port (--port 0) with a temporary data
+# directory and stops it at the end; if the test process dies, the trap below stops it.
+# It writes docs/screenshots/{results,live}.png and tests/browser/out/metrics.json.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
+started=$SECONDS
 
-if ! command -v chromium >/dev/null 2>&1 && [ ! -x /usr/bin/chromium ]; then
-    echo "browser test: installing Debian's chromium"
-    if [ "$(id -u)" -eq 0 ]; then sudo_cmd=(); else sudo_cmd=(sudo); fi
-    "${sudo_cmd[@]}" apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq chromium >/dev/null
-fi
+if [ "$(id -u)" -eq 0 ]; then sudo_cmd=(); else sudo_cmd=(sudo); fi
+apt_updated=0
+apt_install() {
+    if [ "$apt_updated" -eq 0 ]; then
+        "${sudo_cmd[@]}" apt-get update -qq
+        apt_updated=1
+    fi
+    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends "$@" >/dev/null
+}
+
 export CHROMIUM="${CHROMIUM:-/usr/bin/chromium}"
-
-if ! command -v node >/dev/null 2>&1; then
-    echo "browser test: node is required (Node.js 20 or newer)" >&2
-    exit 1
+if [ ! -x "$CHROMIUM" ]; then
+    echo "browser test: installing Debian's chromium"
+    apt_install chromium
 fi
+if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
+    echo "browser test: installing Debian's nodejs and npm"
+    apt_install nodejs npm
+fi
+echo "browser test: node $(node --version), npm $(npm --version), $("$CHROMIUM" --version 2>/dev/null || echo chromium)"
 
 cd "$here"
 npm ci --no-audit --no-fund --loglevel=error
@@ -31,6 +47,27 @@ if [ -z "${DRIFTLAB_BIN:-}" ]; then
     (cd "$root" && cargo build --release --bin driftlab)
     export DRIFTLAB_BIN="$target/release/driftlab"
 fi
-echo "browser test: $DRIFTLAB_BIN with $CHROMIUM"
+if [ ! -x "$DRIFTLAB_BIN" ]; then
+    echo "browser test: no executable at DRIFTLAB_BIN=$DRIFTLAB_BIN" >&2
+    exit 1
+fi
+echo "browser test: $DRIFTLAB_BIN"
 
-node --test --test-reporter=spec --test-timeout=900000 dashboard.test.mjs
+# The test writes its server's pid here; stop that server if it outlives the test.
+pidfile="$here/out/server.pid"
+mkdir -p "$here/out"
+rm -f "$pidfile"
+cleanup() {
+    if [ -f "$pidfile" ]; then
+        pid="$(cat "$pidfile")"
+        if [ -n "$pid" ] && [ -r "/proc/$pid/cmdline" ] && tr '\0' ' ' <"/proc/$pid/cmdline" | grep -q -- ' serve '; then
+            kill "$pid" 2>/dev/null || true
+        fi
+        rm -f "$pidfile"
+    fi
+}
+trap cleanup EXIT
+
+# One process (no --test): the test's own exit handlers stop the server on any exit.
+node --test-reporter=spec dashboard.test.mjs
+echo "browser test: $((SECONDS - started)) s in all"
