@@ -13,8 +13,9 @@
 // of the first load of /, time until a 1e6-sample job's results are drawn); the server's pid
 // goes to tests/browser/out/server.pid so run.sh can stop it if this process dies.
 //
-// Environment: DRIFTLAB_BIN (the binary; default $CARGO_TARGET_DIR/release/driftlab or
-// ../../target/release/driftlab), CHROMIUM (default /usr/bin/chromium).
+// Needs Node.js 18 or newer (playwright-core 1.61). Environment: DRIFTLAB_BIN (the binary;
+// default $CARGO_TARGET_DIR/release/driftlab or ../../target/release/driftlab), CHROMIUM
+// (default /usr/bin/chromium).
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';

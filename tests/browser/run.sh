@@ -4,9 +4,10 @@
 # What it needs, and where it takes it from (nothing else is downloaded):
 # - Debian's chromium (apt), installed when /usr/bin/chromium is missing; playwright's own
 #   browser download is never used.
-# - node and npm, installed from Debian (apt: nodejs, npm) when node is missing.
+# - node (18 or newer) and npm, installed from Debian (apt: nodejs, npm) when missing.
 # - playwright-core, from the npm registry at the version and hash in package-lock.json
-#   (`npm ci`, into tests/browser/node_modules, which git ignores).
+#   (`npm ci`, into tests/browser/node_modules, which git ignores). It is pinned at 1.61.1,
+#   the newest release that still runs on Debian 12's Node.js 18 (1.62 and later need 20).
 # - the release binary: $DRIFTLAB_BIN when set (CI passes the one it built), otherwise
 #   `cargo build --release --bin driftlab`.
 # The test starts the server itself on an ephemeral port (--port 0) with a temporary data
@@ -37,6 +38,11 @@ if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
     echo "browser test: installing Debian's nodejs and npm"
     apt_install nodejs npm
 fi
+node_major="$(node -p 'process.versions.node.split(".")[0]')"
+if [ "$node_major" -lt 18 ]; then
+    echo "browser test: node $(node --version) is too old; Node.js 18 or newer is needed" >&2
+    exit 1
+fi
 echo "browser test: node $(node --version), npm $(npm --version), $("$CHROMIUM" --version 2>/dev/null || echo chromium)"
 
 cd "$here"
@@ -53,18 +59,22 @@ if [ ! -x "$DRIFTLAB_BIN" ]; then
 fi
 echo "browser test: $DRIFTLAB_BIN"
 
-# The test writes its server's pid here; stop that server if it outlives the test.
+# The test writes its server's pid here; stop that server if it outlives the test. Its
+# temporary directories (data, browser profile, files) go under one directory removed here.
 pidfile="$here/out/server.pid"
 mkdir -p "$here/out"
 rm -f "$pidfile"
+scratch="$(mktemp -d "${TMPDIR:-/tmp}/driftlab-browser-test.XXXXXX")"
+export TMPDIR="$scratch"
 cleanup() {
     if [ -f "$pidfile" ]; then
         pid="$(cat "$pidfile")"
-        if [ -n "$pid" ] && [ -r "/proc/$pid/cmdline" ] && tr '\0' ' ' <"/proc/$pid/cmdline" | grep -q -- ' serve '; then
-            kill "$pid" 2>/dev/null || true
+        if [ -n "$pid" ] && [ -r "/proc/$pid/cmdline" ] && tr '\0' ' ' <"/proc/$pid/cmdline" | grep -qF -- "$DRIFTLAB_BIN serve "; then
+            kill -KILL "$pid" 2>/dev/null || true
         fi
         rm -f "$pidfile"
     fi
+    rm -rf "$scratch"
 }
 trap cleanup EXIT
 
