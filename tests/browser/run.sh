@@ -18,6 +18,10 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
 started=$SECONDS
+# A relative DRIFTLAB_BIN is relative to where this script was called from.
+if [ -n "${DRIFTLAB_BIN:-}" ] && [ "${DRIFTLAB_BIN#/}" = "$DRIFTLAB_BIN" ]; then
+    export DRIFTLAB_BIN="$PWD/$DRIFTLAB_BIN"
+fi
 
 if [ "$(id -u)" -eq 0 ]; then sudo_cmd=(); else sudo_cmd=(sudo); fi
 apt_updated=0
