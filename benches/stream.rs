@@ -5,25 +5,33 @@
 //!    4096-sample f32 frames.
 //! 2. One stream through the server over loopback: 1e7 samples in 4096-sample f32 frames,
 //!    as fast as possible (64 frames in flight), samples/s end to end.
-//! 3. 32 concurrent streams at 100 kHz each (1024-sample f32 frames, one every 10.24 ms) for
-//!    60 s (`DRIFTLAB_BENCH_SECONDS` to change): round trip per frame (p50, p99, max) and the
-//!    server's resident memory every 5 s.
+//! 3. 32 concurrent streams at 100 kHz each (1000-sample f32 frames, one every 10 ms per
+//!    stream, each stream's frames due on a fixed schedule) for 60 s: round trip per frame
+//!    (p50, p90, p99, p99.9, max) and the server's resident memory every 5 s.
+//!
+//! Flags (after `--`): `--seconds S` (duration of 3, default 60; or `DRIFTLAB_BENCH_SECONDS`),
+//! `--streams N` (default 32), `--frame-samples N` (default 1000), `--only core|one|many`.
+//! Every phase prints wall time and the CPU time (user + system, from `/proc/<pid>/stat`) of
+//! the server and of the client process, so that progress can be judged on a loaded machine.
 //!
 //! The server runs in a child process (this executable with `DRIFTLAB_BENCH_SERVER=1`) so
-//! that its memory can be read from `/proc/<pid>/status` apart from the clients'.
+//! that its memory and CPU time can be read from `/proc/<pid>` apart from the clients'.
+//! Both sides disable Nagle's algorithm, as `driftlab serve` and `driftlab stream` do.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use axum::serve::ListenerExt;
 use driftlab::analysis::ArmaModel;
+use driftlab::api::stream::set_nodelay;
 use driftlab::api::stream::{StreamConfig, StreamHub, router};
 use driftlab::cli::stream::{Pace, percentile, stream_samples};
 use driftlab::stream::corrector::{Codec, Corrector, CorrectorSettings, state_space};
 use driftlab::stream::protocol::{KalmanSettings, ModelSpec, SampleFormat, StartMessage};
 use driftlab::trace::Unit;
 use futures_util::{SinkExt, StreamExt};
-use tokio_tungstenite::connect_async;
+use tokio_tungstenite::connect_async_with_config;
 use tokio_tungstenite::tungstenite::Message;
 
 fn paper_model() -> ArmaModel {
@@ -73,6 +81,34 @@ fn start_message(format: SampleFormat) -> StartMessage {
     }
 }
 
+/// CPU time (user + system) of process `pid` ("self" for this one), s.
+fn cpu_s(pid: &str) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name (which may hold spaces) start at the state, field 3.
+    let rest: Vec<&str> = stat
+        .rsplit_once(')')
+        .map_or("", |(_, r)| r)
+        .split_whitespace()
+        .collect();
+    let ticks = |i: usize| rest.get(i).and_then(|v| v.parse::<f64>().ok());
+    // utime and stime are fields 14 and 15, i.e. 11 and 12 after the state.
+    match (ticks(11), ticks(12)) {
+        (Some(u), Some(s)) => (u + s) / clock_ticks(),
+        _ => f64::NAN,
+    }
+}
+
+/// Kernel clock ticks per second (USER_HZ), 100 on Linux.
+fn clock_ticks() -> f64 {
+    100.0
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "?".into())
+}
+
 fn bench_core() {
     const N: usize = 10_000_000;
     let mut sig = Signal::new(1);
@@ -85,7 +121,7 @@ fn bench_core() {
     let m = paper_model();
     let ss = state_space(&m, &settings, m.sigma2).expect("state space");
     let codec = Codec::new(SampleFormat::F32le, Unit::Nm, None, 65_536).expect("codec");
-    let mut best = f64::INFINITY;
+    let (mut best, mut best_cpu) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..3 {
         let cs = CorrectorSettings {
             rate_hz: 100_000.0,
@@ -93,19 +129,24 @@ fn bench_core() {
         };
         let mut c = Corrector::new(&ss, &settings.kalman_options(), cs).expect("corrector");
         let (mut nm, mut out, mut bytes) = (Vec::new(), Vec::new(), Vec::new());
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu_s("self"));
         for f in &frames {
             codec.decode(f, &mut nm).expect("decode");
             c.process_into(&nm, &mut out).expect("process");
             codec.encode(&out, &mut bytes);
         }
         best = best.min(t0.elapsed().as_secs_f64());
+        best_cpu = best_cpu.min(cpu_s("self") - c0);
         std::hint::black_box(c.allan());
     }
     println!(
         "core: decode + filter + running stats + encode, 1e7 f32 samples in 4096-sample frames: \
-         {best:.3} s ({:.1} M samples/s)",
-        N as f64 / best / 1e6
+         wall {best:.3} s ({:.1} M samples/s), CPU {best_cpu:.2} s ({:.1} ns/sample, {:.1} M \
+         samples per CPU second); load {}",
+        N as f64 / best / 1e6,
+        best_cpu / N as f64 * 1e9,
+        N as f64 / best_cpu / 1e6,
+        load_average()
     );
 }
 
@@ -124,7 +165,7 @@ fn serve_child() {
             .expect("bind");
         println!("{}", listener.local_addr().expect("addr"));
         tokio::spawn(async move {
-            let _ = axum::serve(listener, app).await;
+            let _ = axum::serve(listener.tap_io(set_nodelay), app).await;
         });
         // Parent closing our stdin ends the server.
         let _ = tokio::task::spawn_blocking(|| {
@@ -146,40 +187,49 @@ fn rss_mb(pid: u32) -> f64 {
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-async fn bench_one_stream(url: &str) {
+async fn bench_one_stream(url: &str, server: u32) {
     const N: usize = 10_000_000;
     let mut sig = Signal::new(2);
     let x: Vec<f64> = (0..N).map(|_| sig.next()).collect();
     let start = start_message(SampleFormat::F32le);
-    for round in 0..2 {
+    for round in 0..3 {
+        let (s0, c0) = (cpu_s(&server.to_string()), cpu_s("self"));
         let run = stream_samples(url, None, &start, &x, 4096, Pace::Max, 64)
             .await
             .expect("stream");
+        let (s1, c1) = (cpu_s(&server.to_string()), cpu_s("self"));
         let mut rtt = run.round_trips_s.clone();
         rtt.sort_by(f64::total_cmp);
         println!(
-            "one stream (round {round}): 1e7 f32 samples in 4096-sample frames through the server: \
-             {:.3} s, {:.2} M samples/s ({:.0}x real time at 100 kHz); round trip under load \
-             p50 {:.2} ms p99 {:.2} ms",
+            "one stream (round {round}): 1e7 f32 samples in 4096-sample frames through the \
+             server: wall {:.3} s, {:.2} M samples/s ({:.0}x real time at 100 kHz); CPU server \
+             {:.2} s ({:.1} M samples per server CPU second), client {:.2} s; round trip with \
+             64 frames in flight p50 {:.2} ms p99 {:.2} ms; load {}",
             run.elapsed_s,
             N as f64 / run.elapsed_s / 1e6,
             N as f64 / run.elapsed_s / 100_000.0,
+            s1 - s0,
+            N as f64 / (s1 - s0) / 1e6,
+            c1 - c0,
             percentile(&rtt, 0.5) * 1e3,
-            percentile(&rtt, 0.99) * 1e3
+            percentile(&rtt, 0.99) * 1e3,
+            load_average()
         );
     }
 }
 
-/// One paced stream: 100 kHz in 1024-sample frames for `seconds`; returns its round trips.
-async fn paced_stream(url: String, seed: u64, seconds: f64) -> Vec<f64> {
-    let (ws, _) = connect_async(url.as_str()).await.expect("connect");
+/// One paced stream: 100 kHz in `frame_samples`-sample frames for `seconds`; returns its
+/// round trips. Frame k is due at `k frame_samples / 100 kHz` after the start.
+async fn paced_stream(url: String, seed: u64, seconds: f64, frame_samples: usize) -> Vec<f64> {
+    let (ws, _) = connect_async_with_config(url.as_str(), None, true)
+        .await
+        .expect("connect");
     let (mut sink, mut source) = ws.split();
     let start = serde_json::to_string(&driftlab::stream::protocol::ClientMessage::Start(
         start_message(SampleFormat::F32le),
     ))
     .expect("json");
     sink.send(Message::text(start)).await.expect("start");
-    let frame_samples = 1024usize;
     let period = Duration::from_secs_f64(frame_samples as f64 / 100_000.0);
     let frames = (seconds / period.as_secs_f64()) as usize;
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Instant>(1024);
@@ -187,10 +237,11 @@ async fn paced_stream(url: String, seed: u64, seconds: f64) -> Vec<f64> {
         let mut sig = Signal::new(seed);
         let begin = tokio::time::Instant::now();
         for k in 0..frames {
-            tokio::time::sleep_until(begin + period * k as u32).await;
+            // Generated before the frame is due, so the round trip does not include it.
             let bytes: Vec<u8> = (0..frame_samples)
                 .flat_map(|_| (sig.next() as f32).to_le_bytes())
                 .collect();
+            tokio::time::sleep_until(begin + period * k as u32).await;
             tx.send(Instant::now()).await.expect("queue");
             sink.send(Message::binary(bytes)).await.expect("frame");
         }
@@ -216,8 +267,9 @@ async fn paced_stream(url: String, seed: u64, seconds: f64) -> Vec<f64> {
     rtt
 }
 
-async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64) {
+async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64, frame_samples: usize) {
     let rss_before = rss_mb(pid);
+    let (s0, c0, load0) = (cpu_s(&pid.to_string()), cpu_s("self"), load_average());
     let sampler = tokio::spawn(async move {
         let mut series = Vec::new();
         let t0 = Instant::now();
@@ -230,23 +282,38 @@ async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64) {
         }
     });
     let tasks: Vec<_> = (0..streams)
-        .map(|i| tokio::spawn(paced_stream(url.to_string(), 100 + i as u64, seconds)))
+        .map(|i| {
+            tokio::spawn(paced_stream(
+                url.to_string(),
+                100 + i as u64,
+                seconds,
+                frame_samples,
+            ))
+        })
         .collect();
     let mut all = Vec::new();
     for t in tasks {
         all.extend(t.await.expect("stream task"));
     }
+    let (s1, c1) = (cpu_s(&pid.to_string()), cpu_s("self"));
     let series = sampler.await.expect("sampler");
     all.sort_by(f64::total_cmp);
     println!(
-        "{streams} streams x 100 kHz for {seconds} s ({} frames of 1024 f32 samples): round trip \
-         p50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, p99.9 {:.3} ms, max {:.3} ms",
+        "{streams} streams x 100 kHz for {seconds} s ({} frames of {frame_samples} f32 samples, \
+         one per stream every {:.2} ms): round trip p50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms, \
+         p99.9 {:.3} ms, max {:.3} ms; CPU server {:.1} s ({:.0}% of one core), client {:.1} s; \
+         load at start {load0}, at end {}",
         all.len(),
+        frame_samples as f64 / 100.0,
         percentile(&all, 0.5) * 1e3,
         percentile(&all, 0.9) * 1e3,
         percentile(&all, 0.99) * 1e3,
         percentile(&all, 0.999) * 1e3,
-        percentile(&all, 1.0) * 1e3
+        percentile(&all, 1.0) * 1e3,
+        s1 - s0,
+        (s1 - s0) / seconds * 100.0,
+        c1 - c0,
+        load_average()
     );
     let trace: Vec<String> = series
         .iter()
@@ -259,12 +326,35 @@ async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64) {
     );
 }
 
+/// `--name value` from the command line, else `None`.
+fn flag(name: &str) -> Option<String> {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
 fn main() {
     if std::env::var_os("DRIFTLAB_BENCH_SERVER").is_some() {
         serve_child();
         return;
     }
-    bench_core();
+    let only = flag("--only");
+    let run = |phase: &str| only.as_deref().is_none_or(|o| o == phase);
+    let seconds: f64 = flag("--seconds")
+        .or_else(|| std::env::var("DRIFTLAB_BENCH_SECONDS").ok())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(60.0);
+    let streams: usize = flag("--streams").and_then(|s| s.parse().ok()).unwrap_or(32);
+    let frame_samples: usize = flag("--frame-samples")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000);
+    if run("core") {
+        bench_core();
+    }
+    if !(run("one") || run("many")) {
+        return;
+    }
     let exe = std::env::current_exe().expect("exe");
     let mut child = Command::new(exe)
         .env("DRIFTLAB_BENCH_SERVER", "1")
@@ -278,18 +368,18 @@ fn main() {
         .expect("server address");
     let url = format!("ws://{}/v1/stream", line.trim());
     let pid = child.id();
-    let seconds: f64 = std::env::var("DRIFTLAB_BENCH_SECONDS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(60.0);
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .expect("runtime");
     rt.block_on(async {
-        bench_one_stream(&url).await;
-        bench_concurrent(&url, pid, 32, seconds).await;
+        if run("one") {
+            bench_one_stream(&url, pid).await;
+        }
+        if run("many") {
+            bench_concurrent(&url, pid, streams, seconds, frame_samples).await;
+        }
     });
     drop(child.stdin.take());
     let _ = child.wait();

@@ -17,7 +17,7 @@
 use std::time::Instant;
 
 use futures_util::{SinkExt, StreamExt};
-use tokio_tungstenite::connect_async;
+use tokio_tungstenite::connect_async_with_config;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
@@ -44,7 +44,8 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
             .headers_mut()
             .insert("authorization", format!("Bearer {token}").parse()?);
     }
-    let (ws, _) = connect_async(request).await?;
+    // Nagle off (the last argument), so no frame waits for the previous one's ACK.
+    let (ws, _) = connect_async_with_config(request, None, true).await?;
     let (mut sink, mut source) = ws.split();
     let start = serde_json::json!({
         "type": "start", "rate_hz": rate_hz, "unit": "nm", "sample_format": "f32le",

@@ -19,6 +19,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+use axum::serve::ListenerExt;
 use thiserror::Error;
 use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
@@ -283,7 +284,7 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
     let task = tokio::spawn(async move {
         let until = signal.clone();
         let http = tokio::spawn(
-            axum::serve(listener, app)
+            axum::serve(listener.tap_io(crate::api::stream::set_nodelay), app)
                 .with_graceful_shutdown(async move { until.wait().await })
                 .into_future(),
         );

@@ -2,19 +2,24 @@
 //! samples, the held warm-up frames are answered after `ready` in order (nothing dropped),
 //! and the whole stream's output equals the batch filter with that model.
 //!
-//! The batch side here is the pipeline's identification recipe spelled out (remove the mean,
-//! `selection::identify` with the default options, the selected model, the paper-form state
-//! space with R = sigma_a^2, `kalman::filter`) on `simulate`'s paper preset.
+//! The batch side is `analysis::pipeline::run` on the warm-up samples of `simulate`'s paper
+//! preset: with default options, and with the start message's `kalman` settings mapped onto
+//! the pipeline's compensation options (form, q_scale, measurement noise, output). The stream
+//! must select the same model with the same parameters, R and removed mean, answer the
+//! warm-up samples with the pipeline's compensated trace, and continue the filter on the
+//! pipeline's state space.
 
 mod stream_support;
 
 use std::time::Duration;
 
 use driftlab::analysis::kalman::{KalmanOptions, filter};
-use driftlab::analysis::selection::{SelectionOptions, identify};
+use driftlab::analysis::pipeline::{
+    self, CompensatedOutput, CompensationOptions, Control, Options, Output, Report,
+};
 use driftlab::analysis::simulate::{paper_preset_with, simulate_bead};
-use driftlab::analysis::state_space::StateSpace;
-use driftlab::analysis::stationarity::remove_mean;
+use driftlab::analysis::state_space::{Form, MeasurementNoise};
+use driftlab::trace::{Source, Trace, Unit};
 use driftlab::api::stream::StreamConfig;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,6 +32,42 @@ fn auto_start(warmup: usize) -> String {
         r#"{{"type":"start","rate_hz":100000,"sample_format":"f64le","model":"auto",
              "warmup_samples":{warmup},"allan_max_m":4096}}"#
     )
+}
+
+fn pipeline_on(samples: &[f64], options: &Options) -> Output {
+    let trace = Trace {
+        samples: samples.to_vec(),
+        rate_hz: 100_000.0,
+        unit: Unit::Nm,
+        scale_nm_per_v: None,
+        source: Source::default(),
+    };
+    pipeline::run(&trace, options, &Control::none()).expect("pipeline")
+}
+
+/// `ready` names the pipeline's selected model with its parameters, R, mean, form, q_scale.
+fn assert_same_model(ready: &serde_json::Value, report: &Report) {
+    let model = &report.compensation.model;
+    assert_eq!(ready["model_name"], report.identification.selected);
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
+    let list = |k: &str| -> Vec<f64> { serde_json::from_value(ready["model"][k].clone()).expect(k) };
+    let (phi, theta) = (list("phi"), list("theta"));
+    assert_eq!(phi.len(), model.phi.len());
+    assert_eq!(theta.len(), model.theta.len());
+    assert!(phi.iter().zip(&model.phi).all(|(a, b)| close(*a, *b)));
+    assert!(theta.iter().zip(&model.theta).all(|(a, b)| close(*a, *b)));
+    let num = |k: &str| ready[k].as_f64().expect(k);
+    assert!(close(ready["model"]["sigma2"].as_f64().expect("sigma2"), model.sigma2));
+    assert!(close(
+        num("measurement_variance_nm2"),
+        report.compensation.measurement_variance_nm2
+    ));
+    assert!(close(num("offset_nm"), report.preprocessing.mean_removed_nm));
+    assert!(close(num("q_scale"), report.compensation.q_scale));
+    assert_eq!(
+        ready["form"],
+        serde_json::to_value(report.compensation.form).expect("form")
+    );
 }
 
 fn config() -> StreamConfig {
@@ -102,42 +143,42 @@ async fn auto_identifies_the_batch_model_and_answers_every_warmup_frame() {
     assert_eq!(ready["model_source"], "auto");
     assert_eq!(ready["warmup_samples"], WARMUP);
 
-    // The batch recipe on the same warm-up samples.
-    let mut w = x[..WARMUP].to_vec();
-    let mean = remove_mean(&mut w);
-    let id = identify(&w, 100_000.0, &SelectionOptions::default(), &mut |_, _| {
-        Ok(())
-    })
-    .expect("batch identification");
-    let model = id.selected_model().expect("selected");
+    // The batch pipeline, default options, on the same warm-up samples.
+    let batch = pipeline_on(&x[..WARMUP], &Options::default());
+    let report = &batch.report;
+    let model = &report.compensation.model;
     eprintln!(
-        "batch selected {} {:?}; stream {}",
-        id.selected, model, ready["model"]
+        "pipeline selected {} {:?}; stream {}",
+        report.identification.selected, model, ready["model"]
     );
-    assert_eq!(ready["model_name"], id.selected);
-    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
-    let phi: Vec<f64> = serde_json::from_value(ready["model"]["phi"].clone()).expect("phi");
-    let theta: Vec<f64> = serde_json::from_value(ready["model"]["theta"].clone()).expect("theta");
-    let sigma2 = ready["model"]["sigma2"].as_f64().expect("sigma2");
-    assert_eq!(phi.len(), model.phi.len());
-    assert_eq!(theta.len(), model.theta.len());
-    assert!(phi.iter().zip(&model.phi).all(|(a, b)| close(*a, *b)));
-    assert!(theta.iter().zip(&model.theta).all(|(a, b)| close(*a, *b)));
-    assert!(close(sigma2, model.sigma2));
-    assert!(close(ready["offset_nm"].as_f64().expect("offset"), mean));
+    assert_same_model(&ready, report);
+    assert_eq!(ready["warmup_stationary"], report.preprocessing.stationary);
 
-    // Every sample came back, compensated as the batch filter does with that model.
+    // Every sample came back; the warm-up ones are the pipeline's compensated trace, and the
+    // rest continue the filter on the pipeline's state space.
     assert_eq!(out.len(), x.len());
-    let ss = StateSpace::paper(&model, 10.0, model.sigma2).expect("state space");
+    let mean = report.preprocessing.mean_removed_nm;
+    let rms = (batch.compensated.iter().map(|v| v * v).sum::<f64>() / WARMUP as f64).sqrt();
+    let worst_warmup = out[..WARMUP]
+        .iter()
+        .zip(&batch.compensated)
+        .map(|(a, b)| (a - b).abs() / rms)
+        .fold(0.0, f64::max);
+    assert!(worst_warmup <= 1e-12, "warm-up vs pipeline {worst_warmup:e}");
     let shifted: Vec<f64> = x.iter().map(|v| v - mean).collect();
-    let batch = filter(&ss, &shifted, &KalmanOptions::default(), None).expect("filter");
-    let rms = (batch.filtered.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt();
+    let whole = filter(
+        &report.compensation.state_space,
+        &shifted,
+        &KalmanOptions::default(),
+        None,
+    )
+    .expect("filter");
     let worst = out
         .iter()
-        .zip(&batch.filtered)
-        .map(|(a, b)| (a - b).abs() / b.abs().max(rms))
+        .zip(&whole.filtered)
+        .map(|(a, b)| (a - b).abs() / rms)
         .fold(0.0, f64::max);
-    assert!(worst <= 1e-12, "stream vs batch {worst:e}");
+    assert!(worst <= 1e-12, "stream vs batch filter {worst:e}");
 
     c.text(r#"{"type":"stop"}"#).await;
     let summary = c.json("summary").await;
@@ -187,4 +228,49 @@ async fn a_warmup_that_cannot_be_modelled_is_an_error() {
     // The other stream is still served.
     bystander.f64s(&[1.0, 2.0, 3.0]).await;
     assert_eq!(bystander.reply_f64().await.len(), 3);
+}
+
+#[tokio::test]
+async fn kalman_settings_map_onto_the_pipeline_compensation_options() {
+    // Harvey form, R estimated on the warm-up, residual output: the same settings given to
+    // the pipeline as compensation options give the same model and the same output.
+    let x = simulate_bead(&paper_preset_with(30_000, 99)).expect("simulated");
+    let (addr, _hub) = serve(config(), None).await;
+    let mut c = Client::connect(addr).await;
+    c.text(&format!(
+        r#"{{"type":"start","rate_hz":100000,"sample_format":"f64le","model":"auto",
+             "warmup_samples":{WARMUP},"allan_max_m":1024,
+             "kalman":{{"form":"harvey","measurement_noise":"estimated","output":"residual"}}}}"#
+    ))
+    .await;
+    for piece in x.chunks(5_000) {
+        c.f64s(piece).await;
+    }
+    let ready = c.json("ready").await;
+    assert_eq!(ready["output"], "residual");
+    let mut out = Vec::new();
+    while out.len() < x.len() {
+        out.extend(c.reply_f64().await);
+    }
+    let options = Options {
+        compensation: CompensationOptions {
+            form: Form::Harvey,
+            measurement_noise: MeasurementNoise::Estimated,
+            output: CompensatedOutput::Residual,
+            ..CompensationOptions::default()
+        },
+        ..Options::default()
+    };
+    let batch = pipeline_on(&x[..WARMUP], &options);
+    assert_same_model(&ready, &batch.report);
+    let rms = (batch.compensated.iter().map(|v| v * v).sum::<f64>() / WARMUP as f64).sqrt();
+    let worst = out[..WARMUP]
+        .iter()
+        .zip(&batch.compensated)
+        .map(|(a, b)| (a - b).abs() / rms)
+        .fold(0.0, f64::max);
+    assert!(worst <= 1e-12, "warm-up residual vs pipeline {worst:e}");
+    c.text(r#"{"type":"stop"}"#).await;
+    let summary = c.json("summary").await;
+    assert_eq!(summary["stats"]["samples_out"], x.len());
 }

@@ -13,6 +13,7 @@
 use driftlab::analysis::ArmaModel;
 use driftlab::analysis::allan::{AllanOptions, DataKind, TauSpec, overlapping_adev};
 use driftlab::analysis::kalman::{KalmanOptions, filter};
+use driftlab::analysis::pipeline::CompensatedOutput;
 use driftlab::analysis::state_space::{Form, MeasurementNoise};
 use driftlab::stream::corrector::{Codec, Corrector, CorrectorSettings, state_space};
 use driftlab::stream::protocol::{KalmanSettings, SampleFormat};
@@ -112,6 +113,7 @@ fn check_equivalence(settings: KalmanSettings, r_nm2: f64, seed: u64) {
         offset_nm: mean,
         restore_offset: false,
         allan_max_m: 1 << 14,
+        ..CorrectorSettings::default()
     };
     let mut corrector = Corrector::new(&ss, &opts, cs).expect("corrector");
     let (streamed, frames) = stream_in_random_frames(&x, &mut corrector, &codec, seed + 1);
@@ -224,6 +226,7 @@ fn restored_offset_is_added_back() {
         offset_nm: 2.0,
         restore_offset: true,
         allan_max_m: 4,
+        ..CorrectorSettings::default()
     };
     let mut c = Corrector::new(&ss, &opts, cs).expect("corrector");
     let mut out = Vec::new();
@@ -231,6 +234,53 @@ fn restored_offset_is_added_back() {
     for (o, b) in out.iter().zip(&batch.filtered) {
         assert!((o - (b + 2.0)).abs() <= 1e-12 * (b.abs() + 2.0));
     }
+}
+
+#[test]
+fn residual_output_is_the_measurement_minus_the_batch_estimate() {
+    // The pipeline's `compensation.output = "residual"`: y - C s(k|k), and the running
+    // statistics of the output are those of the residual.
+    let x = series(50_000, 13);
+    let settings = KalmanSettings {
+        output: CompensatedOutput::Residual,
+        ..KalmanSettings::default()
+    };
+    let ss = state_space(&paper_model(), &settings, paper_model().sigma2).expect("ss");
+    let opts = settings.kalman_options();
+    let batch = filter(&ss, &x, &opts, None).expect("batch");
+    let residual: Vec<f64> = x.iter().zip(&batch.filtered).map(|(y, e)| y - e).collect();
+    let cs = CorrectorSettings {
+        rate_hz: RATE_HZ,
+        output: settings.output,
+        allan_max_m: 1 << 10,
+        ..CorrectorSettings::default()
+    };
+    let mut c = Corrector::new(&ss, &opts, cs).expect("corrector");
+    let codec = Codec::new(SampleFormat::F64le, Unit::Nm, None, 65536).expect("codec");
+    let (streamed, _) = stream_in_random_frames(&x, &mut c, &codec, 14);
+    let rms = (residual.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt();
+    let worst = streamed
+        .iter()
+        .zip(&residual)
+        .map(|(a, b)| (a - b).abs() / rms)
+        .fold(0.0, f64::max);
+    assert!(worst <= 1e-12, "residual vs batch {worst:e}");
+    let aopts = AllanOptions {
+        taus: TauSpec::Octave,
+        ..AllanOptions::default()
+    };
+    let after = overlapping_adev(&residual, RATE_HZ, DataKind::Frequency, &aopts).expect("adev");
+    for p in c.allan() {
+        let a = after.points.iter().find(|q| q.m == p.m).expect("factor");
+        let e = (p.deviation_out_nm - a.deviation).abs() / a.deviation;
+        assert!(e < 1e-11, "m = {}: {e:e}", p.m);
+    }
+    // A residual carries no offset to restore.
+    let both = CorrectorSettings {
+        restore_offset: true,
+        ..cs
+    };
+    assert!(Corrector::new(&ss, &opts, both).is_err());
 }
 
 /// Reads a Stable32 table: rows `AF Tau # Alpha Min Sigma Max`.

@@ -35,6 +35,7 @@ fn local_corrector() -> Corrector {
         offset_nm: 0.0,
         restore_offset: false,
         allan_max_m: 1024,
+        ..CorrectorSettings::default()
     };
     Corrector::new(&ss, &settings.kalman_options(), cs).expect("corrector")
 }

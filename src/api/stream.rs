@@ -35,7 +35,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::future::Future;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -50,7 +50,7 @@ use tokio::time::Instant;
 use uuid::Uuid;
 
 use crate::analysis::ArmaModel;
-use crate::analysis::selection::SelectionOptions;
+use crate::analysis::pipeline::CompensatedOutput;
 use crate::analysis::state_space::MeasurementNoise;
 use crate::store::{JobStatus, Store};
 use crate::stream::StreamError;
@@ -428,6 +428,16 @@ pub fn router<S: Clone + Send + Sync + 'static>(hub: Arc<StreamHub>) -> Router<S
         .with_state(hub)
 }
 
+/// Disables Nagle's algorithm on an accepted connection (for `ListenerExt::tap_io`). A reply
+/// frame is far below the loopback MSS, so with Nagle on, a reply written while the previous
+/// one is unacknowledged waits for the peer's (possibly delayed) ACK: tens of milliseconds
+/// added to a round trip.
+pub fn set_nodelay(tcp: &mut tokio::net::TcpStream) {
+    if let Err(e) = tcp.set_nodelay(true) {
+        tracing::debug!("could not set TCP_NODELAY: {e}");
+    }
+}
+
 /// Bytes collected before a write to the socket (tungstenite's default).
 const WRITE_BUFFER_BYTES: usize = 128 * 1024;
 
@@ -734,6 +744,17 @@ impl Session {
         {
             return Err(bad(&format!("offset_nm must be finite, got {o}")));
         }
+        if start.restore_offset && start.kalman.output == CompensatedOutput::Residual {
+            return Err(bad(
+                &"restore_offset applies to the estimate output only; a residual carries no offset",
+            ));
+        }
+        let q = start.kalman.q_scale;
+        if !(q.is_finite() && q > 0.0) {
+            return Err(bad(&format!(
+                "kalman.q_scale must be finite and > 0, got {q}"
+            )));
+        }
         self.codec = Some(codec);
         self.started = Some(Instant::now());
         let (model, source, job_id) = match &start.model {
@@ -783,6 +804,7 @@ impl Session {
             rate_hz: start.rate_hz,
             offset_nm: start.offset_nm.unwrap_or(0.0),
             restore_offset: start.restore_offset,
+            output: start.kalman.output,
             allan_max_m,
         };
         let corrector =
@@ -797,6 +819,8 @@ impl Session {
             measurement_variance_nm2: r,
             offset_nm: settings.offset_nm,
             restore_offset: settings.restore_offset,
+            output: settings.output,
+            warmup_stationary: None,
             warmup_samples: 0,
             warmup_frames: 0,
             candidates: Vec::new(),
@@ -871,11 +895,13 @@ impl Session {
         else {
             return Ok(());
         };
-        let selection = SelectionOptions::default();
         let rate = start.rate_hz;
         let settings = start.kalman;
+        // Dropped (the stream ended) before the identification finished: the pipeline stops.
+        let cancel = CancelOnDrop(Arc::new(AtomicBool::new(false)));
+        let flag = cancel.0.clone();
         let job = tokio::task::spawn_blocking(move || {
-            let found = identify(warmup.identification_samples(), rate, &settings, &selection);
+            let found = identify(warmup.identification_samples(), rate, &settings, &flag);
             (warmup, found)
         });
         let mut shutdown = self.hub.shutdown.subscribe();
@@ -890,6 +916,7 @@ impl Session {
             state_space: ss,
             measurement_variance_nm2: r,
             mean_nm,
+            stationary,
             candidates,
         } = found.map_err(|e| {
             error(
@@ -904,6 +931,7 @@ impl Session {
             rate_hz: start.rate_hz,
             offset_nm: start.offset_nm.unwrap_or(mean_nm),
             restore_offset: start.restore_offset,
+            output: start.kalman.output,
             allan_max_m: start.allan_max_m.unwrap_or(DEFAULT_MAX_M),
         };
         let corrector = Corrector::new(&ss, &start.kalman.kalman_options(), settings)
@@ -918,6 +946,8 @@ impl Session {
             measurement_variance_nm2: r,
             offset_nm: settings.offset_nm,
             restore_offset: settings.restore_offset,
+            output: settings.output,
+            warmup_stationary: Some(stationary),
             warmup_samples: warmup.identification_samples().len(),
             warmup_frames: warmup.held_frames(),
             candidates,
@@ -1010,6 +1040,15 @@ impl Session {
             Ok(Err(_)) => Err(End::Gone),
             Err(_) => Err(End::Stalled),
         }
+    }
+}
+
+/// Sets its flag when dropped: tells a warm-up identification that nobody waits for it.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
     }
 }
 

@@ -24,7 +24,7 @@ use clap::Args;
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::{Semaphore, mpsc};
 use tokio::time::Instant;
-use tokio_tungstenite::connect_async;
+use tokio_tungstenite::connect_async_with_config;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::http::HeaderValue;
@@ -199,7 +199,8 @@ pub async fn stream_samples(
         request.headers_mut().insert("authorization", v);
     }
     let t0 = Instant::now();
-    let (ws, _) = connect_async(request)
+    // Nagle off: a frame written while the previous one is unacknowledged must not wait.
+    let (ws, _) = connect_async_with_config(request, None, true)
         .await
         .map_err(|e| format!("connecting to {url}: {e}"))?;
     let (mut sink, mut source) = ws.split();

@@ -1,7 +1,8 @@
 //! The corrector of one live stream: frames in, compensated frames out, running statistics.
 //!
 //! [`Corrector::process`] subtracts the stream's offset (the zero-mean model's level), runs
-//! [`KalmanFilter::process`] on the frame, and folds input and output into the running
+//! [`KalmanFilter::process`] on the frame (for the `residual` output, subtracts the estimate
+//! from the measurement, as the pipeline does), and folds input and output into the running
 //! variance and Allan deviation. The filter carries its whole state across calls and its
 //! switch to the steady-state gain depends only on the sample index, so frames of any sizes
 //! give exactly the output of `analysis::kalman::filter` on the concatenated samples (the
@@ -19,6 +20,7 @@
 //! buffers are reused from frame to frame.
 
 use crate::analysis::kalman::{KalmanFilter, KalmanOptions};
+use crate::analysis::pipeline::CompensatedOutput;
 use crate::analysis::state_space::{Form, StateSpace};
 use crate::analysis::{AnalysisError, ArmaModel};
 use crate::trace::Unit;
@@ -153,8 +155,11 @@ pub struct CorrectorSettings {
     pub rate_hz: f64,
     /// Level subtracted before filtering, nm.
     pub offset_nm: f64,
-    /// Add the offset back to the output.
+    /// Add the offset back to the output (estimate output only).
     pub restore_offset: bool,
+    /// The filtered estimate or the residual `y - estimate` (the pipeline's
+    /// `compensation.output`).
+    pub output: CompensatedOutput,
     /// Largest Allan averaging factor (power of two).
     pub allan_max_m: usize,
 }
@@ -165,6 +170,7 @@ impl Default for CorrectorSettings {
             rate_hz: 1.0,
             offset_nm: 0.0,
             restore_offset: false,
+            output: CompensatedOutput::Estimate,
             allan_max_m: DEFAULT_MAX_M,
         }
     }
@@ -193,6 +199,12 @@ impl Corrector {
         kalman: &KalmanOptions,
         settings: CorrectorSettings,
     ) -> Result<Corrector, StreamError> {
+        if settings.restore_offset && settings.output == CompensatedOutput::Residual {
+            return Err(StreamError::invalid(
+                "restore_offset",
+                "applies to the estimate output only; a residual carries no offset",
+            ));
+        }
         if !settings.offset_nm.is_finite() {
             return Err(StreamError::invalid(
                 "offset_nm",
@@ -223,10 +235,19 @@ impl Corrector {
         self.shifted.clear();
         self.shifted.extend(input_nm.iter().map(|&v| v - offset));
         self.filter.process(&self.shifted, out_nm)?;
+        if self.settings.output == CompensatedOutput::Residual {
+            for (o, &y) in out_nm.iter_mut().zip(&self.shifted) {
+                *o = y - *o;
+            }
+        }
         self.var_in.push(&self.shifted);
-        self.allan_in.push(&self.shifted);
         self.var_out.push(out_nm);
-        self.allan_out.push(out_nm);
+        RunningAllan::push_pair(
+            &mut self.allan_in,
+            &self.shifted,
+            &mut self.allan_out,
+            out_nm,
+        );
         if self.settings.restore_offset {
             for v in out_nm.iter_mut() {
                 *v += offset;

@@ -9,7 +9,7 @@
 //!   frame by frame with its state carried across frames, plus the running statistics; and the
 //!   frame codec (little-endian f32/f64, validated: whole samples, finite values).
 //! - [`warmup`]: the `"auto"` warm-up: the held frames (bounded by `warmup_samples` plus one
-//!   frame) and the identification with the batch pipeline's selection engine.
+//!   frame) and the identification by the batch pipeline itself (`analysis::pipeline::run`).
 //! - [`running_allan`]: running overlapping Allan deviation at octave factors in bounded
 //!   memory.
 //! - [`running_variance`]: running mean and variance (Welford / Chan merge).

@@ -11,6 +11,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::analysis::ArmaModel;
 use crate::analysis::kalman::KalmanOptions;
+use crate::analysis::pipeline::{self, CompensatedOutput, CompensationOptions};
 use crate::analysis::state_space::{Form, MeasurementNoise};
 use crate::trace::Unit;
 
@@ -119,7 +120,9 @@ impl Serialize for ModelSpec {
     }
 }
 
-/// The filter settings of a stream (the compensation options of the batch pipeline).
+/// The filter settings of a stream: the compensation options of the batch pipeline
+/// ([`CompensationOptions`], same names, same defaults; see
+/// [`KalmanSettings::compensation_options`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct KalmanSettings {
@@ -135,6 +138,9 @@ pub struct KalmanSettings {
     pub convergence_tolerance: f64,
     /// Switch to the steady-state gain once converged (default true).
     pub steady_state: bool,
+    /// What the output frames carry: `"estimate"` (default, the filtered estimate, the
+    /// paper's filter output) or `"residual"` (the measurement minus the estimate).
+    pub output: CompensatedOutput,
 }
 
 impl Default for KalmanSettings {
@@ -146,6 +152,7 @@ impl Default for KalmanSettings {
             measurement_noise: MeasurementNoise::SigmaA2,
             convergence_tolerance: k.convergence_tolerance,
             steady_state: k.steady_state,
+            output: CompensatedOutput::Estimate,
         }
     }
 }
@@ -156,6 +163,28 @@ impl KalmanSettings {
         KalmanOptions {
             convergence_tolerance: self.convergence_tolerance,
             steady_state: self.steady_state,
+        }
+    }
+
+    /// The batch pipeline's compensation options with these settings (the model is the
+    /// selected one).
+    pub fn compensation_options(&self) -> CompensationOptions {
+        CompensationOptions {
+            form: self.form,
+            q_scale: self.q_scale,
+            measurement_noise: self.measurement_noise,
+            model: None,
+            output: self.output,
+            kalman: self.kalman_options(),
+        }
+    }
+
+    /// The batch pipeline's options that the `"auto"` warm-up runs: the pipeline's defaults
+    /// (preprocessing, identification, Allan) with these compensation settings.
+    pub fn pipeline_options(&self) -> pipeline::Options {
+        pipeline::Options {
+            compensation: self.compensation_options(),
+            ..pipeline::Options::default()
         }
     }
 }
@@ -188,7 +217,7 @@ pub struct StartMessage {
     pub kalman: KalmanSettings,
     /// Level subtracted (in nm) before the zero-mean model filters the samples. Default: the
     /// warm-up mean with `"auto"` (as the batch pipeline removes the mean before
-    /// identification), otherwise the mean of the first frame.
+    /// identification), otherwise 0.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub offset_nm: Option<f64>,
     /// Add the offset back to the output (default false: the output is the compensated
@@ -255,6 +284,13 @@ pub struct ReadyMessage {
     pub offset_nm: f64,
     /// Whether the offset is added back to the output.
     pub restore_offset: bool,
+    /// What the output frames carry (`estimate` or `residual`).
+    #[serde(default)]
+    pub output: CompensatedOutput,
+    /// `auto`: whether both runs tests of the pipeline's preprocessing found the warm-up
+    /// samples stationary (the stream, like the pipeline by default, does not difference).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warmup_stationary: Option<bool>,
     /// Samples used to identify the model (0 unless `auto`).
     pub warmup_samples: usize,
     /// Frames whose replies follow this message (the held warm-up frames; 0 unless `auto`).

@@ -25,20 +25,29 @@
 //! A term `z_j - 2 z_{j-m} + z_{j-2m}` is formed as `(hi_j - hi_{j-m}) - (hi_{j-m} - hi_{j-2m})`
 //! plus the same combination of the `lo`s: nearby `hi`s subtract exactly (Sterbenz), so the
 //! term keeps full relative precision however large the sums have grown. The squared terms of
-//! one chunk (at most 4096) are summed in four plain f64 lanes and the chunk's total is added
+//! one block (at most 512) are summed in eight plain f64 lanes and the block's total is added
 //! to the factor's Neumaier-compensated accumulator, so the error does not grow with the
-//! number of chunks.
+//! number of blocks.
 //!
 //! Time: O(K) per sample for K averaging factors (18 octaves for m_max = 2^17), in a loop over
 //! contiguous slices of the ring that the compiler vectorises; no allocation after `new`.
+//! Samples are folded in blocks of 512: a block's prefix sums are appended, then every factor
+//! adds the block's terms, so for the factors below 512 all reads stay in L1; only the far
+//! reads of the large factors (`z_{j-m}`, `z_{j-2m}`) stream from L2 or memory.
+//! [`RunningAllan::push_pair`] runs the input's and the output's prefix recursions in one
+//! loop.
 
 use serde::{Deserialize, Serialize};
 
 use super::StreamError;
 
-/// Samples folded per pass: bounds the plain-f64 part of each accumulation and the ring's
-/// slack beyond `2 m_max`.
+/// The ring's slack beyond `2 m_max` (at least one block).
 pub const CHUNK: usize = 4096;
+
+/// Samples folded per pass over the averaging factors. A block's new prefix sums and, for
+/// `m < BLOCK`, the older ones its terms reach back to fit in L1 together (`48 BLOCK` bytes
+/// for both rings), so only the far reads of the large factors leave L1.
+const BLOCK: usize = 512;
 
 /// Default largest averaging factor: 2^17 (1.31 s at 100 kHz, the first octave past the
 /// paper's tau = 1 s).
@@ -172,7 +181,7 @@ impl RunningAllan {
 
     /// Adds samples (finite values expected; the caller validates them).
     pub fn push(&mut self, x: &[f64]) {
-        for chunk in x.chunks(CHUNK) {
+        for chunk in x.chunks(BLOCK) {
             self.push_chunk(chunk);
         }
     }
@@ -199,6 +208,64 @@ impl RunningAllan {
             .collect()
     }
 
+    /// Adds one frame to each of two series: `a`'s samples `xa` and `b`'s `xb` (the
+    /// corrector's input and output). When both have the same factors, count and frame length,
+    /// their two prefix-sum recursions, each a chain of dependent additions, run interleaved in
+    /// one loop, which nearly halves the time of that part; otherwise this is two `push`es.
+    /// Either way the results are bit for bit those of `a.push(xa); b.push(xb)`.
+    pub fn push_pair(a: &mut RunningAllan, xa: &[f64], b: &mut RunningAllan, xb: &[f64]) {
+        let aligned = a.n == b.n
+            && a.ms == b.ms
+            && a.ring_hi.len() == b.ring_hi.len()
+            && xa.len() == xb.len();
+        if !aligned {
+            a.push(xa);
+            b.push(xb);
+            return;
+        }
+        for (ca, cb) in xa.chunks(BLOCK).zip(xb.chunks(BLOCK)) {
+            if a.n == 0 {
+                a.offset = ca[0];
+                b.offset = cb[0];
+            }
+            let (first, last) = (a.n + 1, a.n + ca.len() as u64);
+            let cap = a.ring_hi.len();
+            let start = (first % cap as u64) as usize;
+            let split = (cap - start).min(ca.len());
+            let (mut sa, mut sb) = (a.state(), b.state());
+            for (ring_start, from, to) in [(start, 0, split), (0, split, ca.len())] {
+                let r = ring_start..ring_start + (to - from);
+                let ha = &mut a.ring_hi[r.clone()];
+                let la = &mut a.ring_lo[r.clone()];
+                let hb = &mut b.ring_hi[r.clone()];
+                let lb = &mut b.ring_lo[r];
+                let xs = ca[from..to].iter().zip(&cb[from..to]);
+                let ring_a = ha.iter_mut().zip(la.iter_mut());
+                let ring_b = hb.iter_mut().zip(lb.iter_mut());
+                for (((&va, &vb), (ah, al)), (bh, bl)) in xs.zip(ring_a).zip(ring_b) {
+                    sa.add(va);
+                    sb.add(vb);
+                    *ah = sa.hi;
+                    *al = sa.lo;
+                    *bh = sb.hi;
+                    *bl = sb.lo;
+                }
+            }
+            (a.hi, a.lo) = (sa.hi, sa.lo);
+            (b.hi, b.lo) = (sb.hi, sb.lo);
+            a.fold_terms(first, last);
+            b.fold_terms(first, last);
+        }
+    }
+
+    fn state(&self) -> PrefixState {
+        PrefixState {
+            hi: self.hi,
+            lo: self.lo,
+            offset: self.offset,
+        }
+    }
+
     fn push_chunk(&mut self, x: &[f64]) {
         let len = x.len();
         if len == 0 {
@@ -209,34 +276,28 @@ impl RunningAllan {
         }
         let cap = self.ring_hi.len();
         let first = self.n + 1; // prefix index of the first new sum
-        // Append z_{first} .. z_{first + len - 1}; at most one wrap of the ring.
+        let last = self.n + len as u64; // prefix index of the last new sum
+        // Append z_{first} .. z_{last}; at most one wrap of the ring.
         let start = (first % cap as u64) as usize;
         let split = (cap - start).min(len);
-        let (mut hi, mut lo, offset) = (self.hi, self.lo, self.offset);
-        for (part, (ring_start, xs)) in [(start, &x[..split]), (0, &x[split..])]
-            .into_iter()
-            .enumerate()
-        {
-            if part == 1 && xs.is_empty() {
-                break;
-            }
+        let mut st = self.state();
+        for (ring_start, xs) in [(start, &x[..split]), (0, &x[split..])] {
             let hs = &mut self.ring_hi[ring_start..ring_start + xs.len()];
             let ls = &mut self.ring_lo[ring_start..ring_start + xs.len()];
             for ((&v, h), l) in xs.iter().zip(hs).zip(ls) {
-                let v = v - offset;
-                // Two-sum: hi + v = s + err exactly.
-                let s = hi + v;
-                let bv = s - hi;
-                let err = (hi - (s - bv)) + (v - bv);
-                hi = s;
-                lo += err;
-                *h = hi;
-                *l = lo;
+                st.add(v);
+                *h = st.hi;
+                *l = st.lo;
             }
         }
-        self.hi = hi;
-        self.lo = lo;
-        let last = self.n + len as u64; // prefix index of the last new sum
+        self.hi = st.hi;
+        self.lo = st.lo;
+        self.fold_terms(first, last);
+    }
+
+    /// Adds the terms of prefix indices `first..=last` (already in the ring) to every
+    /// factor's sum and advances the count to `last`.
+    fn fold_terms(&mut self, first: u64, last: u64) {
         for (k, &m) in self.ms.iter().enumerate() {
             let m2 = 2 * m as u64;
             let j0 = first.max(m2);
@@ -247,6 +308,27 @@ impl RunningAllan {
             self.sums[k].add(s);
         }
         self.n = last;
+    }
+}
+
+/// The running prefix sum `hi + lo` of the offset-free samples.
+#[derive(Debug, Clone, Copy)]
+struct PrefixState {
+    hi: f64,
+    lo: f64,
+    offset: f64,
+}
+
+impl PrefixState {
+    #[inline(always)]
+    fn add(&mut self, x: f64) {
+        let v = x - self.offset;
+        // Two-sum: hi + v = s + err exactly.
+        let s = self.hi + v;
+        let bv = s - self.hi;
+        let err = (self.hi - (s - bv)) + (v - bv);
+        self.hi = s;
+        self.lo += err;
     }
 }
 

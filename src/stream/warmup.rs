@@ -12,17 +12,24 @@
 //! limits. While the model is being identified the server reads nothing more, so a client
 //! that keeps sending is back-pressured by TCP rather than buffered.
 //!
-//! Identification runs [`crate::analysis::selection::identify`] with the selection options
-//! of the batch pipeline on the demeaned warm-up samples (mean removed as the pipeline's
-//! preprocessing does), so the same samples give the same model as `driftlab analyze`.
+//! Identification is the batch pipeline itself: [`crate::analysis::pipeline::run`] on the
+//! warm-up samples with the pipeline's default preprocessing, identification and Allan
+//! options and the stream's `kalman` settings as the compensation options
+//! ([`KalmanSettings::pipeline_options`]). The stream takes the report's selected model, its
+//! state space (form, Q, R, prior) and its removed mean, so a stream with default settings and
+//! `driftlab analyze` on the same samples pick the same model and filter with the same state
+//! space. The pipeline's default preprocessing does not difference a series a runs test calls
+//! non-stationary (it reports the verdict); neither does the stream, which reports the verdict
+//! in `ready` (`warmup_stationary`).
 
-use crate::analysis::selection::{SelectionOptions, identify as select};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::analysis::pipeline::{self, Control};
 use crate::analysis::state_space::StateSpace;
-use crate::analysis::stationarity::remove_mean;
 use crate::analysis::{AnalysisError, ArmaModel};
+use crate::trace::{Source, Trace, Unit};
 
 use super::StreamError;
-use super::corrector::state_space;
 use super::protocol::{CandidateSummary, KalmanSettings};
 
 /// The outcome of the warm-up identification.
@@ -30,39 +37,53 @@ use super::protocol::{CandidateSummary, KalmanSettings};
 pub struct Identified {
     /// The selected model.
     pub model: ArmaModel,
-    /// The state space built for it with the stream's settings.
+    /// The state space the pipeline built for it with the stream's settings.
     pub state_space: StateSpace,
     /// The measurement variance R that runs, nm^2.
     pub measurement_variance_nm2: f64,
     /// Mean of the warm-up samples, nm (the pipeline's removed mean).
     pub mean_nm: f64,
+    /// Whether the pipeline's runs tests found the warm-up samples stationary.
+    pub stationary: bool,
     /// Every candidate with its criterion value.
     pub candidates: Vec<CandidateSummary>,
 }
 
-/// Identifies the model on the warm-up samples as the batch pipeline does: remove the mean
-/// ([`remove_mean`]), run [`crate::analysis::selection::identify`] with `selection` (the
-/// pipeline's default options unless the client chose others), take the selected model,
-/// resolve R with `settings.measurement_noise` on the demeaned samples, and build the state
-/// space of `settings.form`. Cost: that of `identify` on the warm-up samples, plus one copy.
+/// Identifies the model on the warm-up samples (nm) with the batch pipeline
+/// ([`pipeline::run`] with [`KalmanSettings::pipeline_options`]). `cancelled` is polled by
+/// the pipeline, so a stream that ends stops its identification. Cost: that of the pipeline
+/// on the warm-up samples (dominated by the candidate fits), plus one copy of them.
 pub fn identify(
     samples_nm: &[f64],
     rate_hz: f64,
     settings: &KalmanSettings,
-    selection: &SelectionOptions,
+    cancelled: &AtomicBool,
 ) -> Result<Identified, StreamError> {
-    let mut x = samples_nm.to_vec();
-    let mean_nm = remove_mean(&mut x);
-    let found = select(&x, rate_hz, selection, &mut |_, _| Ok(()))?;
-    let model = found
-        .selected_model()
-        .ok_or_else(|| AnalysisError::UnusableModel {
-            model: found.selected.clone(),
-            reason: "the selected candidate has no parameters".into(),
-        })?;
-    let r = settings.measurement_noise.resolve(&x, &model)?;
-    let ss = state_space(&model, settings, r)?;
-    let candidates = found
+    let trace = Trace {
+        samples: samples_nm.to_vec(),
+        rate_hz,
+        unit: Unit::Nm,
+        scale_nm_per_v: None,
+        source: Source::default(),
+    };
+    let is_cancelled = || cancelled.load(Ordering::Relaxed);
+    let control = Control {
+        progress: &|_, _| {},
+        cancelled: &is_cancelled,
+    };
+    let report = pipeline::run(&trace, &settings.pipeline_options(), &control)?.report;
+    let comp = report.compensation;
+    if report.preprocessing.differenced {
+        // Not reachable with the default preprocessing; the stream filters level-removed
+        // samples and cannot follow a differenced model.
+        return Err(AnalysisError::UnusableModel {
+            model: comp.model.name(),
+            reason: "the pipeline differenced the warm-up samples".into(),
+        }
+        .into());
+    }
+    let candidates = report
+        .identification
         .candidates
         .iter()
         .map(|c| CandidateSummary {
@@ -71,10 +92,11 @@ pub fn identify(
         })
         .collect();
     Ok(Identified {
-        model,
-        state_space: ss,
-        measurement_variance_nm2: r,
-        mean_nm,
+        model: comp.model,
+        state_space: comp.state_space,
+        measurement_variance_nm2: comp.measurement_variance_nm2,
+        mean_nm: report.preprocessing.mean_removed_nm,
+        stationary: report.preprocessing.stationary,
         candidates,
     })
 }

@@ -5,11 +5,12 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use driftlab::api::stream::{JobModels, StreamConfig, StreamHub, router};
+use axum::serve::ListenerExt;
+use driftlab::api::stream::{JobModels, StreamConfig, StreamHub, router, set_nodelay};
 use futures_util::{SinkExt, StreamExt};
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message;
-use tokio_tungstenite::{MaybeTlsStream, WebSocketStream, connect_async};
+use tokio_tungstenite::{MaybeTlsStream, WebSocketStream, connect_async_with_config};
 
 /// The paper's eq. 2 model as an explicit `model` field.
 pub const PAPER_MODEL: &str =
@@ -34,7 +35,7 @@ pub async fn serve(
         .expect("bind");
     let addr = listener.local_addr().expect("addr");
     tokio::spawn(async move {
-        let _ = axum::serve(listener, app).await;
+        let _ = axum::serve(listener.tap_io(set_nodelay), app).await;
     });
     (addr, hub)
 }
@@ -48,7 +49,7 @@ const WAIT: Duration = Duration::from_secs(20);
 
 impl Client {
     pub async fn connect(addr: SocketAddr) -> Client {
-        let (ws, _) = connect_async(format!("ws://{addr}/v1/stream"))
+        let (ws, _) = connect_async_with_config(format!("ws://{addr}/v1/stream"), None, true)
             .await
             .expect("connect");
         Client { ws }
