@@ -218,9 +218,16 @@ async fn bench_one_stream(url: &str, server: u32) {
     }
 }
 
-/// One paced stream: 100 kHz in `frame_samples`-sample frames for `seconds`; returns its
-/// round trips. Frame k is due at `k frame_samples / 100 kHz` after the start.
-async fn paced_stream(url: String, seed: u64, seconds: f64, frame_samples: usize) -> Vec<f64> {
+/// One paced stream: 100 kHz in `frame_samples`-sample frames for `seconds`; returns, per
+/// frame, when it was sent (s since `epoch`) and its round trip (s). Frame k is due at
+/// `k frame_samples / 100 kHz` after the start.
+async fn paced_stream(
+    url: String,
+    seed: u64,
+    seconds: f64,
+    frame_samples: usize,
+    epoch: Instant,
+) -> Vec<(f64, f64)> {
     let (ws, _) = connect_async_with_config(url.as_str(), None, true)
         .await
         .expect("connect");
@@ -256,7 +263,7 @@ async fn paced_stream(url: String, seed: u64, seconds: f64, frame_samples: usize
             Message::Binary(b) => {
                 let sent = rx.recv().await.expect("a send time per reply");
                 assert_eq!(b.len(), frame_samples * 4);
-                rtt.push(sent.elapsed().as_secs_f64());
+                rtt.push(((sent - epoch).as_secs_f64(), sent.elapsed().as_secs_f64()));
             }
             Message::Close(_) => break,
             _ => {}
@@ -281,6 +288,7 @@ async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64, fra
             }
         }
     });
+    let epoch = Instant::now();
     let tasks: Vec<_> = (0..streams)
         .map(|i| {
             tokio::spawn(paced_stream(
@@ -288,13 +296,28 @@ async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64, fra
                 100 + i as u64,
                 seconds,
                 frame_samples,
+                epoch,
             ))
         })
         .collect();
-    let mut all = Vec::new();
+    let mut timed = Vec::new();
     for t in tasks {
-        all.extend(t.await.expect("stream task"));
+        timed.extend(t.await.expect("stream task"));
     }
+    // p99 per 10 s window of send time, to tell a start-up transient from a steady state.
+    let windows: Vec<String> = (0..(seconds / 10.0).ceil() as usize)
+        .filter_map(|w| {
+            let (a, b) = (w as f64 * 10.0, (w + 1) as f64 * 10.0);
+            let mut v: Vec<f64> = timed
+                .iter()
+                .filter(|(t, _)| *t >= a && *t < b)
+                .map(|&(_, r)| r)
+                .collect();
+            v.sort_by(f64::total_cmp);
+            (!v.is_empty()).then(|| format!("{a:.0}-{b:.0} s {:.2}", percentile(&v, 0.99) * 1e3))
+        })
+        .collect();
+    let mut all: Vec<f64> = timed.iter().map(|&(_, r)| r).collect();
     let (s1, c1) = (cpu_s(&pid.to_string()), cpu_s("self"));
     let series = sampler.await.expect("sampler");
     all.sort_by(f64::total_cmp);
@@ -315,6 +338,7 @@ async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64, fra
         c1 - c0,
         load_average()
     );
+    println!("p99 round trip (ms) by send time: {}", windows.join(", "));
     let trace: Vec<String> = series
         .iter()
         .map(|(t, mb)| format!("{t:.0}s {mb:.1}"))

@@ -19,8 +19,8 @@ use driftlab::analysis::pipeline::{
 };
 use driftlab::analysis::simulate::{paper_preset_with, simulate_bead};
 use driftlab::analysis::state_space::{Form, MeasurementNoise};
-use driftlab::trace::{Source, Trace, Unit};
 use driftlab::api::stream::StreamConfig;
+use driftlab::trace::{Source, Trace, Unit};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use stream_support::{Client, serve, started};
@@ -50,19 +50,26 @@ fn assert_same_model(ready: &serde_json::Value, report: &Report) {
     let model = &report.compensation.model;
     assert_eq!(ready["model_name"], report.identification.selected);
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
-    let list = |k: &str| -> Vec<f64> { serde_json::from_value(ready["model"][k].clone()).expect(k) };
+    let list =
+        |k: &str| -> Vec<f64> { serde_json::from_value(ready["model"][k].clone()).expect(k) };
     let (phi, theta) = (list("phi"), list("theta"));
     assert_eq!(phi.len(), model.phi.len());
     assert_eq!(theta.len(), model.theta.len());
     assert!(phi.iter().zip(&model.phi).all(|(a, b)| close(*a, *b)));
     assert!(theta.iter().zip(&model.theta).all(|(a, b)| close(*a, *b)));
     let num = |k: &str| ready[k].as_f64().expect(k);
-    assert!(close(ready["model"]["sigma2"].as_f64().expect("sigma2"), model.sigma2));
+    assert!(close(
+        ready["model"]["sigma2"].as_f64().expect("sigma2"),
+        model.sigma2
+    ));
     assert!(close(
         num("measurement_variance_nm2"),
         report.compensation.measurement_variance_nm2
     ));
-    assert!(close(num("offset_nm"), report.preprocessing.mean_removed_nm));
+    assert!(close(
+        num("offset_nm"),
+        report.preprocessing.mean_removed_nm
+    ));
     assert!(close(num("q_scale"), report.compensation.q_scale));
     assert_eq!(
         ready["form"],
@@ -164,7 +171,10 @@ async fn auto_identifies_the_batch_model_and_answers_every_warmup_frame() {
         .zip(&batch.compensated)
         .map(|(a, b)| (a - b).abs() / rms)
         .fold(0.0, f64::max);
-    assert!(worst_warmup <= 1e-12, "warm-up vs pipeline {worst_warmup:e}");
+    assert!(
+        worst_warmup <= 1e-12,
+        "warm-up vs pipeline {worst_warmup:e}"
+    );
     let shifted: Vec<f64> = x.iter().map(|v| v - mean).collect();
     let whole = filter(
         &report.compensation.state_space,
