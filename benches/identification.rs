@@ -1,7 +1,9 @@
 //! Identification timings on a 1e7-sample ARMA(2,1) (the paper's model): autocovariance to
 //! the long-AR lag 259, the correlogram to lag 50, the long-AR residuals, Hannan-Rissanen
 //! ARMA(2,1), one likelihood pass, Ljung-Box, and identify() with the paper's five
-//! candidates. Prints the best of a few runs, in seconds (wall clock).
+//! candidates, then preprocessing + identify() on the paper preset (the issue-2 acceptance
+//! stage). Prints the best wall time of a few runs and the mean process CPU time (user +
+//! system, all threads), in seconds.
 //!
 //! Run: `cargo bench --bench identification`.
 
@@ -101,4 +103,55 @@ fn main() {
     println!("identify, 5 candidates + ACF50  {t}");
     let id = identify(&x, 1e5, &sel, &mut |_, _| Ok(())).unwrap();
     println!("selected {}: {}", id.selected, id.reason);
+    for c in &id.candidates {
+        let q: Vec<String> = c
+            .ljung_box
+            .iter()
+            .map(|l| format!("{:.10e}", l.q))
+            .collect();
+        let psd = c.residual_psd.as_ref();
+        println!(
+            "  {:<10} llf {:.10e}  Q {}  flatness {:.12}  low/high {:.12}",
+            c.name,
+            c.loglik,
+            q.join(" "),
+            psd.map_or(f64::NAN, |p| p.flatness),
+            psd.map_or(f64::NAN, |p| p.low_high_ratio)
+        );
+    }
+    preprocessing_and_identification();
+}
+
+/// The issue-2 acceptance stage on the paper preset: preprocessing as the pipeline does it
+/// (moments, normality, demeaned copy, two runs tests) followed by identify().
+fn preprocessing_and_identification() {
+    use driftlab::analysis::moments::{moments, normality};
+    use driftlab::analysis::simulate::{paper_preset_with, simulate_bead};
+    use driftlab::analysis::stationarity::{SegmentStatistic, remove_mean, runs_test};
+    let params = paper_preset_with(10_000_000, 7);
+    let raw = simulate_bead(&params).expect("simulate");
+    let sel = SelectionOptions::default();
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("paper preset, N = {}, load {}", raw.len(), load.trim());
+    for _ in 0..3 {
+        let (c0, t0) = (cpu_seconds(), Instant::now());
+        let m = moments(&raw).unwrap();
+        black_box(normality(&m, 0.05).unwrap());
+        let mut demeaned = raw.clone();
+        remove_mean(&mut demeaned);
+        black_box(runs_test(&demeaned, 20, SegmentStatistic::Mean, 0.05).unwrap());
+        black_box(runs_test(&demeaned, 20, SegmentStatistic::MeanSquare, 0.05).unwrap());
+        let (c1, t1) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        let id = identify(&demeaned, params.rate_hz, &sel, &mut |_, _| Ok(())).unwrap();
+        let (c2, t2) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        println!(
+            "  preprocessing wall {t1:.3} s cpu {:.2} s | identify wall {:.3} s cpu {:.2} s | \
+             total wall {t2:.3} s cpu {:.2} s  ({})",
+            c1 - c0,
+            t2 - t1,
+            c2 - c1,
+            c2 - c0,
+            id.selected
+        );
+    }
 }

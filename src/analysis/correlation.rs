@@ -312,6 +312,119 @@ fn direct_lag_sums_range(
     totals
 }
 
+/// Demeaned lag-product sums of a series that arrives block by block and is never stored
+/// (the one-step prediction errors of a candidate model, produced in cache-sized blocks).
+///
+/// The mean is not known until the end, so the products are formed about a provisional
+/// centre `c` (the mean of the first block) with the same blocked kernel as
+/// [`direct_lag_sums`], and then moved exactly to the sample mean: with `d_t = x_t - c` and
+/// `m = mean(d)`, `sum_{t>=k} (d_t - m)(d_{t-k} - m) = S_k - m (A_k + B_k) + (N - k) m^2`,
+/// where `A_k` is the sum of `d` without its first k values and `B_k` without its last k.
+/// Because `c` is close to the mean, the correction is small and adds no cancellation.
+/// Memory O(L + block), time O(N L) like the direct sums.
+pub(crate) struct LagSumStream {
+    max_lag: usize,
+    width: usize,
+    centre: Option<f64>,
+    /// `[look-back of width values of d (zeros before the start) | block]`
+    buf: Vec<f64>,
+    totals: Vec<f64>,
+    block_sums: Vec<f64>,
+    /// The first `max_lag` values of d.
+    head: Vec<f64>,
+    sum: f64,
+    n: usize,
+    finite: bool,
+}
+
+impl LagSumStream {
+    /// An empty stream for lags `0..=max_lag`.
+    pub(crate) fn new(max_lag: usize) -> Self {
+        let width = (max_lag + 1).div_ceil(LAG_GROUP) * LAG_GROUP;
+        Self {
+            max_lag,
+            width,
+            centre: None,
+            buf: vec![0.0; width + DIRECT_BLOCK],
+            totals: vec![0.0; width],
+            block_sums: vec![0.0; width],
+            head: Vec::with_capacity(max_lag),
+            sum: 0.0,
+            n: 0,
+            finite: true,
+        }
+    }
+
+    /// Appends the next samples of the series.
+    pub(crate) fn push(&mut self, block: &[f64]) {
+        let w = self.width;
+        for chunk in block.chunks(DIRECT_BLOCK) {
+            let c = *self
+                .centre
+                .get_or_insert_with(|| sum_lanes(chunk) / chunk.len() as f64);
+            let b = chunk.len();
+            for (dst, &v) in self.buf[w..w + b].iter_mut().zip(chunk) {
+                *dst = v - c;
+            }
+            let d = &self.buf[w..w + b];
+            if self.head.len() < self.max_lag {
+                let take = (self.max_lag - self.head.len()).min(b);
+                self.head.extend_from_slice(&d[..take]);
+            }
+            let s = sum_lanes(d);
+            self.finite &= s.is_finite();
+            self.sum += s;
+            block_lag_sums(&self.buf[..w + b], w, &mut self.block_sums);
+            for (t, s) in self.totals.iter_mut().zip(&self.block_sums) {
+                *t += s;
+            }
+            self.buf.copy_within(b..b + w, 0);
+            self.n += b;
+        }
+    }
+
+    /// The sample mean and the demeaned sums `S_0..S_max_lag`, with the checks of
+    /// `demeaned_lag_sums_checked` (at least two samples, finite, non-zero variance).
+    pub(crate) fn finish(self) -> Result<(f64, Vec<f64>), AnalysisError> {
+        let n = self.n;
+        if n < 2 {
+            return Err(AnalysisError::TooFewSamples {
+                step: "autocorrelation",
+                needed: 2,
+                got: n,
+            });
+        }
+        let c = self.centre.unwrap_or(0.0);
+        let m = self.sum / n as f64;
+        let mean = c + m;
+        if !self.finite || !mean.is_finite() {
+            return Err(non_finite());
+        }
+        // After the last block buf[..width] holds the last `width` values of d, newest last.
+        let w = self.width;
+        let eff = self.max_lag.min(n - 1);
+        let mut sums = vec![0.0; self.max_lag + 1];
+        let (mut head_sum, mut tail_sum) = (0.0, 0.0);
+        for k in 0..=eff {
+            if k > 0 {
+                head_sum += self.head[k - 1];
+                tail_sum += self.buf[w - k];
+            }
+            let a = self.sum - head_sum;
+            let b = self.sum - tail_sum;
+            sums[k] = self.totals[k] - m * (a + b) + (n - k) as f64 * m * m;
+        }
+        let c0 = sums[0] / n as f64;
+        if !c0.is_finite() {
+            return Err(non_finite());
+        }
+        if c0 <= 1e-24 * (c0 + mean * mean) || c0 <= f64::MIN_POSITIVE {
+            return Err(AnalysisError::ZeroVariance);
+        }
+        Ok((mean, sums))
+    }
+}
+
 /// Lags handled together by the kernel: one load of `y_t` serves this many products.
 const LAG_GROUP: usize = 4;
 
@@ -620,6 +733,45 @@ mod tests {
             let want: f64 = (k..n).map(|t| (x[t] - mean) * (x[t - k] - mean)).sum();
             assert!((f[k] - want).abs() <= 1e-11 * d[0], "fft {k}");
         }
+    }
+
+    #[test]
+    fn streamed_sums_match_naive_demeaned_sums() {
+        // Uneven block sizes, a large offset (the centre then matters), and series shorter
+        // than the lags.
+        for &n in &[2usize, 3, 17, 2047, 2049, 9000, 20000] {
+            let x: Vec<f64> = series(n).iter().map(|v| v + 1e4).collect();
+            let mean = accurate_mean(&x);
+            for &l in &[0usize, 1, 5, 20, 33] {
+                let want = naive(&x, mean, l.min(n - 1));
+                let mut s = LagSumStream::new(l);
+                let mut rest = &x[..];
+                let mut size = 1;
+                while !rest.is_empty() {
+                    let take = size.min(rest.len());
+                    s.push(&rest[..take]);
+                    rest = &rest[take..];
+                    size = size * 3 + 7;
+                }
+                let (m, got) = s.finish().unwrap();
+                assert!((m - mean).abs() <= 1e-12 * mean.abs(), "mean n={n}");
+                assert_eq!(got.len(), l + 1);
+                for k in 0..=l {
+                    let w = want.get(k).copied().unwrap_or(0.0);
+                    assert!(
+                        (got[k] - w).abs() <= 1e-11 * want[0],
+                        "n={n} l={l} k={k}: {} vs {w}",
+                        got[k]
+                    );
+                }
+            }
+        }
+        let mut s = LagSumStream::new(3);
+        s.push(&[2.5; 50]);
+        assert_eq!(s.finish(), Err(AnalysisError::ZeroVariance));
+        let mut s = LagSumStream::new(3);
+        s.push(&[1.0, f64::NAN, 2.0]);
+        assert!(s.finish().is_err());
     }
 
     #[test]

@@ -14,7 +14,8 @@
 //! which `F` is constant and each sample costs O(m) in the filter's steady-state loop
 //! (`m = max(p, q + 1)`, fixed-size arrays for m <= 8).
 //! Cost: O(N m) time after a transient of typically tens of samples; memory: the residual
-//! buffer (N values, caller-owned, capacity reused) and O(m^2).
+//! buffer (N values, caller-owned, capacity reused) and O(m^2), or, for the streamed form
+//! used by model selection, one block of 4096 prediction errors instead of the buffer.
 
 use super::kalman::{KalmanFilter, KalmanOptions};
 use super::state_space::StateSpace;
@@ -50,6 +51,38 @@ pub fn gaussian_loglik(
         residuals.resize(start + block.len(), 0.0);
         kf.innovations(block, &mut residuals[start..]);
     }
+    finish(&kf, model)
+}
+
+/// [`gaussian_loglik`] without a series-length buffer: the prediction errors are handed to
+/// `on_block` in blocks of at most 4096 values, in order, while they are in cache (the same
+/// blocks and arithmetic as [`gaussian_loglik`], so the log-likelihood is identical). An
+/// `Err` from `on_block` stops the pass and is returned. Memory O(m^2 + 4096).
+pub(crate) fn gaussian_loglik_streamed(
+    x: &[f64],
+    model: &ArmaModel,
+    on_block: &mut dyn FnMut(&[f64]) -> Result<(), AnalysisError>,
+) -> Result<f64, AnalysisError> {
+    if x.is_empty() {
+        return Err(AnalysisError::TooFewSamples {
+            step: "Gaussian log-likelihood",
+            needed: 1,
+            got: 0,
+        });
+    }
+    let ss = StateSpace::harvey(model, 0.0)?;
+    let mut kf = KalmanFilter::new(&ss, &KalmanOptions::default())?;
+    let mut buf = vec![0.0; BLOCK.min(x.len())];
+    for block in x.chunks(BLOCK) {
+        let v = &mut buf[..block.len()];
+        kf.innovations(block, v);
+        on_block(v)?;
+    }
+    finish(&kf, model)
+}
+
+/// The checks and the log-likelihood at the end of a filter pass.
+fn finish(kf: &KalmanFilter, model: &ArmaModel) -> Result<f64, AnalysisError> {
     if kf.missing_samples() > 0 {
         return Err(AnalysisError::InvalidOption {
             name: "samples",

@@ -23,17 +23,22 @@
 //! AIC differences, 10 a "very strong evidence" margin for BIC, Kass & Raftery 1995).
 //!
 //! Cost for N samples: one autocovariance pass to lag max(L, p, acf_max_lag) shared by the
-//! correlogram and every AR fit; one streamed long-AR residual pass per long-AR order shared
-//! by the ARMA candidates (O(N log M), no stored residual series) plus one bias-correction
-//! pass per ARMA candidate; per candidate one likelihood pass, one Ljung-Box lag-sum pass and
-//! one Welch PSD. Threads (for N >= 2^20 on a machine with two cores): the Hannan-Rissanen
-//! fits run on a second thread while the AR candidates are scored, and each candidate's
-//! Ljung-Box sums run beside its PSD. Memory: ONE series-length buffer (8 N bytes), holding
-//! each candidate's one-step prediction errors in turn, plus O(L + M) per thread.
+//! correlogram and every AR fit (FFT, two threads); one streamed long-AR residual pass per
+//! long-AR order shared by the ARMA candidates (O(N log M), no stored residual series) plus
+//! one bias-correction pass per ARMA candidate; per candidate ONE fused pass: the Kalman
+//! filter's prediction errors, 4096 at a time, feed the exact likelihood, the Ljung-Box lag
+//! sums and the Welch segments while they are in cache (O(N (m + h) + N log L)).
+//! Threads (N >= 2^20 and two cores): two workers take jobs from a queue, the
+//! Hannan-Rissanen fits first (each queues its ARMA candidates when done), then the AR
+//! candidates, so one core fits the ARMA models while the other scores the AR ones; the
+//! calling thread collects the results and runs the progress callback. Memory: no
+//! series-length buffer at all; O(L + h + 4096) per job.
 
+use std::collections::VecDeque;
 use std::fmt;
 use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Condvar, Mutex, mpsc};
 
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
@@ -44,11 +49,13 @@ use super::arma::{
     hannan_rissanen_streamed,
 };
 use super::correlation::{
-    Correlogram, correlogram_from_autocovariance, demeaned_lag_sums_checked,
+    Correlogram, LagSumStream, correlogram_from_autocovariance, demeaned_lag_sums_checked,
     demeaned_lag_sums_checked_with, sums_to_autocovariance, worker_count,
 };
-use super::likelihood::gaussian_loglik;
-use super::spectrum::{DEFAULT_SEGMENT_LEN, PsdSummary, residual_psd_summary};
+use super::likelihood::gaussian_loglik_streamed;
+use super::spectrum::{
+    DEFAULT_SEGMENT_LEN, MIN_SEGMENT_LEN, PsdSummary, WelchStream, summarize_residual_psd,
+};
 use super::{AnalysisError, ArmaModel};
 
 /// One candidate model order.
@@ -286,19 +293,36 @@ fn ljung_box_with(
     workers: usize,
 ) -> Vec<LjungBox> {
     let n = residuals.len();
-    let max_lag = lags.iter().copied().filter(|&h| h < n).max().unwrap_or(0);
-    let acf = demeaned_lag_sums_checked_with(residuals, max_lag, workers)
+    let max_lag = ljung_box_max_lag(lags, n);
+    let sums = demeaned_lag_sums_checked_with(residuals, max_lag, workers)
         .ok()
-        .map(|(_, s)| {
-            let c0 = s[0];
-            s.iter().map(|v| v / c0).collect::<Vec<f64>>()
-        });
+        .map(|(_, s)| s);
+    ljung_box_from_sums(sums.as_deref(), n, lags, model_df)
+}
+
+/// The largest lag of `lags` that a series of `n` samples has.
+fn ljung_box_max_lag(lags: &[usize], n: usize) -> usize {
+    lags.iter().copied().filter(|&h| h < n).max().unwrap_or(0)
+}
+
+/// Ljung-Box statistics from the demeaned lag sums `S_0..S_max` of `n` residuals (`None` when
+/// they could not be computed: every Q is then NaN).
+fn ljung_box_from_sums(
+    sums: Option<&[f64]>,
+    n: usize,
+    lags: &[usize],
+    model_df: usize,
+) -> Vec<LjungBox> {
+    let acf = sums.map(|s| {
+        let c0 = s[0];
+        s.iter().map(|v| v / c0).collect::<Vec<f64>>()
+    });
     let nf = n as f64;
     lags.iter()
         .map(|&h| {
             let dof = h.saturating_sub(model_df);
             let q = match &acf {
-                Some(r) if h >= 1 && h < n => {
+                Some(r) if h >= 1 && h < n && h < r.len() => {
                     let s: f64 = (1..=h).map(|k| r[k] * r[k] / (nf - k as f64)).sum();
                     nf * (nf + 2.0) * s
                 }
@@ -392,9 +416,9 @@ impl Identification {
 
 /// Fits, scores and selects among `opts.candidates` for a demeaned series sampled at
 /// `rate_hz`. `on_candidate(done, total)` runs on the calling thread after each candidate is
-/// scored (`done` counts them; the AR candidates are scored first, then the ARMA ones); an
+/// scored (`done` counts them, in the order they finish, usually the AR candidates first); an
 /// `Err` from it aborts identification with that error (cancellation), stopping the
-/// background Hannan-Rissanen pass too. Results are reported in the requested order.
+/// running fits and scores too. Results are reported in the requested order.
 ///
 /// Errors: invalid options, or a series on which no autocovariance can be computed (too
 /// short, constant, non-finite), or no candidate could be fitted. A single candidate that
@@ -428,65 +452,91 @@ pub fn identify(
     let acf_lag = opts.acf_max_lag.min(max_needed);
     let correlogram = correlogram_from_autocovariance(&acov, n, acf_lag);
 
-    // The AR fits come straight from the autocovariance. The ARMA fits (Hannan-Rissanen,
-    // streamed, no series-length buffer) run on a second thread while the AR candidates are
-    // scored on this one with the single residual buffer; then the ARMA candidates are scored.
+    // Work for the two cores: the Hannan-Rissanen fit of each long-AR group (which then
+    // queues its ARMA candidates) and the scoring of every candidate. Each job streams the
+    // series once and needs O(L) memory; the caller's thread collects the results.
     let total = opts.candidates.len();
     let mut results: Vec<Option<CandidateResult>> = vec![None; total];
-    let mut buffer: Vec<f64> = Vec::new();
-    let mut done = 0usize;
-    let cancel = AtomicBool::new(false);
     let arma_jobs = arma_jobs(opts, &acov, n, &long_order);
-    let overlap = worker_count(n) > 1;
-    let (arma_fits, scored) = std::thread::scope(|s| {
-        let fit_all = || fit_arma(x, &arma_jobs, opts, &cancel);
-        let background = if overlap {
-            Some(s.spawn(fit_all))
-        } else {
-            None
-        };
-        let mut score_ar = || -> Result<(), AnalysisError> {
-            for (i, c) in opts.candidates.iter().enumerate() {
-                if c.q > 0 {
-                    continue;
-                }
-                let r = match fit_ar(x, mean, &sums, &acov, c.p, opts.ar_method) {
-                    Ok((model, method)) => score(x, rate_hz, opts, *c, model, method, &mut buffer),
-                    Err(e) => failed(*c, e.to_string()),
-                };
-                results[i] = Some(r);
-                done += 1;
-                on_candidate(done, total)?;
-            }
-            Ok(())
-        };
-        let scored = score_ar();
-        if scored.is_err() {
-            cancel.store(true, Ordering::Relaxed);
+    let mut queue: VecDeque<Job> = (0..arma_jobs.len()).map(Job::Fit).collect();
+    for (i, c) in opts.candidates.iter().enumerate() {
+        if c.q > 0 {
+            continue;
         }
-        let fits = match background {
-            Some(h) => h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)),
-            None => fit_all(),
-        };
-        (fits, scored)
-    });
-    scored?;
-    let arma_fits = arma_fits?;
-    for (i, fit) in arma_fits {
-        let c = opts.candidates[i];
-        results[i] = Some(match fit {
-            Ok((model, method)) => score(x, rate_hz, opts, c, model, method, &mut buffer),
-            Err(reason) => failed(c, reason),
+        queue.push_back(match fit_ar(x, mean, &sums, &acov, c.p, opts.ar_method) {
+            Ok((model, method)) => Job::Score {
+                index: i,
+                model,
+                method,
+            },
+            Err(e) => Job::Failed(i, e.to_string()),
         });
-        done += 1;
-        on_candidate(done, total)?;
     }
+    let work = Work {
+        x,
+        rate_hz,
+        opts,
+        arma_jobs: &arma_jobs,
+        state: Mutex::new(Queue {
+            jobs: queue,
+            fitting: 0,
+        }),
+        ready: Condvar::new(),
+        cancel: AtomicBool::new(false),
+    };
+    let mut done = 0usize;
+    let mut outcome: Result<(), AnalysisError> = Ok(());
+    let mut handle = |msg: Msg, results: &mut Vec<Option<CandidateResult>>| match msg {
+        Msg::Scored(i, r) => {
+            results[i] = Some(r);
+            done += 1;
+            on_candidate(done, total)
+        }
+        Msg::Fatal(e) => Err(e),
+    };
+    let workers = worker_count(n);
+    if workers <= 1 {
+        while let Some(job) = work.next_job() {
+            for msg in work.run(job) {
+                if outcome.is_ok() {
+                    outcome = handle(msg, &mut results);
+                }
+            }
+            if outcome.is_err() {
+                break;
+            }
+        }
+    } else {
+        std::thread::scope(|s| {
+            let (tx, rx) = mpsc::channel::<Msg>();
+            for _ in 0..workers {
+                let tx = tx.clone();
+                let work = &work;
+                s.spawn(move || {
+                    while let Some(job) = work.next_job() {
+                        for msg in work.run(job) {
+                            // The receiver only goes away once cancelled.
+                            let _ = tx.send(msg);
+                        }
+                    }
+                });
+            }
+            drop(tx);
+            for msg in rx {
+                if let Err(e) = handle(msg, &mut results) {
+                    outcome = Err(e);
+                    work.stop();
+                    break;
+                }
+            }
+        });
+    }
+    outcome?;
     let results: Vec<CandidateResult> = results
         .into_iter()
         .zip(&opts.candidates)
         .map(|(r, c)| r.unwrap_or_else(|| failed(*c, "not fitted".to_string())))
         .collect();
-    drop(buffer);
 
     let (selected, reason) = select(&results, opts)?;
     Ok(Identification {
@@ -545,35 +595,162 @@ fn arma_jobs(
         .collect()
 }
 
-/// Hannan-Rissanen fits of every ARMA candidate, one streamed pass per long AR, on one
-/// thread. Returns (candidate index, fit or reason); the outer error is cancellation.
+/// A unit of work of [`identify`].
+enum Job {
+    /// The Hannan-Rissanen fits of `arma_jobs[i]`; queues a score job per candidate.
+    Fit(usize),
+    /// Likelihood, criteria, Ljung-Box and PSD of one fitted candidate.
+    Score {
+        index: usize,
+        model: ArmaModel,
+        method: String,
+    },
+    /// A candidate that could not be fitted, with the reason.
+    Failed(usize, String),
+}
+
+/// What a job reports to the collecting thread.
+enum Msg {
+    Scored(usize, CandidateResult),
+    /// An error of a shared pass (cancellation): identification fails with it.
+    Fatal(AnalysisError),
+}
+
+struct Queue {
+    jobs: VecDeque<Job>,
+    /// Fit jobs running, which may still queue score jobs.
+    fitting: usize,
+}
+
+/// The shared state of one identification: inputs, the job queue and the cancel flag.
+struct Work<'a> {
+    x: &'a [f64],
+    rate_hz: f64,
+    opts: &'a SelectionOptions,
+    arma_jobs: &'a [ArmaJob],
+    state: Mutex<Queue>,
+    ready: Condvar,
+    cancel: AtomicBool,
+}
+
+impl Work<'_> {
+    /// The next job, waiting while a fit may still queue some; `None` when all is done or
+    /// cancelled.
+    fn next_job(&self) -> Option<Job> {
+        // A poisoned lock means a worker panicked (a bug); stop taking jobs.
+        let mut q = self.state.lock().ok()?;
+        loop {
+            if self.cancel.load(Ordering::Relaxed) {
+                return None;
+            }
+            if let Some(job) = q.jobs.pop_front() {
+                if matches!(job, Job::Fit(_)) {
+                    q.fitting += 1;
+                }
+                return Some(job);
+            }
+            if q.fitting == 0 {
+                return None;
+            }
+            q = self.ready.wait(q).ok()?;
+        }
+    }
+
+    fn stop(&self) {
+        self.cancel.store(true, Ordering::Relaxed);
+        let _guard = self.state.lock();
+        self.ready.notify_all();
+    }
+
+    fn run(&self, job: Job) -> Vec<Msg> {
+        match job {
+            Job::Failed(i, reason) => {
+                vec![Msg::Scored(i, failed(self.opts.candidates[i], reason))]
+            }
+            Job::Score {
+                index,
+                model,
+                method,
+            } => {
+                let c = self.opts.candidates[index];
+                match score(
+                    self.x,
+                    self.rate_hz,
+                    self.opts,
+                    c,
+                    model,
+                    method,
+                    &self.cancel,
+                ) {
+                    Ok(r) => vec![Msg::Scored(index, r)],
+                    Err(e) => vec![Msg::Fatal(e)],
+                }
+            }
+            Job::Fit(j) => {
+                let fits = fit_arma(self.x, &self.arma_jobs[j], self.opts, &self.cancel);
+                let mut msgs = Vec::new();
+                let mut new_jobs = Vec::new();
+                match fits {
+                    Ok(fits) => {
+                        for (i, fit) in fits {
+                            new_jobs.push(match fit {
+                                Ok((model, method)) => Job::Score {
+                                    index: i,
+                                    model,
+                                    method,
+                                },
+                                Err(reason) => Job::Failed(i, reason),
+                            });
+                        }
+                    }
+                    Err(e) => msgs.push(Msg::Fatal(e)),
+                }
+                if let Ok(mut q) = self.state.lock() {
+                    q.fitting -= 1;
+                    // Fits come first in the queue, so these run as soon as a thread is free.
+                    q.jobs.extend(new_jobs);
+                }
+                self.ready.notify_all();
+                msgs
+            }
+        }
+    }
+}
+
+/// Hannan-Rissanen fits of the ARMA candidates of one long-AR group, one streamed pass, on
+/// one thread. Returns (candidate index, fit or reason); the outer error is cancellation.
 #[allow(clippy::type_complexity)]
 fn fit_arma(
     x: &[f64],
-    jobs: &[ArmaJob],
+    job: &ArmaJob,
     opts: &SelectionOptions,
     cancel: &AtomicBool,
 ) -> Result<Vec<(usize, Result<(ArmaModel, String), String>)>, AnalysisError> {
-    let mut out = Vec::new();
-    for job in jobs {
-        let long_phi = match &job.long_phi {
-            Ok(phi) => phi,
-            Err(e) => {
-                out.extend(job.members.iter().map(|&(i, _, _)| (i, Err(e.to_string()))));
-                continue;
-            }
-        };
-        let specs: Vec<(usize, usize)> = job.members.iter().map(|&(_, p, q)| (p, q)).collect();
-        let fits = hannan_rissanen_streamed(
-            x,
-            &specs,
-            long_phi,
-            opts.hannan_rissanen.unbiased,
-            1,
-            Some(cancel),
-        )?;
-        for (&(i, _, _), fit) in job.members.iter().zip(fits) {
-            out.push((
+    let long_phi = match &job.long_phi {
+        Ok(phi) => phi,
+        Err(e) => {
+            return Ok(job
+                .members
+                .iter()
+                .map(|&(i, _, _)| (i, Err(e.to_string())))
+                .collect());
+        }
+    };
+    let specs: Vec<(usize, usize)> = job.members.iter().map(|&(_, p, q)| (p, q)).collect();
+    let fits = hannan_rissanen_streamed(
+        x,
+        &specs,
+        long_phi,
+        opts.hannan_rissanen.unbiased,
+        1,
+        Some(cancel),
+    )?;
+    Ok(job
+        .members
+        .iter()
+        .zip(fits)
+        .map(|(&(i, _, _), fit)| {
+            (
                 i,
                 fit.map(|f| {
                     let how = if f.bias_corrected {
@@ -587,10 +764,9 @@ fn fit_arma(
                     )
                 })
                 .map_err(|e| e.to_string()),
-            ));
-        }
-    }
-    Ok(out)
+            )
+        })
+        .collect())
 }
 
 fn validate_options(rate_hz: f64, opts: &SelectionOptions) -> Result<(), AnalysisError> {
@@ -672,7 +848,10 @@ fn failed(c: CandidateSpec, reason: String) -> CandidateResult {
     }
 }
 
-/// Likelihood, criteria, Ljung-Box and residual PSD of one fitted candidate.
+/// Likelihood, criteria, Ljung-Box and residual PSD of one fitted candidate, in one pass:
+/// each block of one-step prediction errors from the Kalman filter feeds the Ljung-Box lag
+/// sums and the Welch segments while it is in cache, so no residual series is stored. The
+/// outer error is cancellation.
 fn score(
     x: &[f64],
     rate_hz: f64,
@@ -680,8 +859,8 @@ fn score(
     c: CandidateSpec,
     model: ArmaModel,
     method: String,
-    buffer: &mut Vec<f64>,
-) -> CandidateResult {
+    cancel: &AtomicBool,
+) -> Result<CandidateResult, AnalysisError> {
     let n = x.len();
     let stationary = is_stationary(&model.phi);
     let invertible = is_invertible(&model.theta);
@@ -705,47 +884,52 @@ fn score(
     };
     if !stationary {
         out.error = Some("the AR part is not stationary; the exact likelihood is undefined".into());
-        return out;
+        return Ok(out);
     }
-    let llf = match gaussian_loglik(x, &model, buffer) {
+    let mut lag_sums = LagSumStream::new(ljung_box_max_lag(&opts.ljung_box_lags, n));
+    let l = opts.psd_segment_len;
+    // As `welch` requires: a usable segment length and at least one segment.
+    let mut psd = (l >= MIN_SEGMENT_LEN && n >= l).then(|| WelchStream::new(l));
+    let mut on_block = |v: &[f64]| -> Result<(), AnalysisError> {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(AnalysisError::Cancelled);
+        }
+        lag_sums.push(v);
+        if let Some(w) = &mut psd
+            && w.push(v).is_err()
+        {
+            psd = None;
+        }
+        Ok(())
+    };
+    let llf = match gaussian_loglik_streamed(x, &model, &mut on_block) {
         Ok(v) if v.is_finite() => v,
         Ok(v) => {
             out.error = Some(format!("the log-likelihood is not finite ({v})"));
-            return out;
+            return Ok(out);
         }
+        Err(AnalysisError::Cancelled) => return Err(AnalysisError::Cancelled),
         Err(e) => {
             out.error = Some(e.to_string());
-            return out;
+            return Ok(out);
         }
     };
     let k = c.n_params() as f64;
     out.loglik = llf;
     out.aic = -2.0 * llf + 2.0 * k;
     out.bic = -2.0 * llf + k * (n as f64).ln();
-    let resid: &[f64] = buffer;
-    let df = c.p + c.q;
-    let (lb, psd) = if worker_count(n) > 1 {
-        std::thread::scope(|s| {
-            let psd = s.spawn(|| residual_psd_summary(resid, rate_hz, opts.psd_segment_len));
-            // One thread each: the PSD is the longer task.
-            let lb = ljung_box_with(resid, &opts.ljung_box_lags, df, 1);
-            // A panic in the PSD thread is a bug there; report it as a missing PSD.
-            (lb, psd.join().ok().and_then(|r| r.ok()))
-        })
-    } else {
-        (
-            ljung_box(resid, &opts.ljung_box_lags, df),
-            residual_psd_summary(resid, rate_hz, opts.psd_segment_len).ok(),
-        )
-    };
-    out.ljung_box = lb;
-    out.residual_psd = psd;
+    let sums = lag_sums.finish().ok().map(|(_, s)| s);
+    out.ljung_box = ljung_box_from_sums(sums.as_deref(), n, &opts.ljung_box_lags, c.p + c.q);
+    out.residual_psd = psd
+        .filter(|w| w.segments() > 0)
+        .and_then(|w| w.finish(rate_hz).ok())
+        .and_then(|p| summarize_residual_psd(p).ok());
     if !invertible {
         out.error = Some(
             "the MA part is not invertible; an equivalent invertible model exists".to_string(),
         );
     }
-    out
+    Ok(out)
 }
 
 fn criterion_value(r: &CandidateResult, criterion: Criterion) -> f64 {

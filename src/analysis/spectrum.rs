@@ -88,67 +88,202 @@ pub fn welch(x: &[f64], rate_hz: f64, segment_len: usize) -> Result<Psd, Analysi
             got: x.len(),
         });
     }
-    let l = segment_len;
-    let step = l - l / 2;
-    let segments = (x.len() - l) / step + 1;
-
-    let window: Vec<f64> = (0..l)
-        .map(|j| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * j as f64 / l as f64).cos())
-        .collect();
-    let window_power: f64 = window.iter().map(|w| w * w).sum();
-
-    let fft = RealFftPlanner::<f64>::new().plan_fft_forward(l);
-    let mut input = fft.make_input_vec();
-    let mut output = fft.make_output_vec();
-    let mut scratch = fft.make_scratch_vec();
-    let mut power = vec![0.0f64; output.len()];
-
+    let mut acc = WelchAccumulator::new(segment_len);
+    let step = acc.step();
+    let segments = (x.len() - segment_len) / step + 1;
     for s in 0..segments {
-        let seg = &x[s * step..s * step + l];
+        acc.add_segment(&x[s * step..s * step + segment_len])?;
+    }
+    if !acc.is_finite() {
+        check_finite(&x[..(segments - 1) * step + segment_len], "Welch PSD")?;
+    }
+    acc.finish(rate_hz)
+}
+
+/// Welch's average built one segment at a time: the window, the FFT plan and its buffers are
+/// made once and reused for every segment, so [`welch`] and a streaming caller (residuals
+/// produced block by block, never stored) do exactly the same arithmetic.
+pub(crate) struct WelchAccumulator {
+    window: Vec<f64>,
+    window_power: f64,
+    fft: std::sync::Arc<dyn realfft::RealToComplex<f64>>,
+    input: Vec<f64>,
+    output: Vec<realfft::num_complex::Complex<f64>>,
+    scratch: Vec<realfft::num_complex::Complex<f64>>,
+    power: Vec<f64>,
+    segments: usize,
+}
+
+impl WelchAccumulator {
+    /// An empty average for segments of `l >= MIN_SEGMENT_LEN` samples (checked by callers).
+    pub(crate) fn new(l: usize) -> Self {
+        let window: Vec<f64> = (0..l)
+            .map(|j| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * j as f64 / l as f64).cos())
+            .collect();
+        let window_power: f64 = window.iter().map(|w| w * w).sum();
+        let fft = RealFftPlanner::<f64>::new().plan_fft_forward(l);
+        let input = fft.make_input_vec();
+        let output = fft.make_output_vec();
+        let scratch = fft.make_scratch_vec();
+        let power = vec![0.0f64; output.len()];
+        Self {
+            window,
+            window_power,
+            fft,
+            input,
+            output,
+            scratch,
+            power,
+            segments: 0,
+        }
+    }
+
+    /// Samples between segment starts (50 % overlap).
+    pub(crate) fn step(&self) -> usize {
+        let l = self.window.len();
+        l - l / 2
+    }
+
+    /// Segment length L.
+    pub(crate) fn len(&self) -> usize {
+        self.window.len()
+    }
+
+    /// Adds the periodogram of one segment of exactly L samples.
+    pub(crate) fn add_segment(&mut self, seg: &[f64]) -> Result<(), AnalysisError> {
+        let l = self.window.len();
         let mean = accurate_sum(seg) / l as f64;
-        for ((dst, &v), &w) in input.iter_mut().zip(seg).zip(&window) {
+        for ((dst, &v), &w) in self.input.iter_mut().zip(seg).zip(&self.window) {
             *dst = (v - mean) * w;
         }
-        fft.process_with_scratch(&mut input, &mut output, &mut scratch)
+        self.fft
+            .process_with_scratch(&mut self.input, &mut self.output, &mut self.scratch)
             .map_err(|e| AnalysisError::InvalidOption {
                 name: "segment_len",
                 reason: format!("FFT of length {l} failed: {e}"),
             })?;
-        for (p, c) in power.iter_mut().zip(&output) {
+        for (p, c) in self.power.iter_mut().zip(&self.output) {
             *p += c.norm_sqr();
         }
-    }
-    if power.iter().any(|p| !p.is_finite()) {
-        check_finite(&x[..(segments - 1) * step + l], "Welch PSD")?;
-        return Err(AnalysisError::InvalidOption {
-            name: "samples",
-            reason: "Welch PSD: the segment power overflows f64".into(),
-        });
+        self.segments += 1;
+        Ok(())
     }
 
-    let scale = 1.0 / (rate_hz * window_power * segments as f64);
-    let last_doubled = (l - 1) / 2;
-    let density_nm2_per_hz = power
-        .iter()
-        .enumerate()
-        .map(|(k, p)| {
-            let one_sided = if (1..=last_doubled).contains(&k) {
-                2.0
-            } else {
-                1.0
-            };
-            p * scale * one_sided
+    /// Segments added so far.
+    pub(crate) fn segments(&self) -> usize {
+        self.segments
+    }
+
+    fn is_finite(&self) -> bool {
+        self.power.iter().all(|p| p.is_finite())
+    }
+
+    /// The averaged one-sided density. Errors: no segment, or a non-finite power (a
+    /// non-finite sample, or an overflow).
+    pub(crate) fn finish(self, rate_hz: f64) -> Result<Psd, AnalysisError> {
+        let l = self.window.len();
+        let segments = self.segments;
+        if segments == 0 {
+            return Err(AnalysisError::TooFewSamples {
+                step: "Welch PSD (one segment)",
+                needed: l,
+                got: 0,
+            });
+        }
+        if !self.is_finite() {
+            return Err(AnalysisError::InvalidOption {
+                name: "samples",
+                reason: "Welch PSD: the segment power overflows f64 or a sample is not finite"
+                    .into(),
+            });
+        }
+        let scale = 1.0 / (rate_hz * self.window_power * segments as f64);
+        let last_doubled = (l - 1) / 2;
+        let density_nm2_per_hz = self
+            .power
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let one_sided = if (1..=last_doubled).contains(&k) {
+                    2.0
+                } else {
+                    1.0
+                };
+                p * scale * one_sided
+            })
+            .collect();
+        let frequency_hz = (0..self.power.len())
+            .map(|k| k as f64 * rate_hz / l as f64)
+            .collect();
+        Ok(Psd {
+            frequency_hz,
+            density_nm2_per_hz,
+            segment_len: l,
+            segments,
         })
-        .collect();
-    let frequency_hz = (0..power.len())
-        .map(|k| k as f64 * rate_hz / l as f64)
-        .collect();
-    Ok(Psd {
-        frequency_hz,
-        density_nm2_per_hz,
-        segment_len: l,
-        segments,
-    })
+    }
+}
+
+/// Welch PSD of a series that arrives block by block (any block sizes): keeps the last L
+/// samples and adds a segment each time a segment start plus L samples have arrived, so the
+/// segments are those of [`welch`] on the concatenated series. Memory O(L).
+pub(crate) struct WelchStream {
+    acc: WelchAccumulator,
+    /// The most recent samples, oldest first; at most L + one block are kept.
+    tail: Vec<f64>,
+    /// Series index of `tail[0]`.
+    tail_start: usize,
+    /// Series index of the next segment's first sample.
+    next_start: usize,
+}
+
+impl WelchStream {
+    /// A stream with segments of `l >= MIN_SEGMENT_LEN` samples.
+    pub(crate) fn new(l: usize) -> Self {
+        Self {
+            acc: WelchAccumulator::new(l),
+            tail: Vec::with_capacity(4 * l),
+            tail_start: 0,
+            next_start: 0,
+        }
+    }
+
+    /// Appends the next samples of the series.
+    pub(crate) fn push(&mut self, block: &[f64]) -> Result<(), AnalysisError> {
+        let l = self.acc.len();
+        let step = self.acc.step();
+        let mut rest = block;
+        while !rest.is_empty() {
+            let room = (self.tail.capacity() - self.tail.len()).max(1);
+            let take = room.min(rest.len());
+            self.tail.extend_from_slice(&rest[..take]);
+            rest = &rest[take..];
+            let end = self.tail_start + self.tail.len();
+            while self.next_start + l <= end {
+                let off = self.next_start - self.tail_start;
+                let (acc, tail) = (&mut self.acc, &self.tail);
+                acc.add_segment(&tail[off..off + l])?;
+                self.next_start += step;
+            }
+            // Keep only what the next segment still needs.
+            let keep_from = self.next_start.min(end) - self.tail_start;
+            if keep_from > 0 && self.tail.len() == self.tail.capacity() {
+                self.tail.drain(..keep_from);
+                self.tail_start += keep_from;
+            }
+        }
+        Ok(())
+    }
+
+    /// Segments added so far.
+    pub(crate) fn segments(&self) -> usize {
+        self.acc.segments()
+    }
+
+    /// The averaged density (errors as [`WelchAccumulator::finish`]).
+    pub(crate) fn finish(self, rate_hz: f64) -> Result<Psd, AnalysisError> {
+        self.acc.finish(rate_hz)
+    }
 }
 
 /// A compact residual spectrum for the report.
@@ -233,9 +368,43 @@ pub fn residual_psd_summary(
     rate_hz: f64,
     segment_len: usize,
 ) -> Result<PsdSummary, AnalysisError> {
-    let psd = welch(x, rate_hz, segment_len)?;
+    summarize_residual_psd(welch(x, rate_hz, segment_len)?)
+}
+
+/// [`residual_psd_summary`] of an already computed PSD.
+pub(crate) fn summarize_residual_psd(psd: Psd) -> Result<PsdSummary, AnalysisError> {
     if psd.density_nm2_per_hz.iter().all(|&d| d == 0.0) {
         return Err(AnalysisError::ZeroVariance);
     }
     Ok(summarize(&psd, DEFAULT_SUMMARY_POINTS))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn streamed_segments_are_those_of_welch() {
+        // Whatever the block sizes, the stream must see exactly welch's segments.
+        let x: Vec<f64> = (0..50_003)
+            .map(|t| ((t as f64) * 0.013).sin() + ((t * 7 % 31) as f64) * 0.1)
+            .collect();
+        for &l in &[4usize, 255, 256, 4096] {
+            let want = welch(&x, 1e3, l).unwrap();
+            for &first in &[1usize, 100, 4096, 9999] {
+                let mut s = WelchStream::new(l);
+                let mut rest = &x[..];
+                let mut size = first;
+                while !rest.is_empty() {
+                    let take = size.min(rest.len());
+                    s.push(&rest[..take]).unwrap();
+                    rest = &rest[take..];
+                    size = size % 5000 + 333;
+                }
+                let got = s.finish(1e3).unwrap();
+                assert_eq!(got.segments, want.segments, "l={l}");
+                assert_eq!(got.density_nm2_per_hz, want.density_nm2_per_hz, "l={l}");
+            }
+        }
+    }
 }
