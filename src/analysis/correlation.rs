@@ -21,7 +21,10 @@
 //! (see `DIRECT_MAX_LAG`). Both paths are sums over disjoint ranges of the series, so series
 //! of 2^20 samples or more are split over two threads (the pipeline's two-core budget).
 //! Inner loops use AVX2+FMA when the CPU has it (runtime detection; same sums, fused
-//! multiply-adds), else portable code.
+//! multiply-adds), else portable code. [`LagSumStream`] is the direct path for a series that
+//! arrives block by block and is never stored (a candidate model's prediction errors during
+//! model selection): the same kernel about a provisional centre, moved exactly to the sample
+//! mean at the end; O(N L) time, O(L + block) memory, one thread.
 
 use realfft::RealFftPlanner;
 use realfft::num_complex::Complex;
@@ -405,14 +408,14 @@ impl LagSumStream {
         let eff = self.max_lag.min(n - 1);
         let mut sums = vec![0.0; self.max_lag + 1];
         let (mut head_sum, mut tail_sum) = (0.0, 0.0);
-        for k in 0..=eff {
+        for (k, (out, total)) in sums.iter_mut().zip(&self.totals).take(eff + 1).enumerate() {
             if k > 0 {
                 head_sum += self.head[k - 1];
                 tail_sum += self.buf[w - k];
             }
             let a = self.sum - head_sum;
             let b = self.sum - tail_sum;
-            sums[k] = self.totals[k] - m * (a + b) + (n - k) as f64 * m * m;
+            *out = total - m * (a + b) + (n - k) as f64 * m * m;
         }
         let c0 = sums[0] / n as f64;
         if !c0.is_finite() {
@@ -756,12 +759,11 @@ mod tests {
                 let (m, got) = s.finish().unwrap();
                 assert!((m - mean).abs() <= 1e-12 * mean.abs(), "mean n={n}");
                 assert_eq!(got.len(), l + 1);
-                for k in 0..=l {
+                for (k, g) in got.iter().enumerate() {
                     let w = want.get(k).copied().unwrap_or(0.0);
                     assert!(
-                        (got[k] - w).abs() <= 1e-11 * want[0],
-                        "n={n} l={l} k={k}: {} vs {w}",
-                        got[k]
+                        (g - w).abs() <= 1e-11 * want[0],
+                        "n={n} l={l} k={k}: {g} vs {w}"
                     );
                 }
             }

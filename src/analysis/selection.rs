@@ -488,7 +488,7 @@ pub fn identify(
     let mut outcome: Result<(), AnalysisError> = Ok(());
     let mut handle = |msg: Msg, results: &mut Vec<Option<CandidateResult>>| match msg {
         Msg::Scored(i, r) => {
-            results[i] = Some(r);
+            results[i] = Some(*r);
             done += 1;
             on_candidate(done, total)
         }
@@ -611,7 +611,7 @@ enum Job {
 
 /// What a job reports to the collecting thread.
 enum Msg {
-    Scored(usize, CandidateResult),
+    Scored(usize, Box<CandidateResult>),
     /// An error of a shared pass (cancellation): identification fails with it.
     Fatal(AnalysisError),
 }
@@ -665,7 +665,10 @@ impl Work<'_> {
     fn run(&self, job: Job) -> Vec<Msg> {
         match job {
             Job::Failed(i, reason) => {
-                vec![Msg::Scored(i, failed(self.opts.candidates[i], reason))]
+                vec![Msg::Scored(
+                    i,
+                    Box::new(failed(self.opts.candidates[i], reason)),
+                )]
             }
             Job::Score {
                 index,
@@ -682,7 +685,7 @@ impl Work<'_> {
                     method,
                     &self.cancel,
                 ) {
-                    Ok(r) => vec![Msg::Scored(index, r)],
+                    Ok(r) => vec![Msg::Scored(index, Box::new(r))],
                     Err(e) => vec![Msg::Fatal(e)],
                 }
             }

@@ -20,7 +20,10 @@
 //! statistics therefore use the interior bins `1..=(L-1)/2` only.
 //!
 //! Complexity O(N log L) (one real FFT of length L per segment, about 2N/L segments), memory
-//! O(L): the FFT is planned once and its buffers are reused for every segment.
+//! O(L): the FFT is planned once and its buffers are reused for every segment. The same
+//! average can be fed block by block (`WelchStream`, for residuals that are produced in blocks
+//! and never stored): it keeps at most 4L samples and forms exactly the segments of [`welch`].
+//! One thread; model selection runs several of these side by side.
 
 use realfft::RealFftPlanner;
 use serde::{Deserialize, Serialize};
