@@ -1,14 +1,16 @@
 //! End-to-end benchmark: a 1e7-sample paper-preset trace written as raw f64, read back and
-//! analysed with the default (paper) options. Prints wall-clock seconds per stage and the
+//! analysed with the default (paper) options. Prints wall-clock and process CPU seconds per
+//! stage (CPU from /proc/self/stat at each stage's first progress report; 10 ms ticks) and the
 //! peak resident memory of the process that reads and analyses (a child process, so the
 //! simulation that made the file does not count).
 //!
 //! Run: `cargo bench --bench pipeline`. `DRIFTLAB_BENCH_SAMPLES` overrides N (default 1e7).
 
 use std::path::Path;
+use std::sync::Mutex;
 use std::time::Instant;
 
-use driftlab::analysis::pipeline::{self, Control, Options};
+use driftlab::analysis::pipeline::{self, Control, Options, Stage};
 use driftlab::analysis::simulate;
 use driftlab::trace::{self, Format, ReadOptions, WriteOptions};
 
@@ -48,19 +50,47 @@ fn analyse(path: &Path, samples: usize) {
     };
     let trace = trace::read_path(path, &options).expect("read");
     let read_s = started.elapsed().as_secs_f64();
-    let output = pipeline::run(&trace, &Options::default(), &Control::none()).expect("pipeline");
+    let read_cpu = cpu_s() - cpu_start;
+    // Process CPU time at the first progress report of each stage (stages 1-4).
+    let marks: Mutex<Vec<(Stage, f64)>> = Mutex::new(Vec::new());
+    let progress = |stage: Stage, _fraction: f64| {
+        if let Ok(mut m) = marks.lock()
+            && m.last().is_none_or(|(s, _)| *s != stage)
+        {
+            m.push((stage, cpu_s()));
+        }
+    };
+    let control = Control {
+        progress: &progress,
+        cancelled: &|| false,
+    };
+    let output = pipeline::run(&trace, &Options::default(), &control).expect("pipeline");
     let total_s = started.elapsed().as_secs_f64();
+    let end_cpu = cpu_s();
+    let marks = marks.into_inner().unwrap_or_default();
+    let cpu_of = |stage: Stage| {
+        let i = marks.iter().position(|(s, _)| *s == stage)?;
+        let next = marks.get(i + 1).map_or(end_cpu, |m| m.1);
+        Some(next - marks[i].1)
+    };
+    let show = |c: Option<f64>| c.map_or("-".to_string(), |c| format!("{c:.2}"));
     let t = &output.report.timings;
     let samples_mb = samples as f64 * 8.0 / 1e6;
     println!("pipeline, {samples} samples (raw f64 file -> report), default options");
-    println!("  read            {read_s:8.3} s");
-    println!("  preprocessing   {:8.3} s", t.preprocessing_s);
-    println!("  identification  {:8.3} s", t.identification_s);
-    println!("  compensation    {:8.3} s", t.compensation_s);
-    println!("  allan (2 curves){:8.3} s", t.allan_s);
+    println!("  stage                wall s   CPU s (process, all threads)");
+    println!("  read              {read_s:8.3}   {read_cpu:.2}");
+    let stages = [
+        ("preprocessing", t.preprocessing_s, Stage::Preprocessing),
+        ("identification", t.identification_s, Stage::Identification),
+        ("compensation", t.compensation_s, Stage::Compensation),
+        ("allan (2 curves)", t.allan_s, Stage::Allan),
+    ];
+    for (name, wall, stage) in stages {
+        println!("  {name:<16}  {wall:8.3}   {}", show(cpu_of(stage)));
+    }
     println!(
-        "  total           {total_s:8.3} s  (CPU {:.3} s on up to 2 threads)",
-        cpu_s() - cpu_start
+        "  total             {total_s:8.3}   {:.2}  (the before curve runs during compensation)",
+        end_cpu - cpu_start
     );
     println!(
         "  peak RSS        {:8.1} MB  (samples are {samples_mb:.0} MB; 3x + 50 = {:.0} MB, 4x + 50 = {:.0} MB)",

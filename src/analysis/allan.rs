@@ -43,9 +43,11 @@
 //! a 1e6 offset and a slow drift the deviations match an exact integer computation to
 //! ~1e-15 relative, where a plain f64 prefix sum is off by ~5e-9. Time: two passes over the
 //! samples to build the phase, one blocked pass for the Allan sums of all taus (O(N) per
-//! tau, on two threads for a single curve; [`overlapping_adev_pair`] puts one curve on each
-//! thread), one or two streaming passes for the noise identification of all taus (O(N/m)
-//! per tau), O(1) per tau for the EDF. Memory: 12 bytes per phase point plus O(taus).
+//! tau), one or two streaming passes for the noise identification of all taus (O(N/m) per
+//! tau), O(1) per tau for the EDF. A single curve uses two threads: the noise
+//! identification runs while the phase is built, then the Allan sums are split in halves;
+//! [`overlapping_adev_pair`] puts one curve on each thread instead. Memory: 12 bytes per
+//! phase point plus O(taus).
 
 mod ci;
 mod edf;
@@ -61,7 +63,11 @@ use crate::analysis::AnalysisError;
 pub use ci::chi2_interval;
 pub use edf::greenhall_edf;
 
-use phase::PhaseStore;
+use phase::{PhaseStore, Prepared};
+
+/// Below this many samples a second thread for the noise identification costs more than it
+/// saves.
+const PARALLEL_MIN_SAMPLES: usize = 1 << 18;
 
 /// How the samples are to be read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -238,8 +244,7 @@ pub fn overlapping_adev(
     opts: &AllanOptions,
 ) -> Result<AllanCurve, AnalysisError> {
     validate(x, rate_hz, opts)?;
-    let store = PhaseStore::new(x, kind)?;
-    curve_from_store(x, &store, rate_hz, kind, opts, true)
+    curve(x, rate_hz, kind, opts, true)
 }
 
 /// The overlapping Allan deviations of two traces of the same rate (e.g. before and after
@@ -254,10 +259,7 @@ pub fn overlapping_adev_pair(
 ) -> Result<(AllanCurve, AllanCurve), AnalysisError> {
     validate(a, rate_hz, opts)?;
     validate(b, rate_hz, opts)?;
-    let one = |x: &[f64]| -> Result<AllanCurve, AnalysisError> {
-        let store = PhaseStore::new(x, kind)?;
-        curve_from_store(x, &store, rate_hz, kind, opts, false)
-    };
+    let one = |x: &[f64]| curve(x, rate_hz, kind, opts, false);
     let (ca, cb) = std::thread::scope(|scope| {
         let handle = scope.spawn(|| one(b));
         let ca = one(a);
@@ -346,30 +348,51 @@ pub fn averaging_factors(spec: &TauSpec, n_phase: usize) -> Result<Vec<usize>, A
     Ok(ms)
 }
 
-fn curve_from_store(
+/// One curve; on two threads when `parallel` (the lag-1 noise identification runs while
+/// the phase store is built, then the Allan sums are split). The result does not depend on
+/// `parallel`.
+fn curve(
     x: &[f64],
-    store: &PhaseStore,
     rate_hz: f64,
     kind: DataKind,
     opts: &AllanOptions,
     parallel: bool,
 ) -> Result<AllanCurve, AnalysisError> {
-    let np = store.len();
+    let prep = Prepared::new(x, kind)?;
+    let np = match kind {
+        DataKind::Frequency => x.len() + 1,
+        DataKind::Phase => x.len(),
+    };
     let ms = averaging_factors(&opts.taus, np)?;
-    let sums = sums::allan_sums(store, &ms, parallel);
-    let n_taus = sums.len();
+    let n_taus = ms.len();
     // Stable32 does not identify the noise at the last tau when only a handful of averages
     // remain there; it keeps the previous tau's alpha.
     let keep_previous = |index: usize| {
         index > 0
             && index + 1 == n_taus
-            && noise_id::acf_points(np, kind, sums[index].m) < noise_id::MIN_POINTS_ACF
+            && noise_id::acf_points(np, kind, ms[index]) < noise_id::MIN_POINTS_ACF
     };
-    let given: Vec<Option<i32>> = sums.iter().map(|s| chosen_alpha(opts, s.m)).collect();
+    let given: Vec<Option<i32>> = ms.iter().map(|&m| chosen_alpha(opts, m)).collect();
     let wanted: Vec<bool> = (0..n_taus)
         .map(|i| given[i].is_none() && !keep_previous(i))
         .collect();
-    let identified = noise_id::identify_all(x, store, kind, &sums, &wanted);
+    let lag1 = || noise_id::identify_lag1(x, &prep, kind, &ms, &wanted);
+    let (store, mut identified) = if parallel && x.len() >= PARALLEL_MIN_SAMPLES {
+        std::thread::scope(|scope| {
+            let handle = scope.spawn(lag1);
+            let store = PhaseStore::build(x, kind, &prep);
+            // The worker runs only this module's code; a panic there is a bug, re-raise it.
+            let identified = handle
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
+            (store, identified)
+        })
+    } else {
+        (PhaseStore::build(x, kind, &prep), lag1())
+    };
+    debug_assert_eq!(store.len(), np);
+    let sums = sums::allan_sums(&store, &ms, parallel);
+    noise_id::identify_few_points(&store, &sums, &wanted, &mut identified);
     let mut points = Vec::with_capacity(n_taus);
     let mut previous_alpha = 0;
     for (index, s) in sums.iter().enumerate() {

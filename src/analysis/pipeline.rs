@@ -4,13 +4,18 @@
 //! [`run`]. Progress is reported per stage through [`Control`], and the same object lets a
 //! caller cancel cooperatively.
 //!
-//! Stages and what they keep in memory (N samples of f64 = 8N bytes):
+//! Stages and what they keep in memory (N samples of f64 = 8N bytes, besides the trace):
 //! 1. preprocessing on the raw samples (moments, normality, runs tests), then a working copy
-//!    that is optionally differenced and always demeaned (+8N);
+//!    that is optionally differenced and always demeaned, made in one pass (+8N);
 //! 2. identification on the working copy: correlogram and every candidate model;
-//! 3. compensation: the Kalman filter on the working copy, written into the output buffer
-//!    (+8N); the working copy is then released unless the Allan "before" curve needs it;
-//! 4. Allan deviation before (the working series) and after (the compensated series).
+//! 3. compensation: the Kalman filter overwrites the working copy with the compensated trace
+//!    block by block, accumulating the variances as it goes (no further buffer). Meanwhile
+//!    the Allan "before" curve of the raw samples runs on a second thread (its phase store,
+//!    12 bytes per sample, +12N); for a differenced series that curve is computed before the
+//!    filter instead, from the working copy;
+//! 4. Allan deviation after compensation (+12N, the "before" store is gone by then).
+//! Peak: the trace, the working copy and one phase store, 28N bytes, unless identification
+//! needs more.
 //!
 //! Defaults are the paper's settings: 20 runs-test segments at 5 %, lags to 50, the five
 //! candidates AR(1..3), ARMA(1,1), ARMA(2,1) scored by AIC, the paper's state space with
@@ -22,7 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind};
 use crate::analysis::kalman::{self, KalmanOptions};
-use crate::analysis::moments::{self, Moments, Normality};
+use crate::analysis::moments::{self, Moments, Normality, accurate_sum};
 use crate::analysis::selection::{self, Identification, SelectionOptions};
 use crate::analysis::state_space::{Form, MeasurementNoise, StateSpace};
 use crate::analysis::stationarity::{self, RunsTest, SegmentStatistic};
@@ -299,7 +304,9 @@ pub struct AllanExtreme {
     pub deviation_nm: f64,
 }
 
-/// Wall-clock seconds per stage.
+/// Wall-clock seconds per stage. The "before" Allan curve runs while the filter runs, so
+/// `allan_s` is the wall time the Allan stage adds beyond `compensation_s`; the stages sum to
+/// `total_s` (up to the report's own assembly).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct Timings {
     pub preprocessing_s: f64,
@@ -323,7 +330,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     let mut timings = Timings::default();
 
     control.checkpoint(Stage::Preprocessing, 0.0)?;
-    let (preprocessing, series) = preprocess(&trace.samples, &options.preprocessing)?;
+    let (preprocessing, mut series) = preprocess(&trace.samples, &options.preprocessing)?;
     timings.preprocessing_s = started.elapsed().as_secs_f64();
 
     let stage_start = Instant::now();
@@ -331,25 +338,48 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     let identification = identify(&series, trace.rate_hz, &options.identification, control)?;
     timings.identification_s = stage_start.elapsed().as_secs_f64();
 
-    let stage_start = Instant::now();
+    // Steps 5 and 6. The filter overwrites the working copy with the compensated trace, so
+    // the "before" curve must be computed from something else or first. Undifferenced, the
+    // raw samples serve (the Allan deviation ignores a constant offset) and that curve runs
+    // on a second thread while the filter runs; differenced, it is computed first. Either
+    // way at most one phase store (12 bytes per sample) is alive next to the trace and the
+    // working copy.
     control.checkpoint(Stage::Compensation, 0.0)?;
-    let (compensation, compensated) = compensate(&series, &identification, &options.compensation)?;
-    timings.compensation_s = stage_start.elapsed().as_secs_f64();
-
-    let stage_start = Instant::now();
-    control.checkpoint(Stage::Allan, 0.0)?;
-    // The Allan deviation ignores a constant offset, so when the series was not differenced
-    // the raw samples serve as "before" and the demeaned copy can go now.
-    let differenced_series = if preprocessing.differenced {
-        Some(series)
+    let allan_start = Instant::now();
+    let before_curve =
+        |x: &[f64]| allan::overlapping_adev(x, trace.rate_hz, DataKind::Frequency, &options.allan);
+    let (compensation, before) = if preprocessing.differenced {
+        let before = before_curve(&series)?;
+        let stage_start = Instant::now();
+        let compensation =
+            compensate(&mut series, &identification, &options.compensation, control)?;
+        timings.compensation_s = stage_start.elapsed().as_secs_f64();
+        (compensation, before)
     } else {
-        drop(series);
-        None
+        std::thread::scope(|scope| {
+            let worker = scope.spawn(|| before_curve(&trace.samples));
+            let stage_start = Instant::now();
+            let compensation =
+                compensate(&mut series, &identification, &options.compensation, control);
+            timings.compensation_s = stage_start.elapsed().as_secs_f64();
+            // The worker runs only the Allan code; a panic there is a bug, so re-raise it.
+            let before = worker
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
+            Ok::<_, AnalysisError>((compensation?, before?))
+        })?
     };
-    let before = differenced_series.as_deref().unwrap_or(&trace.samples);
-    let allan = allan_report(before, &compensated, trace.rate_hz, &options.allan)?;
-    drop(differenced_series);
-    timings.allan_s = stage_start.elapsed().as_secs_f64();
+    let compensated = series;
+
+    control.checkpoint(Stage::Allan, 0.5)?;
+    let after = allan::overlapping_adev(
+        &compensated,
+        trace.rate_hz,
+        DataKind::Frequency,
+        &options.allan,
+    )?;
+    let allan = allan_report(before, after);
+    timings.allan_s = allan_start.elapsed().as_secs_f64() - timings.compensation_s;
     timings.total_s = started.elapsed().as_secs_f64();
     control.checkpoint(Stage::Allan, 1.0)?;
 
@@ -387,8 +417,10 @@ fn preprocess(
     let normality = moments::normality(&moments, options.normality_alpha)?;
     // The runs tests look at the demeaned series, so that the mean-square statistic follows
     // the variance of the fluctuation rather than the square of a constant offset.
-    let mut demeaned = raw.to_vec();
-    let mean_removed_nm = stationarity::remove_mean(&mut demeaned);
+    // The working copy is made and demeaned in one pass (the same mean and subtraction as
+    // `stationarity::remove_mean`, without first copying the raw samples).
+    let mean_removed_nm = accurate_sum(raw) / raw.len() as f64;
+    let demeaned: Vec<f64> = raw.iter().map(|v| v - mean_removed_nm).collect();
     let runs = |statistic| {
         stationarity::runs_test(&demeaned, options.segments, statistic, options.runs_alpha)
     };
@@ -498,12 +530,23 @@ fn chosen_model(
     Ok((model, "selected"))
 }
 
-/// Step 5: the Kalman filter on the demeaned series.
+/// Samples per filter call in [`compensate`]: the input copy and the three spreads of a block
+/// stay in L1.
+const FILTER_BLOCK: usize = 4096;
+
+/// Blocks between two cancellation checks in [`compensate`] (about 1e6 samples).
+const BLOCKS_PER_CHECK: usize = 256;
+
+/// Step 5: the Kalman filter on the demeaned series, in place: `series` becomes the
+/// compensated trace. The variances of the input, the estimate and the residual are
+/// accumulated block by block as the filter goes (exact two-pass spreads per block, merged
+/// by Chan's formula), so the stage is one pass over the samples with no other buffer.
 fn compensate(
-    series: &[f64],
+    series: &mut [f64],
     selection: &Identification,
     options: &CompensationOptions,
-) -> Result<(Compensation, Vec<f64>), AnalysisError> {
+    control: &Control,
+) -> Result<Compensation, AnalysisError> {
     if !(options.q_scale.is_finite() && options.q_scale > 0.0) {
         return Err(AnalysisError::InvalidOption {
             name: "compensation.q_scale",
@@ -516,26 +559,47 @@ fn compensate(
         Form::Harvey => StateSpace::harvey(&model, measurement_variance)?,
         Form::Paper => StateSpace::paper(&model, options.q_scale, measurement_variance)?,
     };
-    let run = kalman::filter(&state_space, series, &options.kalman, None)?;
-    let mut compensated = run.filtered;
-
-    let variance_before = variance(series);
-    let variance_estimate = variance(&compensated);
-    let variance_residual = residual_variance(series, &compensated);
-    if options.output == CompensatedOutput::Residual {
-        for (out, &y) in compensated.iter_mut().zip(series) {
-            *out = y - *out;
+    let mut kf = kalman::KalmanFilter::new(&state_space, &options.kalman)?;
+    let mut input = [0.0_f64; FILTER_BLOCK];
+    let (mut before, mut estimate, mut residual) =
+        (Spread::default(), Spread::default(), Spread::default());
+    let total = series.len();
+    for (b, block) in series.chunks_mut(FILTER_BLOCK).enumerate() {
+        if b % BLOCKS_PER_CHECK == 0 {
+            control.checkpoint(
+                Stage::Compensation,
+                (b * FILTER_BLOCK) as f64 / total as f64,
+            )?;
+        }
+        let y = &mut input[..block.len()];
+        y.copy_from_slice(block);
+        kf.process(y, block)?;
+        before.merge(Spread::of(y.iter().copied()));
+        estimate.merge(Spread::of(block.iter().copied()));
+        residual.merge(Spread::of(y.iter().zip(block.iter()).map(|(a, e)| a - e)));
+        if options.output == CompensatedOutput::Residual {
+            for (out, &v) in block.iter_mut().zip(y.iter()) {
+                *out = v - *out;
+            }
         }
     }
+    if let Some(k) = kf.degenerate_at() {
+        return Err(AnalysisError::UnusableModel {
+            model: format!("{:?} state space", state_space.form),
+            reason: format!("innovation variance is not positive at sample {k}"),
+        });
+    }
+    let variance_before = before.variance();
+    let variance_estimate = estimate.variance();
+    let variance_residual = residual.variance();
     let variance_after = match options.output {
         CompensatedOutput::Estimate => variance_estimate,
         CompensatedOutput::Residual => variance_residual,
     };
-    let compensation = Compensation {
+    Ok(Compensation {
         form: options.form,
         model,
         model_source: model_source.into(),
-        state_space,
         measurement_noise: options.measurement_noise,
         measurement_variance_nm2: measurement_variance,
         q_scale: options.q_scale,
@@ -545,57 +609,68 @@ fn compensate(
         variance_estimate_nm2: variance_estimate,
         variance_residual_nm2: variance_residual,
         reduction_ratio: variance_before / variance_after,
-        loglik: run.loglik,
-        converged_at: run.converged_at,
-        steady_state_gain: run.steady_state_gain,
-    };
-    Ok((compensation, compensated))
+        loglik: kf.loglik(),
+        converged_at: kf.converged_at(),
+        steady_state_gain: kf.gain().to_vec(),
+        state_space,
+    })
 }
 
-/// Population variance about the mean, two-pass.
-fn variance(x: &[f64]) -> f64 {
-    let n = x.len() as f64;
-    let mean = x.iter().sum::<f64>() / n;
-    x.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n
+/// Count, mean and sum of squared deviations of a set of values; blocks merge exactly in
+/// real arithmetic (Chan, Golub & LeVeque 1979), so block-wise accumulation is as accurate
+/// as a two-pass variance over the whole series.
+#[derive(Debug, Clone, Copy, Default)]
+struct Spread {
+    n: f64,
+    mean: f64,
+    m2: f64,
 }
 
-/// Population variance of `a - b` without materialising the difference.
-fn residual_variance(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len() as f64;
-    let mean = a.iter().zip(b).map(|(x, y)| x - y).sum::<f64>() / n;
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| {
-            let d = x - y - mean;
-            d * d
-        })
-        .sum::<f64>()
-        / n
+impl Spread {
+    /// Two passes over one block (cheap: `values` is an L1-resident block).
+    fn of(values: impl Iterator<Item = f64> + Clone) -> Spread {
+        let (n, sum) = values
+            .clone()
+            .fold((0.0, 0.0), |(n, s), v| (n + 1.0, s + v));
+        if n == 0.0 {
+            return Spread::default();
+        }
+        let mean = sum / n;
+        let m2 = values.map(|v| (v - mean) * (v - mean)).sum();
+        Spread { n, mean, m2 }
+    }
+
+    fn merge(&mut self, other: Spread) {
+        if other.n == 0.0 {
+            return;
+        }
+        let n = self.n + other.n;
+        let delta = other.mean - self.mean;
+        self.mean += delta * (other.n / n);
+        self.m2 += other.m2 + delta * delta * (self.n * other.n / n);
+        self.n = n;
+    }
+
+    /// Population variance (NaN when empty).
+    fn variance(&self) -> f64 {
+        self.m2 / self.n
+    }
 }
 
-/// Step 6: Allan deviation before and after.
-fn allan_report(
-    before: &[f64],
-    after: &[f64],
-    rate_hz: f64,
-    options: &AllanOptions,
-) -> Result<AllanReport, AnalysisError> {
-    // One curve at a time: each already runs on two threads, and sequential curves keep one
-    // phase store (12 bytes per sample) alive instead of two.
-    let before = allan::overlapping_adev(before, rate_hz, DataKind::Frequency, options)?;
-    let after = allan::overlapping_adev(after, rate_hz, DataKind::Frequency, options)?;
+/// Step 6: the report of the two curves.
+fn allan_report(before: AllanCurve, after: AllanCurve) -> AllanReport {
     let extreme = |curve: &AllanCurve| {
         curve.minimum().map(|p| AllanExtreme {
             tau_s: p.tau_s,
             deviation_nm: p.deviation,
         })
     };
-    Ok(AllanReport {
+    AllanReport {
         minimum_before: extreme(&before),
         minimum_after: extreme(&after),
         at_1s_before_nm: before.at_tau(1.0),
         at_1s_after_nm: after.at_tau(1.0),
         before,
         after,
-    })
+    }
 }

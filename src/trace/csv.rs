@@ -481,11 +481,39 @@ struct Rows {
 impl Rows {
     /// Adds one data row (the raw line, comments and line ending included).
     fn push(&mut self, line: &[u8], line_no: usize) -> Result<(), TraceError> {
+        // A one-column row that is a number once trimmed has exactly one cell, no comment
+        // and no quotes; any other row (and every error) takes the general path below.
+        if self.lay.ncols == 1
+            && let Ok(value) = fast_float2::parse::<f64, _>(line.trim_ascii())
+        {
+            return self.push_sample(value, line_no);
+        }
         let Some(row) = split_row(line, &self.lay, line_no)? else {
             return Ok(());
         };
         let value = parse_number(row.signal)
             .ok_or_else(|| non_numeric(line_no, self.lay.signal + 1, row.signal))?;
+        let nm = self.to_nm(value, line_no)?;
+        if let (Some(axis), Some(cell)) = (self.axis.as_mut(), row.time) {
+            let col = self.lay.time.map_or(0, |t| t + 1);
+            let t = parse_number(cell).ok_or_else(|| non_numeric(line_no, col, cell))?;
+            axis.push(t, Some(timebase::decimals(cell)), line_no, Some(line_no))?;
+        }
+        self.samples.push(nm);
+        Ok(())
+    }
+
+    /// Converts one parsed signal value to nm and appends it.
+    #[inline]
+    fn push_sample(&mut self, value: f64, line_no: usize) -> Result<(), TraceError> {
+        let nm = self.to_nm(value, line_no)?;
+        self.samples.push(nm);
+        Ok(())
+    }
+
+    /// The value in nm; an error if that is not finite.
+    #[inline]
+    fn to_nm(&self, value: f64, line_no: usize) -> Result<f64, TraceError> {
         let nm = value * self.resolved.factor_to_nm;
         if !nm.is_finite() {
             return Err(TraceError::NonFinite {
@@ -494,13 +522,7 @@ impl Rows {
                 line: Some(line_no),
             });
         }
-        if let (Some(axis), Some(cell)) = (self.axis.as_mut(), row.time) {
-            let col = self.lay.time.map_or(0, |t| t + 1);
-            let t = parse_number(cell).ok_or_else(|| non_numeric(line_no, col, cell))?;
-            axis.push(t, Some(timebase::decimals(cell)), line_no, Some(line_no))?;
-        }
-        self.samples.push(nm);
-        Ok(())
+        Ok(nm)
     }
 }
 

@@ -26,7 +26,9 @@
 //! and its EDF admit.
 //!
 //! Cost: the series of all factors are produced by one streaming cascade over the samples
-//! (`allan/levels.rs`), O(N) in all and O(N/m) per factor, with O(1) state per factor. For
+//! (`allan/levels.rs`), O(N) in all and O(N/m) per factor, with O(1) state per factor. The
+//! lag-1 part needs only the samples and their scaling, not the phase store, so a curve runs
+//! it on a second thread while the store is built. For
 //! frequency data one pass suffices: the differenced series do not see a linear trend (their
 //! means absorb it) and the residual's moments follow from the raw ones; a factor whose
 //! residual is too small for that algebra, and phase data (quadratic trend), take two passes
@@ -36,7 +38,7 @@
 
 use super::DataKind;
 use super::levels::{self, Cascade, Visitor};
-use super::phase::PhaseStore;
+use super::phase::{PhaseStore, Prepared};
 use super::sums::{self, TauSum};
 
 /// Fewest points for the lag-1 autocorrelation method (Riley & Greenhall 2004; Stable32).
@@ -55,36 +57,54 @@ pub(crate) fn acf_points(n_phase: usize, kind: DataKind, m: usize) -> usize {
     }
 }
 
-/// Identifies `alpha` (clamped to -2..=2) at the averaging factors of `sums` (increasing
-/// `m`) for which `wanted` is set; `None` where not wanted or where too few points remain. `x` are the
-/// samples the store was built from; `sums` their overlapping Allan sums (R(n) needs them).
-pub(crate) fn identify_all(
+/// The lag-1 part of the identification: `alpha` (clamped to -2..=2) at the averaging
+/// factors `ms` (increasing) for which `wanted` is set and at least 30 points remain; `None`
+/// elsewhere. `x` are the samples, `prep` their scaling (the same as the phase store's). It
+/// does not need the phase store, so it can run while the store is built.
+pub(crate) fn identify_lag1(
     x: &[f64],
-    store: &PhaseStore,
+    prep: &Prepared,
     kind: DataKind,
-    sums: &[TauSum],
+    ms: &[usize],
     wanted: &[bool],
 ) -> Vec<Option<i32>> {
-    let np = store.len();
-    let mut out = vec![None; sums.len()];
-    // Lag-1 method for every wanted factor with enough points, all in two streaming passes.
-    let acf: Vec<usize> = (0..sums.len())
-        .filter(|&i| wanted[i] && acf_points(np, kind, sums[i].m) >= MIN_POINTS_ACF)
+    let np = match kind {
+        DataKind::Frequency => x.len() + 1,
+        DataKind::Phase => x.len(),
+    };
+    let mut out = vec![None; ms.len()];
+    // Lag-1 method for every wanted factor with enough points, all in streaming passes.
+    let acf: Vec<usize> = (0..ms.len())
+        .filter(|&i| wanted[i] && acf_points(np, kind, ms[i]) >= MIN_POINTS_ACF)
         .collect();
-    let ms: Vec<usize> = acf.iter().map(|&i| sums[i].m).collect();
-    for (&i, p) in acf.iter().zip(lag1_exponents(x, store, kind, &ms)) {
+    let acf_ms: Vec<usize> = acf.iter().map(|&i| ms[i]).collect();
+    for (&i, p) in acf
+        .iter()
+        .zip(lag1_exponents(x, prep.scale, prep.mean, kind, &acf_ms))
+    {
         let alpha = match kind {
             DataKind::Phase => p + 2,
             DataKind::Frequency => p,
         };
         out[i] = Some(alpha.clamp(-2, 2));
     }
+    out
+}
+
+/// Completes `identified` (from [`identify_lag1`]) at the wanted factors it left open, the
+/// ones with fewer than 30 points, by the B1 ratio and R(n). `sums` are the overlapping
+/// Allan sums of the store's samples at the same factors (R(n) needs them).
+pub(crate) fn identify_few_points(
+    store: &PhaseStore,
+    sums: &[TauSum],
+    wanted: &[bool],
+    identified: &mut [Option<i32>],
+) {
     for i in 0..sums.len() {
-        if wanted[i] && out[i].is_none() {
-            out[i] = identify_few(store, &sums[i]);
+        if wanted[i] && identified[i].is_none() {
+            identified[i] = identify_few(store, &sums[i]);
         }
     }
-    out
 }
 
 /// The B1 (and R(n)) identification for a factor with fewer than 30 points.
@@ -135,39 +155,50 @@ fn rn_alpha(ratio: f64, m: f64) -> i32 {
     }
 }
 
-/// `p = -round(2 delta) - 2 d` of the lag-1 algorithm for each factor in `ms`: one pass
-/// fits the trends, a second accumulates the lag-1 sums of the residuals and of their first
-/// and second differences.
-fn lag1_exponents(x: &[f64], store: &PhaseStore, kind: DataKind, ms: &[usize]) -> Vec<i32> {
+/// `p = -round(2 delta) - 2 d` of the lag-1 algorithm for each factor in `ms`, the samples
+/// entering as `x * scale - centre`: one pass fits the trends, a second accumulates the
+/// lag-1 sums of the residuals and of their first and second differences.
+fn lag1_exponents(x: &[f64], scale: f64, centre: f64, kind: DataKind, ms: &[usize]) -> Vec<i32> {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
             // requirement of a `target_feature` function; its body is safe code.
-            return unsafe { lag1_exponents_avx2(x, store, kind, ms) };
+            return unsafe { lag1_exponents_avx2(x, scale, centre, kind, ms) };
         }
     }
-    lag1_exponents_body(x, store, kind, ms)
+    lag1_exponents_body(x, scale, centre, kind, ms)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn lag1_exponents_avx2(x: &[f64], store: &PhaseStore, kind: DataKind, ms: &[usize]) -> Vec<i32> {
-    lag1_exponents_body(x, store, kind, ms)
+fn lag1_exponents_avx2(
+    x: &[f64],
+    scale: f64,
+    centre: f64,
+    kind: DataKind,
+    ms: &[usize],
+) -> Vec<i32> {
+    lag1_exponents_body(x, scale, centre, kind, ms)
 }
 
 /// Frequency data in one pass (`FreqPass`), falling back to the two passes for levels whose
 /// residual moments are ill-conditioned; phase data in two passes. Every helper is
-/// `inline(always)` so that the AVX2 instance above is compiled with AVX2 throughout.
+/// `inline(always)` so that the AVX2 instance above is compiled with AVX2 throughout. The
+/// cascade's values are centred on the sample mean (`centre`), so no level carries an
+/// offset into the raw moments.
 #[inline(always)]
-fn lag1_exponents_body(x: &[f64], store: &PhaseStore, kind: DataKind, ms: &[usize]) -> Vec<i32> {
+fn lag1_exponents_body(
+    x: &[f64],
+    scale: f64,
+    centre: f64,
+    kind: DataKind,
+    ms: &[usize],
+) -> Vec<i32> {
     if ms.is_empty() {
         return Vec::new();
     }
-    // The cascade's values are centred on the sample mean, so no level carries an offset
-    // into the raw moments below.
-    let centre = store.mean;
     match kind {
         DataKind::Frequency => {
             let mut cascade = Cascade::new(ms, x.len(), kind);
@@ -175,19 +206,19 @@ fn lag1_exponents_body(x: &[f64], store: &PhaseStore, kind: DataKind, ms: &[usiz
                 levels: vec![FreqMoments::default(); cascade.count()],
                 index: (0..levels::CHUNK as i32).map(f64::from).collect(),
             };
-            cascade.run(x, store.scale, centre, &mut pass);
+            cascade.run(x, scale, centre, &mut pass);
             let single: Vec<Option<i32>> = pass.levels.iter().map(FreqMoments::exponent).collect();
             let redo: Vec<usize> = (0..ms.len())
                 .filter(|&i| single[i].is_none())
                 .map(|i| ms[i])
                 .collect();
-            let mut redone = two_pass(x, store.scale, centre, kind, &redo).into_iter();
+            let mut redone = two_pass(x, scale, centre, kind, &redo).into_iter();
             single
                 .into_iter()
                 .map(|p| p.or_else(|| redone.next()).unwrap_or(0))
                 .collect()
         }
-        DataKind::Phase => two_pass(x, store.scale, centre, kind, ms),
+        DataKind::Phase => two_pass(x, scale, centre, kind, ms),
     }
 }
 
@@ -650,7 +681,7 @@ mod tests {
     /// Lag-1 autocorrelations of the residual and its two differences for every factor,
     /// by the single-pass frequency path and by the exact two-pass path.
     fn both_paths(x: &[f64], ms: &[usize]) -> Vec<([f64; 3], Option<[f64; 3]>)> {
-        let store = PhaseStore::new(x, DataKind::Frequency).unwrap();
+        let store = Prepared::new(x, DataKind::Frequency).unwrap();
         let mut cascade = Cascade::new(ms, x.len(), DataKind::Frequency);
         let mut single = FreqPass {
             levels: vec![FreqMoments::default(); ms.len()],

@@ -17,8 +17,8 @@
 //! its error is ~`2^-24 q`). The absolute error of `D` is thus ~`N range 2^-74`, about
 //! 5e-16 of the data range for N = 1e7, independent of offset and drift.
 //!
-//! Cost: two passes over the input (range and mean, then the running sum, chunked so that
-//! all but one add per sample vectorises), O(N); memory 12 bytes per phase point (an f64 and
+//! Cost: two passes over the input (range and mean, [`Prepared`], then the running sum,
+//! [`PhaseStore::build`], chunked so that all but one add per sample vectorises), O(N); memory 12 bytes per phase point (an f64 and
 //! an f32), on Linux advised onto transparent huge pages (a 1e7-sample store is 120 MB and
 //! faulting it in 4 KiB pages costs as much as computing it).
 
@@ -35,31 +35,61 @@ pub(crate) struct PhaseStore {
     pub(crate) lo: Vec<f32>,
     /// The exact power of two the data were multiplied by before summing.
     pub(crate) scale: f64,
-    /// The mean of the scaled samples (a centring offset for other sums over them).
-    pub(crate) mean: f64,
 }
 
-impl PhaseStore {
-    /// Builds the phase of `x` read as `kind`. `x` must have at least one sample; every
-    /// sample must be finite.
+/// What the first pass over the samples finds: everything the phase and the noise
+/// identification need before the running sum is formed.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Prepared {
+    /// The exact power of two the data are multiplied by.
+    pub(crate) scale: f64,
+    /// The scaled mid-range, subtracted before summing.
+    reference: f64,
+    /// The mean of the scaled samples (a centring offset for other sums over them).
+    pub(crate) mean: f64,
+    /// The power-of-two grid of the `hi` parts.
+    grid: f64,
+}
+
+impl Prepared {
+    /// Checks that every sample of `x` (at least one) is finite and fixes the scaling.
     pub(crate) fn new(x: &[f64], kind: DataKind) -> Result<Self, AnalysisError> {
         let (lo_val, hi_val, sum) = finite_range(x)?;
         let range = hi_val - lo_val;
         let scale = power_of_two_scale(range);
         // Mid-range in scaled units: |x * scale - reference| <= 1/2 (up to one rounding).
         let reference = 0.5 * (lo_val * scale + hi_val * scale);
-        let n = x.len();
-        let n_phase = match kind {
-            DataKind::Frequency => n + 1,
-            DataKind::Phase => n,
-        };
         // Bound on |P|: N half-ranges for a running sum, one half-range for phase. The
         // factor 2 covers the rounding of `reference`.
         let p_bound = match kind {
-            DataKind::Frequency => n as f64,
+            DataKind::Frequency => x.len() as f64,
             DataKind::Phase => 1.0,
         };
-        let grid = grid_for(p_bound);
+        Ok(Self {
+            scale,
+            reference,
+            mean: sum * scale / x.len() as f64,
+            grid: grid_for(p_bound),
+        })
+    }
+}
+
+impl PhaseStore {
+    /// Builds the phase of `x` read as `kind`. `x` must have at least one sample; every
+    /// sample must be finite.
+    #[cfg(test)]
+    pub(crate) fn new(x: &[f64], kind: DataKind) -> Result<Self, AnalysisError> {
+        Ok(Self::build(x, kind, &Prepared::new(x, kind)?))
+    }
+
+    /// The second pass: the phase of `x` read as `kind`, with the scaling `prep` found for
+    /// these samples.
+    pub(crate) fn build(x: &[f64], kind: DataKind, prep: &Prepared) -> Self {
+        let n_phase = match kind {
+            DataKind::Frequency => x.len() + 1,
+            DataKind::Phase => x.len(),
+        };
+        let (scale, reference, grid) = (prep.scale, prep.reference, prep.grid);
         let mut hi = vec![0.0_f64; n_phase];
         let mut lo = vec![0.0_f32; n_phase];
         prefer_huge_pages(&mut hi);
@@ -71,12 +101,7 @@ impl PhaseStore {
             }
             DataKind::Phase => offsets(x, scale, reference, grid, &mut hi, &mut lo),
         }
-        Ok(Self {
-            hi,
-            lo,
-            scale,
-            mean: sum * scale / n as f64,
-        })
+        Self { hi, lo, scale }
     }
 
     /// Number of phase points.

@@ -14,8 +14,9 @@
 //! same block function as samples arrive.
 //!
 //! Cost: O(Np) per tau (per term two exact f64 operations on the grid parts, two f32 ones on
-//! the remainders, one multiply-add; vectorised, AVX2 when the CPU has it), memory O(number
-//! of taus). For large `m` the three streams are far apart and the pass is memory-bound. The block range is split in two fixed halves so that one curve
+//! the remainders, a multiply and an add; AVX2 intrinsics with four independent accumulator
+//! registers when the CPU has AVX2, the same lane order in portable code otherwise, so the
+//! result does not depend on the CPU), memory O(number of taus). For large `m` the three streams are far apart and the pass is memory-bound. The block range is split in two fixed halves so that one curve
 //! can use two threads, with results identical to the single-threaded order.
 
 use std::ops::Range;
@@ -112,33 +113,77 @@ fn sums_over_blocks(
     sums
 }
 
+/// Accumulator lanes of [`block_sum`]: term `k` of a block goes to lane `k % LANES`, the
+/// lanes are added left to right at the end, and the terms past the last full group of
+/// `LANES` are summed separately and added last. Sixteen lanes are four AVX2 registers, so
+/// four independent add chains hide the add latency that bounds a single-register loop.
+/// Every implementation below keeps exactly this order, so the result does not depend on
+/// the CPU.
+const LANES: usize = 16;
+
 /// `sum_{i=i0}^{i1-1} D_i(m)^2`, `D_i = P_{i+2m} - 2 P_{i+m} + P_i` from the two-part phase.
 pub(crate) fn block_sum(store: &PhaseStore, m: usize, i0: usize, i1: usize) -> f64 {
+    let (hi, lo) = (&store.hi[..], &store.lo[..]);
+    // The three streams must lie inside the store; the kernels rely on it.
+    assert!(i0 <= i1 && i1 + 2 * m <= hi.len() && hi.len() == lo.len());
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above), which is the only
-            // requirement of a `target_feature` function; the body itself is safe code.
-            return unsafe { block_sum_avx2(&store.hi, &store.lo, m, i0, i1) };
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above), and the assertion above
+            // keeps every load of the kernel inside `hi` and `lo`.
+            return unsafe { block_sum_avx2(hi, lo, m, i0, i1) };
         }
     }
-    block_sum_body(&store.hi, &store.lo, m, i0, i1)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
     block_sum_body(hi, lo, m, i0, i1)
 }
 
-/// The kernel, written so the compiler vectorises it: four independent accumulators (one
-/// vector register) over fixed-size views (no bounds checks in the loop), reduced left to
-/// right at the end. (A pairwise final reduction, or a second accumulator group, makes the
-/// vectoriser split lanes and shuffle inside the loop; the loop is load-bound anyway.)
+/// The kernel in AVX2 intrinsics, in exactly the lane order of [`block_sum_body`] (the
+/// compiler does not keep four accumulator registers apart when it vectorises that loop).
+///
+/// # Safety
+/// The CPU must support AVX2, and `i1 + 2m <= hi.len() == lo.len()`, `i0 <= i1`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
+    use std::arch::x86_64::*;
+    let n = i1 - i0;
+    let full = n / LANES * LANES;
+    let mut lanes = [0.0_f64; LANES];
+    // SAFETY: every pointer below stays in `i0..i1 + 2m` of `hi` and `lo` (the caller's
+    // contract): `k + 16 <= full <= n`, so the last load ends at `i0 + 2m + n = i1 + 2m`.
+    unsafe {
+        let (h, l) = (hi.as_ptr().add(i0), lo.as_ptr().add(i0));
+        let two = _mm256_set1_pd(2.0);
+        let two_s = _mm_set1_ps(2.0);
+        let mut acc = [_mm256_setzero_pd(); LANES / 4];
+        let mut k = 0;
+        while k < full {
+            for (g, a) in acc.iter_mut().enumerate() {
+                let o = k + 4 * g;
+                let h0 = _mm256_loadu_pd(h.add(o));
+                let h1 = _mm256_loadu_pd(h.add(o + m));
+                let h2 = _mm256_loadu_pd(h.add(o + 2 * m));
+                let l0 = _mm_loadu_ps(l.add(o));
+                let l1 = _mm_loadu_ps(l.add(o + m));
+                let l2 = _mm_loadu_ps(l.add(o + 2 * m));
+                let dh = _mm256_add_pd(_mm256_sub_pd(h2, _mm256_mul_pd(two, h1)), h0);
+                let dl = _mm_add_ps(_mm_sub_ps(l2, _mm_mul_ps(two_s, l1)), l0);
+                let d = _mm256_add_pd(dh, _mm256_cvtps_pd(dl));
+                *a = _mm256_add_pd(*a, _mm256_mul_pd(d, d));
+            }
+            k += LANES;
+        }
+        for (g, a) in acc.iter().enumerate() {
+            _mm256_storeu_pd(lanes.as_mut_ptr().add(4 * g), *a);
+        }
+    }
+    finish(hi, lo, m, i0, full, n, &lanes)
+}
+
+/// The portable kernel: [`LANES`] accumulators over fixed-size views (no bounds checks in
+/// the loop).
 #[inline(always)]
 fn block_sum_body(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
-    const W: usize = 4;
     let n = i1 - i0;
     let h = [
         &hi[i0..i0 + n],
@@ -150,32 +195,49 @@ fn block_sum_body(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64
         &lo[i0 + m..i0 + m + n],
         &lo[i0 + 2 * m..i0 + 2 * m + n],
     ];
-    let mut acc = [0.0_f64; W];
-    let full = n / W * W;
+    let mut acc = [0.0_f64; LANES];
+    let full = n / LANES * LANES;
     let mut k = 0;
     while k < full {
-        accumulate4(&mut acc, h, l, k);
-        k += W;
+        let view =
+            |s: &[f64]| -> [f64; LANES] { s[k..k + LANES].try_into().unwrap_or([0.0; LANES]) };
+        let view32 =
+            |s: &[f32]| -> [f32; LANES] { s[k..k + LANES].try_into().unwrap_or([0.0; LANES]) };
+        let (a0, a1, a2) = (view(h[0]), view(h[1]), view(h[2]));
+        let (b0, b1, b2) = (view32(l[0]), view32(l[1]), view32(l[2]));
+        for j in 0..LANES {
+            let d = term(a0[j], a1[j], a2[j], b0[j], b1[j], b2[j]);
+            acc[j] += d * d;
+        }
+        k += LANES;
     }
-    let mut tail = 0.0;
-    for k in full..n {
-        let d = term(h[0][k], h[1][k], h[2][k], l[0][k], l[1][k], l[2][k]);
-        tail += d * d;
-    }
-    acc.iter().sum::<f64>() + tail
+    finish(hi, lo, m, i0, full, n, &acc)
 }
 
-/// `acc[j] += D_{k+j}^2` for `j < 4`, from fixed-size views (so no bounds checks remain).
+/// The lanes added left to right, plus the terms `full..n` of the block.
 #[inline(always)]
-fn accumulate4(acc: &mut [f64; 4], h: [&[f64]; 3], l: [&[f32]; 3], k: usize) {
-    let view = |s: &[f64]| -> [f64; 4] { s[k..k + 4].try_into().unwrap_or([0.0; 4]) };
-    let view32 = |s: &[f32]| -> [f32; 4] { s[k..k + 4].try_into().unwrap_or([0.0; 4]) };
-    let (a0, a1, a2) = (view(h[0]), view(h[1]), view(h[2]));
-    let (b0, b1, b2) = (view32(l[0]), view32(l[1]), view32(l[2]));
-    for j in 0..4 {
-        let d = term(a0[j], a1[j], a2[j], b0[j], b1[j], b2[j]);
-        acc[j] += d * d;
+fn finish(
+    hi: &[f64],
+    lo: &[f32],
+    m: usize,
+    i0: usize,
+    full: usize,
+    n: usize,
+    lanes: &[f64; LANES],
+) -> f64 {
+    let mut tail = 0.0;
+    for i in i0 + full..i0 + n {
+        let d = term(
+            hi[i],
+            hi[i + m],
+            hi[i + 2 * m],
+            lo[i],
+            lo[i + m],
+            lo[i + 2 * m],
+        );
+        tail += d * d;
     }
+    lanes.iter().sum::<f64>() + tail
 }
 
 /// `sum_j (sum_{i=j}^{j+m-1} D_i)^2` and its number of terms `Np - 3m + 1`: the sum of the
