@@ -14,6 +14,7 @@
 //!    12 bytes per sample, +12N); for a differenced series that curve is computed before the
 //!    filter instead, from the working copy;
 //! 4. Allan deviation after compensation (+12N, the "before" store is gone by then).
+//!
 //! Peak: the trace, the working copy and one phase store, 28N bytes, unless identification
 //! needs more.
 //!

@@ -75,13 +75,6 @@ impl Prepared {
 }
 
 impl PhaseStore {
-    /// Builds the phase of `x` read as `kind`. `x` must have at least one sample; every
-    /// sample must be finite.
-    #[cfg(test)]
-    pub(crate) fn new(x: &[f64], kind: DataKind) -> Result<Self, AnalysisError> {
-        Ok(Self::build(x, kind, &Prepared::new(x, kind)?))
-    }
-
     /// The second pass: the phase of `x` read as `kind`, with the scaling `prep` found for
     /// these samples.
     pub(crate) fn build(x: &[f64], kind: DataKind, prep: &Prepared) -> Self {
