@@ -30,7 +30,8 @@
 //!
 //! Streaming: lines are found with `memchr` in the reader's own buffer (only a line split
 //! across two fills is copied), only the selected cells are parsed (fast-float2, correctly
-//! rounded like `str::parse`), and the samples vector, reserved from the input size when
+//! rounded like `str::parse`; a one-column row that parses whole once trimmed is taken
+//! without splitting it into cells), and the samples vector, reserved from the input size when
 //! known, is the only allocation that grows. O(bytes) time, O(samples) memory.
 
 use std::io::BufRead;
