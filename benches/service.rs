@@ -3,7 +3,11 @@
 //!
 //! 1. idle memory: RSS of a freshly started `driftlab serve` (VmRSS from /proc);
 //! 2. one 1e7-sample f64 upload (80 MB) and its job to completion: upload, job, total, and
-//!    the same through `POST /v1/analyze` in one call;
+//!    the same through `POST /v1/analyze` in one call. The job's time is split into the
+//!    pipeline's own (the report's `timings.total_s`) and the service's (reading the samples
+//!    back and checking their checksum, writing the compensated trace and the report, the
+//!    queue); the service's overhead is the upload plus that share. The server's CPU time
+//!    (utime + stime from /proc) is printed beside the wall time, since the machine is shared;
 //! 3. 200 concurrent clients, each uploading its own 1e5-sample trace, submitting a job and
 //!    polling it to completion: wall time, errors (must be 0);
 //! 4. RSS again once the server is idle after that load.
@@ -42,6 +46,27 @@ fn rss_mb(pid: u32) -> f64 {
         .find_map(|l| l.strip_prefix("VmRSS:"))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
         .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// User + system CPU seconds of process `pid` so far (Linux, 100 ticks per second).
+fn cpu_s(pid: u32) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            let after_name = stat.rsplit_once(')')?.1.to_owned();
+            let fields: Vec<&str> = after_name.split_whitespace().collect();
+            let utime: f64 = fields.get(11)?.parse().ok()?;
+            let stime: f64 = fields.get(12)?.parse().ok()?;
+            Some((utime + stime) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
+}
+
+/// The 1, 5 and 15 minute load averages, for reading the wall times.
+fn load() -> String {
+    let avg = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let three: Vec<&str> = avg.split_whitespace().take(3).collect();
+    format!("load average {}", three.join(" "))
 }
 
 struct Server {
@@ -143,7 +168,7 @@ async fn main() {
         "service bench ({} cores)",
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
-    println!("idle RSS at start: {:.1} MB", rss_mb(pid));
+    println!("idle RSS at start: {:.1} MB; {}", rss_mb(pid), load());
 
     let c = reqwest::Client::builder()
         .no_proxy()
@@ -151,17 +176,45 @@ async fn main() {
         .expect("client");
     let big = bytes(&ar1(10_000_000, 1));
     for round in 1..=3 {
+        let cpu0 = cpu_s(pid);
         let t0 = Instant::now();
         let trace = upload(&c, &base, big.clone()).await.expect("upload");
         let t1 = Instant::now();
+        let cpu1 = cpu_s(pid);
         let done = job(&c, &base, &trace).await.expect("job");
         let t2 = Instant::now();
+        let cpu2 = cpu_s(pid);
+        let id = done["id"].as_str().unwrap_or("");
+        let report: Value = c
+            .get(format!("{base}/v1/jobs/{id}/result"))
+            .send()
+            .await
+            .expect("result")
+            .json()
+            .await
+            .expect("report");
+        let pipeline = report["timings"]["total_s"].as_f64().unwrap_or(f64::NAN);
+        let t3 = Instant::now();
+        let corrected = c
+            .get(format!("{base}/v1/jobs/{id}/corrected?format=f64"))
+            .send()
+            .await
+            .expect("corrected")
+            .bytes()
+            .await
+            .expect("body");
+        assert_eq!(corrected.len(), 80_000_000, "compensated trace");
+        let download = t3.elapsed().as_secs_f64();
+        let (up, job_wall) = ((t1 - t0).as_secs_f64(), (t2 - t1).as_secs_f64());
         println!(
-            "1e7 f64 (80 MB), round {round}: upload {:.3} s, job {:.3} s (run {} s), total {:.3} s",
-            (t1 - t0).as_secs_f64(),
-            (t2 - t1).as_secs_f64(),
+            "1e7 f64 (80 MB), round {round}: total {:.3} s = upload {up:.3} s + job {job_wall:.3} s \
+             (worker run {} s, of which pipeline {pipeline:.3} s); service overhead {:.3} s; \
+             server CPU upload {:.2} s, job {:.2} s; download of the compensated f64 {download:.3} s",
+            (t2 - t0).as_secs_f64(),
             done["run_s"],
-            (t2 - t0).as_secs_f64()
+            up + job_wall - pipeline,
+            cpu1 - cpu0,
+            cpu2 - cpu1,
         );
         let t0 = Instant::now();
         let r = c
@@ -184,6 +237,7 @@ async fn main() {
     let small: Vec<Vec<u8>> = (0..n)
         .map(|i| bytes(&ar1(100_000, 10 + i as u64)))
         .collect();
+    let cpu0 = cpu_s(pid);
     let t0 = Instant::now();
     let tasks: Vec<_> = small
         .into_iter()
@@ -213,11 +267,12 @@ async fn main() {
     let wall = t0.elapsed().as_secs_f64();
     println!(
         "{n} concurrent clients x (upload 1e5 f64 + job to done): {wall:.3} s wall, \
-         {:.1} jobs/s, {errors} errors",
-        f64::from(n) / wall
+         {:.1} jobs/s, {errors} errors, server CPU {:.2} s",
+        f64::from(n) / wall,
+        cpu_s(pid) - cpu0
     );
     tokio::time::sleep(Duration::from_secs(2)).await;
-    println!("idle RSS after the load: {:.1} MB", rss_mb(pid));
+    println!("idle RSS after the load: {:.1} MB; {}", rss_mb(pid), load());
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
 }

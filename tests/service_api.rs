@@ -61,12 +61,7 @@ async fn upload(
 }
 
 async fn download(srv: &TestServer, path: &str) -> (String, Vec<u8>) {
-    let resp = srv
-        .client
-        .get(srv.url(path))
-        .send()
-        .await
-        .expect("download");
+    let resp = srv.get(path).await;
     assert_eq!(resp.status(), 200, "{path}");
     let ct = resp.headers()["content-type"]
         .to_str()
@@ -145,12 +140,7 @@ async fn uploads_in_every_format_store_the_same_samples() {
         assert_eq!(info["bytes"], 4000, "{label}");
         let raw = f64_bytes(expected);
         assert_eq!(info["checksum_sha256"], sha256_hex(&raw), "{label}");
-        let meta: Value = srv
-            .client
-            .get(srv.url(&format!("/v1/traces/{id}")))
-            .send()
-            .await
-            .expect("get")
+        let meta: Value = srv.get(&format!("/v1/traces/{id}")).await
             .json()
             .await
             .expect("json");
@@ -342,23 +332,13 @@ async fn analyze_uploads_waits_and_returns_the_report() {
         without_timings(serde_json::to_value(&expected.report).expect("ser"))
     );
     // The trace and the job are stored like any other.
-    let job: Value = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{job_id}")))
-        .send()
-        .await
-        .expect("job")
+    let job: Value = srv.get(&format!("/v1/jobs/{job_id}")).await
         .json()
         .await
         .expect("json");
     assert_eq!(job["status"], "done");
     assert_eq!(job["trace_id"], &*trace_id);
-    let again: Value = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{job_id}/result")))
-        .send()
-        .await
-        .expect("result")
+    let again: Value = srv.get(&format!("/v1/jobs/{job_id}/result")).await
         .json()
         .await
         .expect("json");
@@ -411,12 +391,7 @@ async fn lists_are_paged_newest_first() {
     for j in &jobs {
         srv.wait_job(j).await;
     }
-    let page: Value = srv
-        .client
-        .get(srv.url("/v1/jobs?status=done&limit=10"))
-        .send()
-        .await
-        .expect("list")
+    let page: Value = srv.get("/v1/jobs?status=done&limit=10").await
         .json()
         .await
         .expect("json");
@@ -429,12 +404,7 @@ async fn lists_are_paged_newest_first() {
     let expected: Vec<&str> = jobs.iter().rev().map(String::as_str).collect();
     assert_eq!(ids, expected);
     assert!(page["next_before"].is_null());
-    let none: Value = srv
-        .client
-        .get(srv.url("/v1/jobs?status=failed"))
-        .send()
-        .await
-        .expect("list")
+    let none: Value = srv.get("/v1/jobs?status=failed").await
         .json()
         .await
         .expect("json");
@@ -451,71 +421,36 @@ async fn queued_jobs_cancel_and_traces_delete() {
     let b = srv.submit(&tid).await;
     let (a, b) = (a["id"].as_str().expect("a"), b["id"].as_str().expect("b"));
 
-    let resp = srv
-        .client
-        .delete(srv.url(&format!("/v1/jobs/{a}")))
-        .send()
-        .await
-        .expect("cancel");
+    let resp = srv.delete(&format!("/v1/jobs/{a}")).await;
     assert_eq!(resp.status(), 200);
     let cancelled: Value = resp.json().await.expect("json");
     assert_eq!(cancelled["status"], "cancelled");
     assert_eq!(cancelled["error_kind"], "cancelled");
     // Cancelling again is harmless.
-    let resp = srv
-        .client
-        .delete(srv.url(&format!("/v1/jobs/{a}")))
-        .send()
-        .await
-        .expect("cancel");
+    let resp = srv.delete(&format!("/v1/jobs/{a}")).await;
     assert_eq!(resp.status(), 200);
 
     // b still needs the trace.
-    let resp = srv
-        .client
-        .delete(srv.url(&format!("/v1/traces/{tid}")))
-        .send()
-        .await
-        .expect("delete");
+    let resp = srv.delete(&format!("/v1/traces/{tid}")).await;
     let p = assert_problem(resp, 409, &["1 queued or running job"]).await;
     assert_eq!(p["active_jobs"], 1);
 
     srv.jobs.as_ref().expect("paused").start();
     let done = srv.wait_job(b).await;
     assert_eq!(done["status"], "done");
-    let resp = srv
-        .client
-        .delete(srv.url(&format!("/v1/jobs/{b}")))
-        .send()
-        .await
-        .expect("cancel");
+    let resp = srv.delete(&format!("/v1/jobs/{b}")).await;
     assert_problem(resp, 409, &["already finished", "done"]).await;
 
-    let resp = srv
-        .client
-        .delete(srv.url(&format!("/v1/traces/{tid}")))
-        .send()
-        .await
-        .expect("delete");
+    let resp = srv.delete(&format!("/v1/traces/{tid}")).await;
     assert_eq!(resp.status(), 204);
-    let resp = srv
-        .client
-        .get(srv.url(&format!("/v1/traces/{tid}")))
-        .send()
-        .await
-        .expect("get");
+    let resp = srv.get(&format!("/v1/traces/{tid}")).await;
     assert_problem(resp, 404, &[&tid]).await;
     assert!(
         !srv.dir.join(format!("traces/{tid}.f64")).exists(),
         "file removed"
     );
     // The finished job keeps its result after its trace is gone.
-    let resp = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{b}/corrected?format=f64")))
-        .send()
-        .await
-        .expect("corrected");
+    let resp = srv.get(&format!("/v1/jobs/{b}/corrected?format=f64")).await;
     assert_eq!(resp.status(), 200);
     srv.stop().await;
 }
@@ -523,32 +458,17 @@ async fn queued_jobs_cancel_and_traces_delete() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn probes_and_metrics() {
     let srv = TestServer::start().await;
-    let health: Value = srv
-        .client
-        .get(srv.url("/healthz"))
-        .send()
-        .await
-        .expect("healthz")
+    let health: Value = srv.get("/healthz").await
         .json()
         .await
         .expect("json");
     assert_eq!(health["status"], "ok");
-    let ready = srv
-        .client
-        .get(srv.url("/readyz"))
-        .send()
-        .await
-        .expect("readyz");
+    let ready = srv.get("/readyz").await;
     assert_eq!(ready.status(), 200);
     let t = srv.upload_f64(&ar1(1000, 2), RATE, "m").await;
     let j = srv.submit(t["id"].as_str().expect("id")).await;
     srv.wait_job(j["id"].as_str().expect("id")).await;
-    let resp = srv
-        .client
-        .get(srv.url("/metrics"))
-        .send()
-        .await
-        .expect("metrics");
+    let resp = srv.get("/metrics").await;
     assert_eq!(resp.status(), 200);
     assert!(
         resp.headers()["content-type"]
@@ -597,12 +517,7 @@ async fn a_job_over_its_time_limit_fails_with_that_reason() {
             .is_some_and(|e| e.contains("time limit of 0.001 s")),
         "{done}"
     );
-    let r = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{id}/result")))
-        .send()
-        .await
-        .expect("result");
+    let r = srv.get(&format!("/v1/jobs/{id}/result")).await;
     let p = assert_problem(r, 409, &["failed", "time limit"]).await;
     assert_eq!(p["reason"], "time-limit");
     srv.stop().await;
@@ -616,12 +531,7 @@ async fn cancelling_a_running_job_stops_it_at_a_checkpoint() {
     let id = j["id"].as_str().expect("id").to_string();
     // Wait until it runs, then cancel.
     let status = loop {
-        let job: Value = srv
-            .client
-            .get(srv.url(&format!("/v1/jobs/{id}")))
-            .send()
-            .await
-            .expect("poll")
+        let job: Value = srv.get(&format!("/v1/jobs/{id}")).await
             .json()
             .await
             .expect("json");
@@ -630,12 +540,7 @@ async fn cancelling_a_running_job_stops_it_at_a_checkpoint() {
         }
         tokio::time::sleep(std::time::Duration::from_millis(2)).await;
     };
-    let r = srv
-        .client
-        .delete(srv.url(&format!("/v1/jobs/{id}")))
-        .send()
-        .await
-        .expect("cancel");
+    let r = srv.delete(&format!("/v1/jobs/{id}")).await;
     let code = r.status().as_u16();
     let body: Value = r.json().await.expect("json");
     let end = srv.wait_job(&id).await;

@@ -16,7 +16,7 @@ const TOKEN: &str = "lab-token-0123456789";
 async fn with_a_token_every_route_but_the_probes_needs_it() {
     let srv = TestServer::with(|c| c.api_token = Some(TOKEN.into())).await;
     for path in ["/v1/traces", "/v1/jobs", "/metrics"] {
-        let r = srv.client.get(srv.url(path)).send().await.expect("get");
+        let r = srv.get(path).await;
         let challenge = r.headers().get("www-authenticate").cloned();
         assert_problem(r, 401, &["Authorization: Bearer"]).await;
         assert_eq!(challenge.expect("challenge"), "Bearer realm=\"driftlab\"");
@@ -28,13 +28,8 @@ async fn with_a_token_every_route_but_the_probes_needs_it() {
             .await
             .expect("get");
         assert_problem(r, 401, &["not valid"]).await;
-        let r = srv
-            .client
-            .get(srv.url(path))
-            .header("authorization", format!("bearer {TOKEN}"))
-            .send()
-            .await
-            .expect("get");
+        let r = srv.get(path))
+            .header("authorization", format!("bearer {TOKEN}").await;
         assert_eq!(
             r.status(),
             200,
@@ -51,7 +46,7 @@ async fn with_a_token_every_route_but_the_probes_needs_it() {
         .expect("upload");
     assert_problem(r, 401, &["Bearer"]).await;
     for path in ["/healthz", "/readyz", "/openapi.json", "/docs/"] {
-        let r = srv.client.get(srv.url(path)).send().await.expect("get");
+        let r = srv.get(path).await;
         assert_eq!(r.status(), 200, "{path} is public");
     }
     srv.stop().await;
@@ -60,12 +55,7 @@ async fn with_a_token_every_route_but_the_probes_needs_it() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn without_a_token_loopback_is_open() {
     let srv = TestServer::start().await;
-    let r = srv
-        .client
-        .get(srv.url("/v1/traces"))
-        .send()
-        .await
-        .expect("get");
+    let r = srv.get("/v1/traces").await;
     assert_eq!(r.status(), 200);
     srv.stop().await;
 }

@@ -66,21 +66,11 @@ async fn service(srv: &TestServer, query: &str, ct: &str, body: Vec<u8>) -> (Val
     let id = job["id"].as_str().expect("id");
     let done = srv.wait_job(id).await;
     assert_eq!(done["status"], "done", "{done}");
-    let report: Value = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{id}/result")))
-        .send()
-        .await
-        .expect("result")
+    let report: Value = srv.get(&format!("/v1/jobs/{id}/result")).await
         .json()
         .await
         .expect("json");
-    let raw = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{id}/corrected?format=f64")))
-        .send()
-        .await
-        .expect("corrected")
+    let raw = srv.get(&format!("/v1/jobs/{id}/corrected?format=f64")).await
         .bytes()
         .await
         .expect("bytes");

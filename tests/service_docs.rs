@@ -1,7 +1,7 @@
 //! The service guide's quick start works as written: `docs/service.md`'s first command is the
 //! binary with no arguments (what `cargo run --release` runs), and every `sh` block with a
 //! `curl` is run, in order, by bash against it, from a directory that looks like the
-//! repository root. The README's `curl` examples, when it has some, are run the same way.
+//! repository root. The README's `curl` examples are run the same way.
 //! If port 8080 is taken on this machine, the server runs on a free port and the examples'
 //! URL is rewritten to it (the only change).
 
@@ -111,6 +111,27 @@ fn run_curl_examples(guide: &str) -> Option<std::path::PathBuf> {
     Some(cwd)
 }
 
+/// `name` in `cwd` is a report of the reference trace (20 000 samples).
+fn assert_report(cwd: &Path, name: &str) {
+    let bytes = std::fs::read(cwd.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    let report: serde_json::Value =
+        serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{name} is not JSON: {e}"));
+    assert_eq!(report["trace"]["samples"], 20_000, "{name}: {report}");
+    assert!(report["identification"]["selected"].is_string(), "{name}");
+}
+
+/// `name` in `cwd` is the compensated reference trace as CSV: a header, then 20 000 numbers.
+fn assert_corrected_csv(cwd: &Path, name: &str) {
+    let csv = std::fs::read_to_string(cwd.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    let rows = csv
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .skip(1)
+        .filter(|l| l.trim().parse::<f64>().is_ok())
+        .count();
+    assert_eq!(rows, 20_000, "{name}");
+}
+
 #[test]
 fn the_service_guide_works_as_written() {
     let guide = std::fs::read_to_string(GUIDE).expect("docs/service.md");
@@ -120,18 +141,8 @@ fn the_service_guide_works_as_written() {
         "the guide starts with the one command that starts the server"
     );
     let cwd = run_curl_examples(GUIDE).expect("the guide has curl examples");
-    let report: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(cwd.join("report.json")).expect("report.json"))
-            .expect("report.json is JSON");
-    assert_eq!(report["trace"]["samples"], 20_000, "{report}");
-    let csv = std::fs::read_to_string(cwd.join("corrected.csv")).expect("corrected.csv");
-    let rows = csv
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .skip(1)
-        .filter(|l| l.trim().parse::<f64>().is_ok())
-        .count();
-    assert_eq!(rows, 20_000);
+    assert_report(&cwd, "report.json");
+    assert_corrected_csv(&cwd, "corrected.csv");
     let npy = std::fs::read(cwd.join("corrected.npy")).expect("corrected.npy");
     assert_eq!(&npy[..6], b"\x93NUMPY");
     let _ = std::fs::remove_dir_all(&cwd);
@@ -139,10 +150,23 @@ fn the_service_guide_works_as_written() {
 
 #[test]
 fn the_readme_curl_examples_work_as_written() {
-    match run_curl_examples("README.md") {
-        Some(cwd) => {
-            let _ = std::fs::remove_dir_all(&cwd);
-        }
-        None => eprintln!("README.md has no curl examples (yet); nothing to run"),
-    }
+    let cwd = run_curl_examples("README.md").expect("the README has curl examples");
+    assert_report(&cwd, "report.json");
+    assert_report(&cwd, "analyzed.json");
+    assert_corrected_csv(&cwd, "corrected.csv");
+    let raw = std::fs::read(cwd.join("corrected.f64")).expect("corrected.f64");
+    assert_eq!(raw.len(), 20_000 * 8, "raw f64 samples");
+    let csv = std::fs::read_to_string(cwd.join("corrected.csv")).expect("corrected.csv");
+    let from_csv: Vec<f64> = csv
+        .lines()
+        .filter_map(|l| l.trim().parse::<f64>().ok())
+        .collect();
+    let from_raw = parse_f64(&raw);
+    let worst = from_csv
+        .iter()
+        .zip(&from_raw)
+        .map(|(a, b)| (a - b).abs() / b.abs().max(1e-300))
+        .fold(0.0, f64::max);
+    assert!(worst <= 1e-12, "CSV and f64 downloads differ by {worst:e} (relative)");
+    let _ = std::fs::remove_dir_all(&cwd);
 }

@@ -130,10 +130,11 @@ async fn sigkill_mid_job_loses_nothing() {
     let mut first = Spawned::start(&dir, &["--workers", "1"]);
     let (traces, jobs) = upload_and_submit(&c, &first.base, 4, 1_000_000, 4).await;
 
-    // Kill it while a job runs (if the queue drains first, the kill still lands between jobs).
+    // Kill it while a job runs: 16 jobs of 1e6 samples on one worker keep it busy for
+    // seconds, and the next job starts as soon as one ends.
     let start = Instant::now();
     let mut running = None;
-    while start.elapsed() < Duration::from_secs(30) {
+    while start.elapsed() < Duration::from_secs(60) {
         let page: Value = c
             .get(format!("{}/v1/jobs?status=running", first.base))
             .send()
@@ -146,7 +147,10 @@ async fn sigkill_mid_job_loses_nothing() {
             running = j["id"].as_str().map(String::from);
             break;
         }
+        tokio::time::sleep(Duration::from_millis(5)).await;
     }
+    assert!(running.is_some(), "no job ran within 60 s");
+    // std's Child::kill is SIGKILL on Unix: no handler runs, nothing is flushed.
     first.child.kill().expect("SIGKILL");
     first.child.wait().expect("reaped");
     drop(first);
@@ -163,14 +167,13 @@ async fn sigkill_mid_job_loses_nothing() {
         "killed while {running:?} ran; {rerun} job(s) ran again after the restart; {} done",
         finished.iter().filter(|j| j["status"] == "done").count()
     );
+    assert!(rerun >= 1, "the job killed mid-run was not run again: {finished:?}");
     let log = second.stderr();
     drop(second);
-    if running.is_some() {
-        assert!(
-            log.contains("recovered jobs from the previous run"),
-            "{log}"
-        );
-    }
+    assert!(
+        log.contains("recovered jobs from the previous run"),
+        "{log}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

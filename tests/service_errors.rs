@@ -99,33 +99,13 @@ async fn axum_rejections_are_problems() {
         .expect("multipart");
     assert_problem(r, 413, &["4096 bytes"]).await;
     // Bad query strings.
-    let r = srv
-        .client
-        .get(srv.url("/v1/jobs?limit=abc"))
-        .send()
-        .await
-        .expect("q");
+    let r = srv.get("/v1/jobs?limit=abc").await;
     assert_problem(r, 400, &["limit"]).await;
-    let r = srv
-        .client
-        .get(srv.url("/v1/jobs?limit=0"))
-        .send()
-        .await
-        .expect("q");
+    let r = srv.get("/v1/jobs?limit=0").await;
     assert_problem(r, 400, &["between 1 and 1000"]).await;
-    let r = srv
-        .client
-        .get(srv.url("/v1/jobs?status=sleeping"))
-        .send()
-        .await
-        .expect("q");
+    let r = srv.get("/v1/jobs?status=sleeping").await;
     assert_problem(r, 400, &["status"]).await;
-    let r = srv
-        .client
-        .get(srv.url("/v1/traces?page=2"))
-        .send()
-        .await
-        .expect("q");
+    let r = srv.get("/v1/traces?page=2").await;
     assert_problem(r, 400, &["unknown field `page`"]).await;
     let r = post(&srv, "/v1/traces?rate_hz=-3", "text/csv", "x\n1\n").await;
     assert_problem(r, 400, &["rate_hz must be a positive"]).await;
@@ -138,12 +118,7 @@ async fn axum_rejections_are_problems() {
     .await;
     assert_problem(r, 400, &["unit"]).await;
     // Unknown routes and methods.
-    let r = srv
-        .client
-        .get(srv.url("/v2/traces"))
-        .send()
-        .await
-        .expect("route");
+    let r = srv.get("/v2/traces").await;
     assert_problem(r, 404, &["GET /v2/traces"]).await;
     let r = srv
         .client
@@ -166,26 +141,16 @@ async fn unknown_ids_are_404() {
         format!("/v1/jobs/{missing}/result"),
         format!("/v1/jobs/{missing}/corrected"),
     ] {
-        let r = srv.client.get(srv.url(&path)).send().await.expect("get");
+        let r = srv.get(&path).await;
         assert_problem(r, 404, &[&missing]).await;
     }
     for path in ["/v1/traces/not-an-id", "/v1/jobs/42"] {
-        let r = srv.client.get(srv.url(path)).send().await.expect("get");
+        let r = srv.get(path).await;
         assert_problem(r, 404, &["no "]).await;
     }
-    let r = srv
-        .client
-        .delete(srv.url(&format!("/v1/traces/{missing}")))
-        .send()
-        .await
-        .expect("del");
+    let r = srv.delete(&format!("/v1/traces/{missing}")).await;
     assert_problem(r, 404, &[&missing]).await;
-    let r = srv
-        .client
-        .delete(srv.url(&format!("/v1/jobs/{missing}")))
-        .send()
-        .await
-        .expect("del");
+    let r = srv.delete(&format!("/v1/jobs/{missing}")).await;
     assert_problem(r, 404, &[&missing]).await;
     let r = post(
         &srv,
@@ -360,12 +325,7 @@ async fn every_bad_trace_input_is_a_422_naming_the_problem() {
         assert_eq!(p["reason"], reason, "{label} via analyze: {p}");
     }
     // Nothing was stored by the failures.
-    let list: serde_json::Value = srv
-        .client
-        .get(srv.url("/v1/traces"))
-        .send()
-        .await
-        .expect("list")
+    let list: serde_json::Value = srv.get("/v1/traces").await
         .json()
         .await
         .expect("json");
@@ -496,12 +456,7 @@ async fn a_full_queue_is_503_with_retry_after_and_unfinished_jobs_409() {
     assert_problem(r, 503, &["queue is full"]).await;
     let id = first["id"].as_str().expect("id");
     for path in ["result", "corrected"] {
-        let r = srv
-            .client
-            .get(srv.url(&format!("/v1/jobs/{id}/{path}")))
-            .send()
-            .await
-            .expect("r");
+        let r = srv.get(&format!("/v1/jobs/{id}/{path}")).await;
         let p = assert_problem(r, 409, &["queued", &format!("GET /v1/jobs/{id}")]).await;
         assert_eq!(p["job_status"], "queued");
     }
@@ -591,12 +546,7 @@ async fn past_the_concurrency_limit_requests_get_503_but_probes_answer() {
     // Hold the only permit with an upload that has not finished sending.
     let holder = partial_upload(&addr, "/v1/traces?rate_hz=10", 800, &[0u8; 8]);
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let r = srv
-        .client
-        .get(srv.url("/v1/traces"))
-        .send()
-        .await
-        .expect("list");
+    let r = srv.get("/v1/traces").await;
     let retry = r.headers().get("retry-after").cloned();
     assert_problem(
         r,
@@ -605,21 +555,11 @@ async fn past_the_concurrency_limit_requests_get_503_but_probes_answer() {
     )
     .await;
     assert!(retry.is_some());
-    let r = srv
-        .client
-        .get(srv.url("/healthz"))
-        .send()
-        .await
-        .expect("probe");
+    let r = srv.get("/healthz").await;
     assert_eq!(r.status(), 200);
     drop(holder);
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let r = srv
-        .client
-        .get(srv.url("/v1/traces"))
-        .send()
-        .await
-        .expect("list");
+    let r = srv.get("/v1/traces").await;
     assert_eq!(r.status(), 200);
     srv.stop().await;
 }

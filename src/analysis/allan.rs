@@ -64,7 +64,7 @@ pub use edf::greenhall_edf;
 use phase::PhaseStore;
 
 /// How the samples are to be read.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum DataKind {
     /// Frequency-like data (a position trace): deviation of adjacent `m`-averages.
@@ -91,14 +91,15 @@ pub enum TauSpec {
     Explicit(Vec<usize>),
 }
 
-#[derive(Serialize, Deserialize)]
+#[derive(Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(untagged)]
+#[schema(as = TauSpec)]
 enum TauSpecRepr {
     Named(NamedTaus),
     Explicit(Vec<usize>),
 }
 
-#[derive(Serialize, Deserialize)]
+#[derive(Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 enum NamedTaus {
     Octave,
@@ -129,10 +130,11 @@ impl From<TauSpec> for TauSpecRepr {
 }
 
 /// Options of [`overlapping_adev`]. Every field has a default, also when deserialised.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default)]
 pub struct AllanOptions {
     /// Averaging factors.
+    #[schema(value_type = TauSpecRepr)]
     pub taus: TauSpec,
     /// Two-sided confidence level of the bounds, in (0, 1); default 0.683 (Stable32's).
     pub confidence: f64,
@@ -155,7 +157,7 @@ impl Default for AllanOptions {
 }
 
 /// One averaging time of an Allan deviation curve.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AllanPoint {
     /// Averaging factor (samples per average).
     pub m: usize,
@@ -176,7 +178,7 @@ pub struct AllanPoint {
 }
 
 /// An overlapping Allan deviation curve.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AllanCurve {
     /// How the samples were read.
     pub kind: DataKind,

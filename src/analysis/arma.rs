@@ -44,7 +44,7 @@ pub const MAX_AR_ORDER: usize = 8;
 pub const MAX_MA_ORDER: usize = 4;
 
 /// Options of the Hannan-Rissanen procedure.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default)]
 pub struct HannanRissanenOptions {
     /// Order L of the long AR; `None` = `max(floor(ln(N)^2), 2 max(p, q))`.

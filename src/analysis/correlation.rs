@@ -167,7 +167,7 @@ pub fn confidence_band(n: usize) -> f64 {
 }
 
 /// ACF and PACF with their confidence band, as plotted for model identification.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Correlogram {
     /// Largest lag computed.
     pub max_lag: usize,

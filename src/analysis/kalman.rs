@@ -56,7 +56,7 @@ pub const DEFAULT_CONVERGENCE_TOLERANCE: f64 = 1e-14;
 const HEAD: usize = 50;
 
 /// Options of the Kalman filter.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default)]
 pub struct KalmanOptions {
     /// Relative change of the gain (and of the innovation variance) below which the gain is

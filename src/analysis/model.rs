@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 /// A zero-mean ARMA(p, q) model in the "+" MA convention.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ArmaModel {
     /// AR coefficients phi_1..phi_p.
     pub phi: Vec<f64>,

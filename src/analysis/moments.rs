@@ -183,7 +183,7 @@ pub(crate) fn check_finite(x: &[f64], step: &'static str) -> Result<(), Analysis
 }
 
 /// The first four moments of a series and the Jarque-Bera statistic.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Moments {
     /// Number of samples.
     pub n: usize,
@@ -269,7 +269,7 @@ pub fn moments(x: &[f64]) -> Result<Moments, AnalysisError> {
 pub const DEFAULT_NORMALITY_ALPHA: f64 = 0.05;
 
 /// The normality verdict for the report, with the numbers and the rule behind it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Normality {
     /// Skewness g1 (0 for a Gaussian).
     pub skewness: f64,

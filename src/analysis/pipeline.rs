@@ -92,7 +92,7 @@ impl Control<'_> {
 }
 
 /// Every option of the pipeline; `Default` is the paper's settings.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Options {
     pub preprocessing: PreprocessingOptions,
@@ -103,7 +103,7 @@ pub struct Options {
 }
 
 /// Step 1: checks and transformations before identification.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct PreprocessingOptions {
     /// Segments of the runs test (default 20, the paper's and Bendat-Piersol's choice).
@@ -129,7 +129,7 @@ impl Default for PreprocessingOptions {
 }
 
 /// What the compensated trace is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum CompensatedOutput {
     /// The filtered estimate Y_hat(k) = C x(k|k), the paper's filter output (default).
@@ -140,7 +140,7 @@ pub enum CompensatedOutput {
 }
 
 /// Step 5: the Kalman compensation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct CompensationOptions {
     /// State-space form (default the paper's).
@@ -171,7 +171,7 @@ impl Default for CompensationOptions {
 }
 
 /// The report: one schema shared by the CLI, the REST API and the dashboard.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Report {
     /// driftlab's version that produced the report.
     pub software_version: String,
@@ -189,7 +189,7 @@ pub struct Report {
 }
 
 /// Conventions stated once in every report.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Conventions {
     pub ma_sign: String,
     pub acf: String,
@@ -217,7 +217,7 @@ impl Default for Conventions {
 }
 
 /// What was analysed.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct TraceSummary {
     pub samples: usize,
     pub rate_hz: f64,
@@ -229,7 +229,7 @@ pub struct TraceSummary {
 }
 
 /// Step 1 and its verdicts.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Preprocessing {
     /// Moments of the raw trace (nm).
     pub moments: Moments,
@@ -249,7 +249,7 @@ pub struct Preprocessing {
 }
 
 /// Step 5.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Compensation {
     pub form: Form,
     /// The model the filter ran on.
@@ -281,7 +281,7 @@ pub struct Compensation {
 }
 
 /// Step 6.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AllanReport {
     pub before: AllanCurve,
     pub after: AllanCurve,
@@ -293,14 +293,14 @@ pub struct AllanReport {
 }
 
 /// Where an Allan curve has its minimum.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AllanExtreme {
     pub tau_s: f64,
     pub deviation_nm: f64,
 }
 
 /// Wall-clock seconds per stage.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Timings {
     pub preprocessing_s: f64,
     pub identification_s: f64,

@@ -184,7 +184,7 @@ pub fn paper_candidates() -> Vec<CandidateSpec> {
 }
 
 /// Information criterion used to rank candidates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Criterion {
     /// Akaike: `-2 llf + 2k` (the paper's choice).
@@ -203,7 +203,7 @@ impl fmt::Display for Criterion {
 }
 
 /// Estimator for the pure AR candidates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum ArMethod {
     /// Yule-Walker on the biased autocovariance (statsmodels `method="mle"`).
@@ -223,10 +223,15 @@ impl ArMethod {
 
 /// Options of [`identify`]; the defaults are the paper's settings. Any field may be omitted
 /// from JSON.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default)]
 pub struct SelectionOptions {
     /// Candidate orders, fitted and reported in this order.
+    #[schema(
+        value_type = Vec<String>,
+        pattern = r"^(AR\([0-8]\)|MA\([0-4]\)|ARMA\([0-8],[0-4]\))$",
+        example = json!(["AR(1)", "ARMA(2,1)"])
+    )]
     pub candidates: Vec<CandidateSpec>,
     /// Criterion that ranks them (AIC in the paper).
     pub criterion: Criterion,
@@ -261,11 +266,12 @@ impl Default for SelectionOptions {
 }
 
 /// Ljung-Box portmanteau test at one lag.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct LjungBox {
     /// Number of autocorrelations summed, h.
     pub lag: usize,
     /// `Q(h)`; NaN when it cannot be computed (h = 0, h >= N, constant residuals).
+    #[schema(nullable)]
     pub q: f64,
     /// Degrees of freedom `h - model_df` (0 when not positive).
     pub dof: usize,
@@ -320,7 +326,7 @@ fn ljung_box_with(
 }
 
 /// One fitted and scored candidate.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CandidateResult {
     /// Model name, e.g. `ARMA(2,1)`.
     pub name: String,
@@ -338,12 +344,15 @@ pub struct CandidateResult {
     /// The estimator's innovation variance, nm^2.
     pub sigma2_nm2: f64,
     /// Exact Gaussian log-likelihood at these parameters (NaN if not computed).
+    #[schema(nullable)]
     pub loglik: f64,
     /// Parameters counted by the criteria, `p + q + 1`.
     pub n_params: usize,
     /// `-2 llf + 2k`.
+    #[schema(nullable)]
     pub aic: f64,
     /// `-2 llf + k ln N`.
+    #[schema(nullable)]
     pub bic: f64,
     /// AR part stationary.
     pub stationary: bool,
@@ -358,7 +367,7 @@ pub struct CandidateResult {
 }
 
 /// The outcome of identification.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Identification {
     /// ACF and PACF of the demeaned series with the 95 % band.
     pub correlogram: Correlogram,

@@ -152,7 +152,7 @@ pub fn welch(x: &[f64], rate_hz: f64, segment_len: usize) -> Result<Psd, Analysi
 }
 
 /// A compact residual spectrum for the report.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct PsdSummary {
     /// Band centres (mean frequency of the bins in each band), Hz, increasing.
     pub frequency_hz: Vec<f64>,
@@ -163,10 +163,12 @@ pub struct PsdSummary {
     /// (1 for a flat spectrum; about `1 - phi^2` for an AR(1) by Kolmogorov's formula). The
     /// estimation noise lowers it by about `1/dof`, dof ~ 1.9 x segments for Hann at 50 %
     /// overlap. 0 if a bin is 0; NaN when there are no interior bins or all are 0.
+    #[schema(nullable)]
     pub flatness: f64,
     /// Mean density of the lowest tenth of the interior bins over that of the highest tenth
     /// (tenths by bin count on the linear frequency axis, at least one bin each): about 1 for
     /// white residuals, large when low-frequency structure is left. NaN without interior bins.
+    #[schema(nullable)]
     pub low_high_ratio: f64,
 }
 

@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 use super::{AnalysisError, ArmaModel};
 
 /// Which state-space form a filter ran on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Form {
     /// The exact ARMA state space (Harvey 1989, sec. 3.4) with the stationary prior.
@@ -55,7 +55,7 @@ pub enum Form {
 /// `y(k) = observation . s(k) + w(k)`, `Var w = measurement_variance`.
 /// `initial_state` and `initial_covariance` are the prior of the state at `k = 0` before the
 /// first observation, i.e. `s(0|-1)` and `P(0|-1)`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct StateSpace {
     /// Which form this is.
     pub form: Form,
@@ -78,7 +78,7 @@ pub struct StateSpace {
 }
 
 /// How the measurement noise variance R of the filter is chosen.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub enum MeasurementNoise {
     /// R = the model's innovation variance sigma_a^2 (the paper's "variance of the model
     /// estimation error", the one-step prediction error of the fitted model).

@@ -47,7 +47,7 @@ pub const DEFAULT_ALPHA: f64 = 0.05;
 const TAIL_TOLERANCE: f64 = 1e-12;
 
 /// The per-segment statistic the runs test orders.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SegmentStatistic {
     /// Segment mean: detects a drifting level.
@@ -57,7 +57,7 @@ pub enum SegmentStatistic {
 }
 
 /// Result of the runs test, with its counts, the expected range and the verdict.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct RunsTest {
     /// The per-segment statistic used.
     pub statistic: SegmentStatistic,

@@ -16,7 +16,7 @@ use utoipa_axum::routes;
 use super::AppState;
 use super::error::{ApiError, ApiQuery};
 use super::jobs::{json_text, not_done, options_json, submit_error};
-use super::schemas::ReportSchema;
+use crate::analysis::pipeline::Report;
 use super::traces::{EXAMPLE_CSV, JsonTrace, RawBytes};
 use super::upload::{self, Dtype, FormatParam, UnitParam, UploadForm, UploadQuery};
 use crate::store::JobStatus;
@@ -89,7 +89,7 @@ fn set_header(response: &mut Response, name: &'static str, value: String) {
         )
     ),
     responses(
-        (status = 200, description = "The report", body = ReportSchema,
+        (status = 200, description = "The report", body = Report,
          headers(
             ("Location" = String, description = "The job's URL"),
             ("X-Driftlab-Job-Id" = String, description = "The job's id"),

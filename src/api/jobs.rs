@@ -13,11 +13,13 @@ use uuid::Uuid;
 
 use super::AppState;
 use super::error::{ApiError, ApiJson, ApiQuery};
-use super::schemas::{OptionsSchema, ReportSchema};
-use super::traces::{DownloadQuery, JsonTrace, RawBytes, parse_id, samples_response};
-use crate::analysis::pipeline::Options;
+use super::traces::{
+    DownloadQuery, JsonTrace, RawBytes, next_before, page, parse_id, samples_response,
+    with_location,
+};
+use crate::analysis::pipeline::{Options, Report};
 use crate::jobs::{CancelOutcome, Progress, SubmitError};
-use crate::store::{JobRecord, JobStatus, Page, rfc3339};
+use crate::store::{JobRecord, JobStatus, rfc3339};
 use crate::trace::Format;
 
 /// The routes of this module.
@@ -37,7 +39,7 @@ pub struct CreateJob {
     pub trace_id: Uuid,
     /// Pipeline options; omitted or `{}` means the paper's settings.
     #[serde(default)]
-    #[schema(value_type = Option<OptionsSchema>)]
+    #[schema(value_type = Option<Options>)]
     pub options: Option<Value>,
 }
 
@@ -50,7 +52,7 @@ pub struct JobInfo {
     /// The running stage and the fraction done (only while running).
     pub progress: Option<Progress>,
     /// The options it runs with, every default written out.
-    #[schema(value_type = OptionsSchema)]
+    #[schema(value_type = Options)]
     pub options: Value,
     /// Samples of the trace.
     pub samples: u64,
@@ -159,12 +161,6 @@ pub fn submit_error(e: SubmitError, trace_id: Uuid) -> ApiError {
     }
 }
 
-fn location(response: &mut Response, id: Uuid) {
-    if let Ok(v) = HeaderValue::from_str(&format!("/v1/jobs/{id}")) {
-        response.headers_mut().insert(header::LOCATION, v);
-    }
-}
-
 /// Create an analysis job for a stored trace.
 ///
 /// Answers 202 once the job is recorded and queued; follow `Location`.
@@ -193,9 +189,8 @@ pub async fn create_job(
         .submit(&trace, options)
         .await
         .map_err(|e| submit_error(e, req.trace_id))?;
-    let mut response = (StatusCode::ACCEPTED, axum::Json(JobInfo::new(&job, None))).into_response();
-    location(&mut response, job.id);
-    Ok(response)
+    let response = (StatusCode::ACCEPTED, axum::Json(JobInfo::new(&job, None))).into_response();
+    Ok(with_location(response, &format!("/v1/jobs/{}", job.id)))
 }
 
 /// List jobs, newest first.
@@ -210,26 +205,15 @@ pub async fn list_jobs(
     State(state): State<AppState>,
     ApiQuery(query): ApiQuery<JobListQuery>,
 ) -> Result<axum::Json<JobList>, ApiError> {
-    let page = super::traces::ListQuery {
-        limit: query.limit,
-        before: query.before,
-    }
-    .page()?;
+    let page = page(query.limit, query.before)?;
     let rows = state.store.list_jobs(page, query.status).await?;
-    Ok(axum::Json(job_list(&state, rows, page)))
-}
-
-fn job_list(state: &AppState, rows: Vec<JobRecord>, page: Page) -> JobList {
-    let next_before = (rows.len() == page.limit as usize)
-        .then(|| rows.last().map(|j| j.id))
-        .flatten();
-    JobList {
+    Ok(axum::Json(JobList {
         items: rows
             .iter()
             .map(|j| JobInfo::new(j, state.jobs.progress(j.id)))
             .collect(),
-        next_before,
-    }
+        next_before: next_before(&rows, page, |j| j.id),
+    }))
 }
 
 async fn find(state: &AppState, id: &str) -> Result<JobRecord, ApiError> {
@@ -292,7 +276,7 @@ pub fn not_done(job: &JobRecord) -> ApiError {
     path = "/v1/jobs/{id}/result",
     tag = "jobs",
     params(("id" = String, Path, description = "Job id")),
-    responses((status = 200, description = "The report", body = ReportSchema))
+    responses((status = 200, description = "The report", body = Report))
 )]
 pub async fn get_result(
     State(state): State<AppState>,

@@ -27,7 +27,6 @@ pub mod jobs;
 pub mod metrics;
 pub mod middleware;
 pub mod preview;
-pub mod schemas;
 pub mod shutdown;
 pub mod simulate;
 pub mod stream;

@@ -131,20 +131,24 @@ pub struct ListQuery {
     pub before: Option<Uuid>,
 }
 
-impl ListQuery {
-    /// The store's page, with the limit checked.
-    pub fn page(&self) -> Result<Page, ApiError> {
-        let limit = self.limit.unwrap_or(50);
-        if !(1..=1000).contains(&limit) {
-            return Err(ApiError::bad_request(
-                "invalid-query",
-                format!("limit must be between 1 and 1000, got {limit}"),
-            ));
-        }
-        Ok(Page {
-            limit,
-            before: self.before,
-        })
+/// The store's page for a list query's `limit` (default 50, checked) and `before`.
+pub fn page(limit: Option<u32>, before: Option<Uuid>) -> Result<Page, ApiError> {
+    let limit = limit.unwrap_or(50);
+    if !(1..=1000).contains(&limit) {
+        return Err(ApiError::bad_request(
+            "invalid-query",
+            format!("limit must be between 1 and 1000, got {limit}"),
+        ));
+    }
+    Ok(Page { limit, before })
+}
+
+/// The cursor of the next page: the last row's id when the page is full, else none.
+pub fn next_before<T>(rows: &[T], page: Page, id: impl Fn(&T) -> Uuid) -> Option<Uuid> {
+    if rows.len() == page.limit as usize {
+        rows.last().map(id)
+    } else {
+        None
     }
 }
 
@@ -215,8 +219,13 @@ pub async fn upload_trace(
 
 /// The 201 answer for a stored trace.
 pub fn created(record: &TraceRecord) -> Response {
-    let mut response = (StatusCode::CREATED, axum::Json(TraceInfo::from(record))).into_response();
-    if let Ok(v) = HeaderValue::from_str(&format!("/v1/traces/{}", record.id)) {
+    let response = (StatusCode::CREATED, axum::Json(TraceInfo::from(record))).into_response();
+    with_location(response, &format!("/v1/traces/{}", record.id))
+}
+
+/// `response` with a `Location` header (ids and paths are always valid header text).
+pub fn with_location(mut response: Response, path: &str) -> Response {
+    if let Ok(v) = HeaderValue::from_str(path) {
         response.headers_mut().insert(header::LOCATION, v);
     }
     response
@@ -234,14 +243,11 @@ pub async fn list_traces(
     State(state): State<AppState>,
     ApiQuery(query): ApiQuery<ListQuery>,
 ) -> Result<axum::Json<TraceList>, ApiError> {
-    let page = query.page()?;
+    let page = page(query.limit, query.before)?;
     let rows = state.store.list_traces(page).await?;
-    let next_before = (rows.len() == page.limit as usize)
-        .then(|| rows.last().map(|t| t.id))
-        .flatten();
     Ok(axum::Json(TraceList {
         items: rows.iter().map(TraceInfo::from).collect(),
-        next_before,
+        next_before: next_before(&rows, page, |t| t.id),
     }))
 }
 

@@ -132,7 +132,7 @@ pub struct UploadForm {
     pub format: Option<FormatParam>,
     pub name: Option<String>,
     /// Only for `POST /v1/analyze`: pipeline options (JSON).
-    #[schema(value_type = Option<super::schemas::OptionsSchema>)]
+    #[schema(value_type = Option<crate::analysis::pipeline::Options>)]
     pub options: Option<serde_json::Value>,
 }
 

@@ -36,7 +36,7 @@ pub use write::{write, write_path};
 const READ_BUFFER: usize = 1 << 16;
 
 /// The unit a trace was recorded in. Downstream everything is nm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Unit {
     /// Nanometres.
@@ -51,7 +51,7 @@ pub enum Unit {
 }
 
 /// The file formats driftlab reads and writes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Format {
     /// Delimited text (comma, semicolon, tab or whitespace), optional header.
@@ -67,7 +67,7 @@ pub enum Format {
 }
 
 /// Where a trace came from, for the report.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 pub struct Source {
     /// The format it was read from, if it was read from a file.
     pub format: Option<Format>,

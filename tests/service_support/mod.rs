@@ -151,6 +151,18 @@ impl TestServer {
         format!("{}{path}", self.base)
     }
 
+    /// `GET path`; panics if the request cannot be sent.
+    pub async fn get(&self, path: &str) -> reqwest::Response {
+        let url = self.url(path);
+        self.client.get(&url).send().await.expect(&url)
+    }
+
+    /// `DELETE path`; panics if the request cannot be sent.
+    pub async fn delete(&self, path: &str) -> reqwest::Response {
+        let url = self.url(path);
+        self.client.delete(&url).send().await.expect(&url)
+    }
+
     /// The address (host:port).
     pub fn addr(&self) -> String {
         self.base.trim_start_matches("http://").to_string()
