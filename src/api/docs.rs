@@ -3,13 +3,14 @@
 //! The Swagger UI's files are compiled into the binary (utoipa-swagger-ui's `vendored`
 //! feature), so the docs work on a lab PC with no internet. [`finish`] adds what every
 //! operation shares: the bearer security scheme and the problem+json error responses each
-//! route can give.
+//! route can give; it also makes tuple schemas exact (see [`exact_tuples`]).
 
 use axum::Router;
 use utoipa::openapi::link::LinkBuilder;
 use utoipa::openapi::path::{Operation, PathItem};
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityRequirement, SecurityScheme};
-use utoipa::openapi::{ContentBuilder, OpenApi, Ref, RefOr, ResponseBuilder};
+use utoipa::openapi::schema::ArrayItems;
+use utoipa::openapi::{ContentBuilder, OpenApi, Ref, RefOr, ResponseBuilder, Schema};
 use utoipa_swagger_ui::SwaggerUi;
 
 use super::AppState;
@@ -76,10 +77,11 @@ fn errors_for(method: &str, path: &str) -> Vec<&'static str> {
         codes.extend(["408", "413", "415"]);
     }
     if method == "post" && path == "/v1/jobs" {
-        codes.extend(["404", "413", "415"]);
+        codes.extend(["404", "413"]);
     }
     if method == "post" {
-        codes.push("422");
+        // Every POST takes a body whose content type is checked.
+        codes.extend(["415", "422"]);
     }
     let conflicts = path.ends_with("/result")
         || path.ends_with("/corrected")
@@ -142,7 +144,38 @@ pub fn finish(mut api: OpenApi) -> OpenApi {
     }
     add_links(&mut api);
     json_options_parameter(&mut api);
+    if let Some(components) = api.components.as_mut() {
+        for schema in components.schemas.values_mut() {
+            exact_tuples(schema);
+        }
+    }
     api
+}
+
+/// utoipa writes a Rust tuple as `prefixItems` with `items: false`, which still lets
+/// shorter arrays through; serde wants every element, so say `minItems` too.
+fn exact_tuples(schema: &mut RefOr<Schema>) {
+    let RefOr::T(schema) = schema else { return };
+    let nested: Vec<&mut RefOr<Schema>> = match schema {
+        Schema::Array(array) => {
+            if !array.prefix_items.is_empty() && matches!(array.items, ArrayItems::False) {
+                array.min_items = Some(array.prefix_items.len());
+                array.max_items = Some(array.prefix_items.len());
+            }
+            match &mut array.items {
+                ArrayItems::RefOrSchema(items) => vec![&mut **items],
+                _ => Vec::new(),
+            }
+        }
+        Schema::Object(object) => object.properties.values_mut().collect(),
+        Schema::OneOf(one) => one.items.iter_mut().collect(),
+        Schema::AllOf(all) => all.items.iter_mut().collect(),
+        Schema::AnyOf(any) => any.items.iter_mut().collect(),
+        _ => Vec::new(),
+    };
+    for schema in nested {
+        exact_tuples(schema);
+    }
 }
 
 /// A path, its method, the status code, and the links that response offers.

@@ -202,7 +202,10 @@ impl Store for SqliteStore {
     fn delete_trace(&self, id: Uuid) -> StoreFuture<'_, DeleteOutcome> {
         Box::pin(async move {
             let id = id.to_string();
-            let mut tx = self.pool.begin().await?;
+            // IMMEDIATE: take the write lock before the check. A deferred transaction would
+            // read first and then have to upgrade, which SQLite refuses at once (SQLITE_BUSY,
+            // no busy timeout) when another connection has written in between.
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
             let active: i64 = sqlx::query_scalar(
                 "SELECT COUNT(*) FROM jobs WHERE trace_id = ? AND status IN ('queued', 'running')",
             )
