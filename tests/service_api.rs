@@ -140,7 +140,9 @@ async fn uploads_in_every_format_store_the_same_samples() {
         assert_eq!(info["bytes"], 4000, "{label}");
         let raw = f64_bytes(expected);
         assert_eq!(info["checksum_sha256"], sha256_hex(&raw), "{label}");
-        let meta: Value = srv.get(&format!("/v1/traces/{id}")).await
+        let meta: Value = srv
+            .get(&format!("/v1/traces/{id}"))
+            .await
             .json()
             .await
             .expect("json");
@@ -332,13 +334,17 @@ async fn analyze_uploads_waits_and_returns_the_report() {
         without_timings(serde_json::to_value(&expected.report).expect("ser"))
     );
     // The trace and the job are stored like any other.
-    let job: Value = srv.get(&format!("/v1/jobs/{job_id}")).await
+    let job: Value = srv
+        .get(&format!("/v1/jobs/{job_id}"))
+        .await
         .json()
         .await
         .expect("json");
     assert_eq!(job["status"], "done");
     assert_eq!(job["trace_id"], &*trace_id);
-    let again: Value = srv.get(&format!("/v1/jobs/{job_id}/result")).await
+    let again: Value = srv
+        .get(&format!("/v1/jobs/{job_id}/result"))
+        .await
         .json()
         .await
         .expect("json");
@@ -391,7 +397,9 @@ async fn lists_are_paged_newest_first() {
     for j in &jobs {
         srv.wait_job(j).await;
     }
-    let page: Value = srv.get("/v1/jobs?status=done&limit=10").await
+    let page: Value = srv
+        .get("/v1/jobs?status=done&limit=10")
+        .await
         .json()
         .await
         .expect("json");
@@ -404,7 +412,9 @@ async fn lists_are_paged_newest_first() {
     let expected: Vec<&str> = jobs.iter().rev().map(String::as_str).collect();
     assert_eq!(ids, expected);
     assert!(page["next_before"].is_null());
-    let none: Value = srv.get("/v1/jobs?status=failed").await
+    let none: Value = srv
+        .get("/v1/jobs?status=failed")
+        .await
         .json()
         .await
         .expect("json");
@@ -458,10 +468,7 @@ async fn queued_jobs_cancel_and_traces_delete() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn probes_and_metrics() {
     let srv = TestServer::start().await;
-    let health: Value = srv.get("/healthz").await
-        .json()
-        .await
-        .expect("json");
+    let health: Value = srv.get("/healthz").await.json().await.expect("json");
     assert_eq!(health["status"], "ok");
     let ready = srv.get("/readyz").await;
     assert_eq!(ready.status(), 200);
@@ -531,7 +538,9 @@ async fn cancelling_a_running_job_stops_it_at_a_checkpoint() {
     let id = j["id"].as_str().expect("id").to_string();
     // Wait until it runs, then cancel.
     let status = loop {
-        let job: Value = srv.get(&format!("/v1/jobs/{id}")).await
+        let job: Value = srv
+            .get(&format!("/v1/jobs/{id}"))
+            .await
             .json()
             .await
             .expect("json");

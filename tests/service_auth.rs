@@ -28,8 +28,13 @@ async fn with_a_token_every_route_but_the_probes_needs_it() {
             .await
             .expect("get");
         assert_problem(r, 401, &["not valid"]).await;
-        let r = srv.get(path))
-            .header("authorization", format!("bearer {TOKEN}").await;
+        let r = srv
+            .client
+            .get(srv.url(path))
+            .header("authorization", format!("bearer {TOKEN}"))
+            .send()
+            .await
+            .expect("get");
         assert_eq!(
             r.status(),
             200,

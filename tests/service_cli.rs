@@ -66,11 +66,15 @@ async fn service(srv: &TestServer, query: &str, ct: &str, body: Vec<u8>) -> (Val
     let id = job["id"].as_str().expect("id");
     let done = srv.wait_job(id).await;
     assert_eq!(done["status"], "done", "{done}");
-    let report: Value = srv.get(&format!("/v1/jobs/{id}/result")).await
+    let report: Value = srv
+        .get(&format!("/v1/jobs/{id}/result"))
+        .await
         .json()
         .await
         .expect("json");
-    let raw = srv.get(&format!("/v1/jobs/{id}/corrected?format=f64")).await
+    let raw = srv
+        .get(&format!("/v1/jobs/{id}/corrected?format=f64"))
+        .await
         .bytes()
         .await
         .expect("bytes");

@@ -56,7 +56,12 @@ fn serve(cwd: &Path, args: &[&str]) -> Option<(std::process::Child, String)> {
         let _ = child.wait();
         return None;
     }
-    let url = line.trim().rsplit_once("listening on ")?.1.to_string();
+    let Some((_, url)) = line.trim().rsplit_once("listening on ") else {
+        let _ = child.kill();
+        let _ = child.wait();
+        return None;
+    };
+    let url = url.to_string();
     std::thread::spawn(move || {
         let mut sink = String::new();
         while out.read_line(&mut sink).map(|n| n > 0).unwrap_or(false) {
@@ -167,6 +172,9 @@ fn the_readme_curl_examples_work_as_written() {
         .zip(&from_raw)
         .map(|(a, b)| (a - b).abs() / b.abs().max(1e-300))
         .fold(0.0, f64::max);
-    assert!(worst <= 1e-12, "CSV and f64 downloads differ by {worst:e} (relative)");
+    assert!(
+        worst <= 1e-12,
+        "CSV and f64 downloads differ by {worst:e} (relative)"
+    );
     let _ = std::fs::remove_dir_all(&cwd);
 }

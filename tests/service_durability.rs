@@ -167,7 +167,10 @@ async fn sigkill_mid_job_loses_nothing() {
         "killed while {running:?} ran; {rerun} job(s) ran again after the restart; {} done",
         finished.iter().filter(|j| j["status"] == "done").count()
     );
-    assert!(rerun >= 1, "the job killed mid-run was not run again: {finished:?}");
+    assert!(
+        rerun >= 1,
+        "the job killed mid-run was not run again: {finished:?}"
+    );
     let log = second.stderr();
     drop(second);
     assert!(

@@ -325,10 +325,7 @@ async fn every_bad_trace_input_is_a_422_naming_the_problem() {
         assert_eq!(p["reason"], reason, "{label} via analyze: {p}");
     }
     // Nothing was stored by the failures.
-    let list: serde_json::Value = srv.get("/v1/traces").await
-        .json()
-        .await
-        .expect("json");
+    let list: serde_json::Value = srv.get("/v1/traces").await.json().await.expect("json");
     assert_eq!(list["items"], json!([]));
     let leftovers = std::fs::read_dir(srv.dir.join("tmp")).expect("tmp").count();
     assert_eq!(leftovers, 0, "temp files are removed");

@@ -81,10 +81,7 @@ fn every_route_is_documented_with_its_errors() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_server_serves_the_spec_and_offline_docs() {
     let srv = TestServer::start().await;
-    let served: Value = srv.get("/openapi.json").await
-        .json()
-        .await
-        .expect("json");
+    let served: Value = srv.get("/openapi.json").await.json().await.expect("json");
     let generated: Value = serde_json::from_str(&driftlab::api::openapi_json()).expect("json");
     assert_eq!(served, generated);
 
@@ -102,11 +99,15 @@ async fn the_server_serves_the_spec_and_offline_docs() {
         for piece in html.split(attr).skip(1) {
             let url = piece.split('"').next().unwrap_or("");
             assert!(!url.starts_with("http"), "external asset {url}");
-            let resp = srv.get(&format!("/docs/{}", url.trim_start_matches("./"))).await;
+            let resp = srv
+                .get(&format!("/docs/{}", url.trim_start_matches("./")))
+                .await;
             assert_eq!(resp.status(), 200, "asset {url}");
         }
     }
-    let init = srv.get("/docs/swagger-initializer.js").await
+    let init = srv
+        .get("/docs/swagger-initializer.js")
+        .await
         .text()
         .await
         .expect("js");

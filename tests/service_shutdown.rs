@@ -110,9 +110,15 @@ async fn sigterm_drains_the_running_job_and_closes_streams() {
     let second = Spawned::start(&dir, &[]);
     let first = get_json(&c, &format!("{}/v1/jobs/{running}", second.base)).await;
     assert_eq!(first["status"], "done", "{first}");
-    assert_eq!(first["attempts"], 1, "finished in the grace period: {first}");
+    assert_eq!(
+        first["attempts"], 1,
+        "finished in the grace period: {first}"
+    );
     let next = wait_job(&c, &second.base, queued, Duration::from_secs(300)).await;
-    assert_eq!(next["status"], "done", "the queued job runs after the restart: {next}");
+    assert_eq!(
+        next["status"], "done",
+        "the queued job runs after the restart: {next}"
+    );
     drop(second);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -16,9 +16,9 @@ use utoipa_axum::routes;
 use super::AppState;
 use super::error::{ApiError, ApiQuery};
 use super::jobs::{json_text, not_done, options_json, submit_error};
-use crate::analysis::pipeline::Report;
 use super::traces::{EXAMPLE_CSV, JsonTrace, RawBytes};
 use super::upload::{self, Dtype, FormatParam, UnitParam, UploadForm, UploadQuery};
+use crate::analysis::pipeline::Report;
 use crate::store::JobStatus;
 
 /// The routes of this module.
