@@ -78,6 +78,59 @@ fn every_route_is_documented_with_its_errors() {
     );
 }
 
+#[test]
+fn the_report_and_the_options_have_their_real_schemas() {
+    let spec: Value = serde_json::from_str(&driftlab::api::openapi_json()).expect("json");
+    let json_schema = |path: &str, method: &str, status: &str| {
+        spec["paths"][path][method]["responses"][status]["content"]["application/json"]["schema"]
+            ["$ref"]
+            .clone()
+    };
+    assert_eq!(
+        json_schema("/v1/jobs/{id}/result", "get", "200"),
+        "#/components/schemas/Report"
+    );
+    assert_eq!(
+        json_schema("/v1/analyze", "post", "200"),
+        "#/components/schemas/Report"
+    );
+    let schemas = &spec["components"]["schemas"];
+    // Every field of the options the library writes out is described.
+    let options =
+        serde_json::to_value(driftlab::analysis::pipeline::Options::default()).expect("options");
+    for key in options.as_object().expect("object").keys() {
+        assert!(
+            schemas["Options"]["properties"][key].is_object(),
+            "Options.{key} undocumented"
+        );
+    }
+    for key in [
+        "software_version",
+        "conventions",
+        "options",
+        "trace",
+        "preprocessing",
+        "identification",
+        "compensation",
+        "allan",
+        "timings",
+    ] {
+        assert!(
+            schemas["Report"]["properties"][key].is_object(),
+            "Report.{key} undocumented"
+        );
+    }
+    assert!(schemas["CandidateResult"]["properties"]["aic"].is_object());
+    assert!(schemas["AllanCurve"]["properties"]["points"].is_object());
+    assert_eq!(
+        schemas["CreateJob"]["properties"]["options"]["oneOf"][0]["$ref"],
+        "#/components/schemas/Options",
+        "{}",
+        schemas["CreateJob"]
+    );
+    assert_eq!(schemas["Options"]["additionalProperties"], false);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_server_serves_the_spec_and_offline_docs() {
     let srv = TestServer::start().await;
