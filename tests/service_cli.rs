@@ -67,20 +67,14 @@ async fn service(srv: &TestServer, query: &str, ct: &str, body: Vec<u8>) -> (Val
     let done = srv.wait_job(id).await;
     assert_eq!(done["status"], "done", "{done}");
     let report: Value = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{id}/result")))
-        .send()
+        .get(&format!("/v1/jobs/{id}/result"))
         .await
-        .expect("result")
         .json()
         .await
         .expect("json");
     let raw = srv
-        .client
-        .get(srv.url(&format!("/v1/jobs/{id}/corrected?format=f64")))
-        .send()
+        .get(&format!("/v1/jobs/{id}/corrected?format=f64"))
         .await
-        .expect("corrected")
         .bytes()
         .await
         .expect("bytes");

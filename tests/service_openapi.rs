@@ -78,27 +78,67 @@ fn every_route_is_documented_with_its_errors() {
     );
 }
 
+#[test]
+fn the_report_and_the_options_have_their_real_schemas() {
+    let spec: Value = serde_json::from_str(&driftlab::api::openapi_json()).expect("json");
+    let json_schema = |path: &str, method: &str, status: &str| {
+        spec["paths"][path][method]["responses"][status]["content"]["application/json"]["schema"]
+            ["$ref"]
+            .clone()
+    };
+    assert_eq!(
+        json_schema("/v1/jobs/{id}/result", "get", "200"),
+        "#/components/schemas/Report"
+    );
+    assert_eq!(
+        json_schema("/v1/analyze", "post", "200"),
+        "#/components/schemas/Report"
+    );
+    let schemas = &spec["components"]["schemas"];
+    // Every field of the options the library writes out is described.
+    let options =
+        serde_json::to_value(driftlab::analysis::pipeline::Options::default()).expect("options");
+    for key in options.as_object().expect("object").keys() {
+        assert!(
+            schemas["Options"]["properties"][key].is_object(),
+            "Options.{key} undocumented"
+        );
+    }
+    for key in [
+        "software_version",
+        "conventions",
+        "options",
+        "trace",
+        "preprocessing",
+        "identification",
+        "compensation",
+        "allan",
+        "timings",
+    ] {
+        assert!(
+            schemas["Report"]["properties"][key].is_object(),
+            "Report.{key} undocumented"
+        );
+    }
+    assert!(schemas["CandidateResult"]["properties"]["aic"].is_object());
+    assert!(schemas["AllanCurve"]["properties"]["points"].is_object());
+    assert_eq!(
+        schemas["CreateJob"]["properties"]["options"]["oneOf"][0]["$ref"],
+        "#/components/schemas/Options",
+        "{}",
+        schemas["CreateJob"]
+    );
+    assert_eq!(schemas["Options"]["additionalProperties"], false);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_server_serves_the_spec_and_offline_docs() {
     let srv = TestServer::start().await;
-    let served: Value = srv
-        .client
-        .get(srv.url("/openapi.json"))
-        .send()
-        .await
-        .expect("spec")
-        .json()
-        .await
-        .expect("json");
+    let served: Value = srv.get("/openapi.json").await.json().await.expect("json");
     let generated: Value = serde_json::from_str(&driftlab::api::openapi_json()).expect("json");
     assert_eq!(served, generated);
 
-    let page = srv
-        .client
-        .get(srv.url("/docs/"))
-        .send()
-        .await
-        .expect("docs");
+    let page = srv.get("/docs/").await;
     assert_eq!(page.status(), 200);
     assert!(
         page.headers()["content-type"]
@@ -113,20 +153,14 @@ async fn the_server_serves_the_spec_and_offline_docs() {
             let url = piece.split('"').next().unwrap_or("");
             assert!(!url.starts_with("http"), "external asset {url}");
             let resp = srv
-                .client
-                .get(srv.url(&format!("/docs/{}", url.trim_start_matches("./"))))
-                .send()
-                .await
-                .expect("asset");
+                .get(&format!("/docs/{}", url.trim_start_matches("./")))
+                .await;
             assert_eq!(resp.status(), 200, "asset {url}");
         }
     }
     let init = srv
-        .client
-        .get(srv.url("/docs/swagger-initializer.js"))
-        .send()
+        .get("/docs/swagger-initializer.js")
         .await
-        .expect("init")
         .text()
         .await
         .expect("js");

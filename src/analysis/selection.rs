@@ -191,7 +191,7 @@ pub fn paper_candidates() -> Vec<CandidateSpec> {
 }
 
 /// Information criterion used to rank candidates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Criterion {
     /// Akaike: `-2 llf + 2k` (the paper's choice).
@@ -210,7 +210,7 @@ impl fmt::Display for Criterion {
 }
 
 /// Estimator for the pure AR candidates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum ArMethod {
     /// Yule-Walker on the biased autocovariance (statsmodels `method="mle"`).
@@ -230,10 +230,15 @@ impl ArMethod {
 
 /// Options of [`identify`]; the defaults are the paper's settings. Any field may be omitted
 /// from JSON.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default)]
 pub struct SelectionOptions {
     /// Candidate orders, fitted and reported in this order.
+    #[schema(
+        value_type = Vec<String>,
+        pattern = r"^(AR\([0-8]\)|MA\([0-4]\)|ARMA\([0-8],[0-4]\))$",
+        example = json!(["AR(1)", "ARMA(2,1)"])
+    )]
     pub candidates: Vec<CandidateSpec>,
     /// Criterion that ranks them (AIC in the paper).
     pub criterion: Criterion,
@@ -268,11 +273,12 @@ impl Default for SelectionOptions {
 }
 
 /// Ljung-Box portmanteau test at one lag.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct LjungBox {
     /// Number of autocorrelations summed, h.
     pub lag: usize,
     /// `Q(h)`; NaN when it cannot be computed (h = 0, h >= N, constant residuals).
+    #[schema(nullable)]
     pub q: f64,
     /// Degrees of freedom `h - model_df` (0 when not positive).
     pub dof: usize,
@@ -344,7 +350,7 @@ fn ljung_box_from_sums(
 }
 
 /// One fitted and scored candidate.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CandidateResult {
     /// Model name, e.g. `ARMA(2,1)`.
     pub name: String,
@@ -362,12 +368,15 @@ pub struct CandidateResult {
     /// The estimator's innovation variance, nm^2.
     pub sigma2_nm2: f64,
     /// Exact Gaussian log-likelihood at these parameters (NaN if not computed).
+    #[schema(nullable)]
     pub loglik: f64,
     /// Parameters counted by the criteria, `p + q + 1`.
     pub n_params: usize,
     /// `-2 llf + 2k`.
+    #[schema(nullable)]
     pub aic: f64,
     /// `-2 llf + k ln N`.
+    #[schema(nullable)]
     pub bic: f64,
     /// AR part stationary.
     pub stationary: bool,
@@ -382,7 +391,7 @@ pub struct CandidateResult {
 }
 
 /// The outcome of identification.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Identification {
     /// ACF and PACF of the demeaned series with the 95 % band.
     pub correlogram: Correlogram,
