@@ -159,6 +159,37 @@ async fn simulate_refuses_bad_requests_with_problems() {
         .await
         .expect("field");
     assert_problem(r, 422, &["rate"]).await;
+    // The schema's int64 seed: 2^63 is out of range, as is a fraction or a negative number.
+    let r =
+        post(json!({"preset": "paper", "samples": 1000, "seed": 9_223_372_036_854_775_808_u64}))
+            .await
+            .expect("seed 2^63");
+    assert_problem(r, 422, &["seed", "whole number"]).await;
+    let r = post(json!({"preset": "paper", "samples": 1000.5}))
+        .await
+        .expect("fraction");
+    assert_problem(r, 422, &["samples", "whole number"]).await;
+    let r = post(json!({"preset": "paper", "samples": 1000, "seed": -1}))
+        .await
+        .expect("negative seed");
+    assert_problem(r, 422, &["seed", "whole number"]).await;
+}
+
+/// JSON Schema's `integer` admits a number with a zero fraction; so does the API.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn simulate_takes_whole_numbers_written_as_floats() {
+    let s = TestServer::start().await;
+    let resp = s
+        .client
+        .post(format!("{}/v1/simulate", s.base))
+        .json(&json!({"preset": "paper", "samples": 2000.0, "seed": 5.0}))
+        .send()
+        .await
+        .expect("float fields");
+    assert_eq!(resp.status(), 201);
+    let t: Value = resp.json().await.expect("json");
+    assert_eq!(t["samples"], 2000);
+    assert!(t["name"].as_str().expect("name").contains("seed5-"));
 }
 
 /// Min and max of each `per`-sample chunk of `xs[start..end]`.

@@ -62,9 +62,36 @@ pub struct SimulateRequest {
     pub preset: Preset,
     /// Number of samples, 1 to 10^7 (default 10^6).
     #[schema(minimum = 1, maximum = 10000000)]
+    #[serde(default, deserialize_with = "whole_number")]
     pub samples: Option<u64>,
     /// Seed of the random streams (default 2014); the same seed gives the same trace.
+    #[schema(minimum = 0, maximum = 9223372036854775807_i64)]
+    #[serde(default, deserialize_with = "whole_number")]
     pub seed: Option<u64>,
+}
+
+/// A whole number from 0 to 2^63 - 1, written as an integer or as a number with no fraction
+/// (JSON Schema's `integer` admits `13315.0`, so the API does too); the bound is the largest
+/// value of the schema's `int64` format.
+fn whole_number<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D::Error> {
+    use serde::de::Error;
+    let Some(n) = Option::<serde_json::Number>::deserialize(d)? else {
+        return Ok(None);
+    };
+    let value = match (n.as_u64(), n.as_f64()) {
+        (Some(u), _) => Some(u),
+        (None, Some(f)) if f.fract() == 0.0 && (0.0..9.223_372_036_854_775e18).contains(&f) => {
+            Some(f as u64)
+        }
+        _ => None,
+    };
+    match value {
+        Some(u) if u <= i64::MAX as u64 => Ok(Some(u)),
+        _ => Err(D::Error::custom(format!(
+            "expected a whole number from 0 to {}, got {n}",
+            i64::MAX
+        ))),
+    }
 }
 
 /// Simulate a trace on the server and store it.
