@@ -431,15 +431,8 @@ impl JobManager {
         tracing::info!(job = %id, trace = %job.trace_id, attempt = job.attempts, "job started");
         let end = self.execute(&job, active).await;
         let elapsed_ms = started.elapsed().as_millis() as u64;
-        let recorded = match &end {
-            RunEnd::Record(outcome) => self.store.finish_job(id, outcome, now_ms()).await,
-            RunEnd::Requeue => self.store.requeue_job(id).await,
-        };
-        lock(&self.active).remove(&id);
-        if let Err(e) = recorded {
-            // The row stays `running`; the next start queues it again.
-            tracing::error!(job = %id, error = %e, "cannot record the job's end");
-        }
+        // Counters first: a client that sees the row say `done` must also see them in
+        // /metrics.
         match &end {
             RunEnd::Record(JobOutcome::Done { .. }) => {
                 self.stats
@@ -459,6 +452,15 @@ impl JobManager {
                 tracing::info!(job = %id, ms = elapsed_ms, "job cancelled");
             }
             RunEnd::Requeue => tracing::info!(job = %id, "job interrupted by shutdown, requeued"),
+        }
+        let recorded = match &end {
+            RunEnd::Record(outcome) => self.store.finish_job(id, outcome, now_ms()).await,
+            RunEnd::Requeue => self.store.requeue_job(id).await,
+        };
+        lock(&self.active).remove(&id);
+        if let Err(e) = recorded {
+            // The row stays `running`; the next start queues it again.
+            tracing::error!(job = %id, error = %e, "cannot record the job's end");
         }
         let old = self.stats.mean_run_ms.load(Ordering::Relaxed);
         let mean = if old == 0 {
