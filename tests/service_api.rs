@@ -462,6 +462,42 @@ async fn queued_jobs_cancel_and_traces_delete() {
     // The finished job keeps its result after its trace is gone.
     let resp = srv.get(&format!("/v1/jobs/{b}/corrected?format=f64")).await;
     assert_eq!(resp.status(), 200);
+
+    // Purging a finished job deletes its row, report and compensated trace; once.
+    assert!(srv.dir.join(format!("results/{b}.f64")).exists());
+    let resp = srv.delete(&format!("/v1/jobs/{b}?purge=true")).await;
+    assert_eq!(resp.status(), 204);
+    assert_problem(srv.get(&format!("/v1/jobs/{b}")).await, 404, &[b]).await;
+    assert_problem(srv.get(&format!("/v1/jobs/{b}/result")).await, 404, &[b]).await;
+    assert!(
+        !srv.dir.join(format!("results/{b}.f64")).exists(),
+        "compensated trace removed"
+    );
+    let resp = srv.delete(&format!("/v1/jobs/{b}?purge=true")).await;
+    assert_problem(resp, 404, &[b]).await;
+    // A cancelled job can be purged too.
+    let resp = srv.delete(&format!("/v1/jobs/{a}?purge=true")).await;
+    assert_eq!(resp.status(), 204);
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_job_cannot_be_purged() {
+    let srv = TestServer::paused(8, 1 << 20).await;
+    let t = srv.upload_f64(&ar1(200, 9), RATE, "q").await;
+    let j = srv.submit(t["id"].as_str().expect("id")).await;
+    let id = j["id"].as_str().expect("id");
+    let resp = srv.delete(&format!("/v1/jobs/{id}?purge=true")).await;
+    assert_problem(resp, 409, &["queued or running", "cancel it first"]).await;
+    let resp = srv.delete(&format!("/v1/jobs/{id}?purge=maybe")).await;
+    assert_eq!(resp.status(), 400);
+    let job: Value = srv
+        .get(&format!("/v1/jobs/{id}"))
+        .await
+        .json()
+        .await
+        .expect("json");
+    assert_eq!(job["status"], "queued");
     srv.stop().await;
 }
 

@@ -904,6 +904,21 @@ function jobRow(j) {
     }));
   }
   if (j.status === 'done') actions.appendChild(h('a', { class: 'button', href: `#/live?trace=${j.trace_id}&job=${j.id}`, text: 'Live replay' }));
+  if (j.status === 'done' || j.status === 'failed' || j.status === 'cancelled') {
+    actions.appendChild(h('button', {
+      type: 'button', class: 'danger', text: 'Delete', 'aria-label': `Delete job ${j.id}`,
+      onclick: async () => {
+        if (!window.confirm(`Delete job ${shortId(j.id)} with its report and compensated trace? The trace stays.`)) return;
+        try {
+          await api.del(`/v1/jobs/${j.id}?purge=true`);
+          toast('Job deleted.');
+        } catch (e) {
+          toast(e.message);
+        }
+        loadJobs(true);
+      },
+    }));
+  }
   return h('tr', { 'data-job': j.id },
     h('td', { text: fmtTime(j.created_at) }), h('td', null, h('code', { text: shortId(j.id), title: j.id })), stateCell,
     h('td', { class: 'num', text: fmtInt(j.samples) }), h('td', { class: 'num', text: fmtBytes(j.samples * 8) }),

@@ -19,7 +19,7 @@ use super::traces::{
 };
 use crate::analysis::pipeline::{Options, Report};
 use crate::jobs::{CancelOutcome, Progress, SubmitError};
-use crate::store::{JobRecord, JobStatus, rfc3339};
+use crate::store::{DeleteOutcome, JobRecord, JobStatus, rfc3339};
 use crate::trace::Format;
 
 /// The routes of this module.
@@ -341,24 +341,41 @@ pub async fn get_corrected(
     .await
 }
 
-/// Cancel a job: at once if queued, at the pipeline's next checkpoint if running.
+/// What `DELETE /v1/jobs/{id}` does.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct DeleteJobQuery {
+    /// `false` (default): cancel the job. `true`: delete a finished job with its report and
+    /// compensated trace (409 while it is queued or running: cancel it first).
+    pub purge: Option<bool>,
+}
+
+/// Cancel a job (at once if queued, at the pipeline's next checkpoint if running), or with
+/// `purge=true` delete a finished one.
 ///
-/// 200 with the cancelled job, 202 when a running job was asked to stop, 409 when it had
-/// already finished.
+/// Cancel: 200 with the cancelled job, 202 when a running job was asked to stop, 409 when it
+/// had already finished. Purge: 204 once the job, its report and its compensated trace are
+/// gone; 409 while it is queued or running.
 #[utoipa::path(
     delete,
     path = "/v1/jobs/{id}",
     tag = "jobs",
-    params(("id" = String, Path, description = "Job id")),
+    params(("id" = String, Path, description = "Job id"), DeleteJobQuery),
     responses(
         (status = 200, description = "Cancelled", body = JobInfo),
         (status = 202, description = "Running; asked to stop", body = JobInfo),
+        (status = 204, description = "Purged: the job, its report and its compensated trace are deleted"),
     )
 )]
 pub async fn cancel_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    ApiQuery(query): ApiQuery<DeleteJobQuery>,
 ) -> Result<Response, ApiError> {
+    if query.purge == Some(true) {
+        return purge_job(&state, &id).await;
+    }
     let uuid = parse_id(&id, "job")?;
     match state.jobs.cancel(uuid).await? {
         CancelOutcome::NotFound => Err(ApiError::not_found("job", &id)),
@@ -379,5 +396,27 @@ pub async fn cancel_job(
             ),
         )
         .with("job_status", job.status.as_str())),
+    }
+}
+
+/// Deletes a finished job's row (report included), then its compensated trace file.
+async fn purge_job(state: &AppState, id: &str) -> Result<Response, ApiError> {
+    let uuid = parse_id(id, "job")?;
+    match state.store.delete_job(uuid).await? {
+        DeleteOutcome::NotFound => Err(ApiError::not_found("job", id)),
+        DeleteOutcome::InUse { .. } => Err(ApiError::conflict(
+            "job-active",
+            format!(
+                "job {id} is queued or running; cancel it first (DELETE /v1/jobs/{id}), then \
+                 purge it once it has stopped"
+            ),
+        )),
+        DeleteOutcome::Deleted => {
+            if let Err(e) = state.files.remove(&state.files.result_path(uuid)) {
+                // The row is gone, so the file is an orphan that the next start removes.
+                tracing::warn!(job = %uuid, error = %e, "cannot remove the compensated trace");
+            }
+            Ok(StatusCode::NO_CONTENT.into_response())
+        }
     }
 }

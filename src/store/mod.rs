@@ -163,12 +163,12 @@ pub struct Page {
     pub before: Option<Uuid>,
 }
 
-/// What [`Store::delete_trace`] did.
+/// What [`Store::delete_trace`] or [`Store::delete_job`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DeleteOutcome {
     Deleted,
     NotFound,
-    /// Queued or running jobs still need it.
+    /// Queued or running jobs still need it (for a job: it is queued or running itself).
     InUse {
         active_jobs: u64,
     },
@@ -202,6 +202,9 @@ pub trait Store: Send + Sync + 'static {
     fn insert_job<'a>(&'a self, job: &'a JobRecord) -> StoreFuture<'a, bool>;
     /// A job by id.
     fn get_job(&self, id: Uuid) -> StoreFuture<'_, Option<JobRecord>>;
+    /// Deletes a finished (done, failed or cancelled) job's row, report included; a queued
+    /// or running job is left alone (`InUse`).
+    fn delete_job(&self, id: Uuid) -> StoreFuture<'_, DeleteOutcome>;
     /// The report JSON of a finished job.
     fn get_job_result(&self, id: Uuid) -> StoreFuture<'_, Option<String>>;
     /// A page of jobs, newest first, optionally of one status.

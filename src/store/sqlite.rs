@@ -269,6 +269,32 @@ impl Store for SqliteStore {
         })
     }
 
+    fn delete_job(&self, id: Uuid) -> StoreFuture<'_, DeleteOutcome> {
+        Box::pin(async move {
+            let id = id.to_string();
+            // IMMEDIATE for the same reason as in `delete_trace`: the check and the delete
+            // must see the same row, and a deferred read-then-write can fail with SQLITE_BUSY.
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+            let status: Option<String> = sqlx::query_scalar("SELECT status FROM jobs WHERE id = ?")
+                .bind(&id)
+                .fetch_optional(&mut *tx)
+                .await?;
+            let outcome = match status.as_deref() {
+                None => DeleteOutcome::NotFound,
+                Some("queued" | "running") => DeleteOutcome::InUse { active_jobs: 1 },
+                Some(_) => {
+                    sqlx::query("DELETE FROM jobs WHERE id = ?")
+                        .bind(&id)
+                        .execute(&mut *tx)
+                        .await?;
+                    DeleteOutcome::Deleted
+                }
+            };
+            tx.commit().await?;
+            Ok(outcome)
+        })
+    }
+
     fn get_job(&self, id: Uuid) -> StoreFuture<'_, Option<JobRecord>> {
         Box::pin(async move {
             let row = sqlx::query(concat!(

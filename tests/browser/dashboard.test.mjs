@@ -622,7 +622,7 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       await page.unroute(`**/v1/jobs/${jobId}/result`);
     });
 
-    await t.test('jobs list: state, sizes and timings; deleting a trace', async () => {
+    await t.test('jobs list: state, sizes and timings; deleting a job and a trace', async () => {
       await page.goto(`${base}/#/jobs`);
       await page.waitForSelector(`#jobs-table tr[data-job="${jobId}"]`);
       await checkLayout('jobs');
@@ -636,10 +636,25 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.ok(runMs || runS, `run time shown: ${cells[6]}`);
       if (runMs) assertShown(runMs[1], job.run_s * 1000, 'run time (ms)');
       else assertShown(runS[1], job.run_s, 'run time (s)');
-      // A trace no job needs, deleted with its button (after the confirmation).
+      // A finished job of a spare trace, deleted with its button (after the confirmation),
+      // then the trace, which no job needs any more.
       const spare = await apiJson(base, 'POST', '/v1/simulate', { preset: 'paper', samples: 20000, seed: 3 });
       assert.equal(spare.status, 201);
+      const spareJob = await apiJson(base, 'POST', '/v1/jobs', { trace_id: spare.json.id });
+      assert.equal(spareJob.status, 202);
+      let spareStatus = spareJob.json.status;
+      for (let i = 0; i < 600 && (spareStatus === 'queued' || spareStatus === 'running'); i++) {
+        await new Promise((r) => setTimeout(r, 100));
+        spareStatus = (await apiJson(base, 'GET', `/v1/jobs/${spareJob.json.id}`)).json.status;
+      }
+      assert.equal(spareStatus, 'done');
       await page.click('#jobs-refresh');
+      const jobRow = `#jobs-table tr[data-job="${spareJob.json.id}"]`;
+      await page.waitForSelector(jobRow);
+      page.once('dialog', (d) => d.accept());
+      await page.click(`${jobRow} button.danger`);
+      await page.waitForSelector(jobRow, { state: 'detached' });
+      assert.equal((await apiJson(base, 'GET', `/v1/jobs/${spareJob.json.id}`)).status, 404);
       const row = `#traces-table tr[data-trace="${spare.json.id}"]`;
       await page.waitForSelector(row);
       page.once('dialog', (d) => d.accept());
