@@ -145,34 +145,36 @@ async fn simulate_refuses_bad_requests_with_problems() {
             .json(&body)
             .send()
     };
-    let r = post(json!({"preset": "paper", "samples": 0}))
-        .await
-        .expect("zero");
-    assert_problem(r, 422, &["samples", "between 1 and"]).await;
-    let r = post(json!({"preset": "paper", "samples": 20_000_000}))
-        .await
-        .expect("too many");
-    assert_problem(r, 422, &["20000000"]).await;
-    let r = post(json!({"preset": "lab"})).await.expect("preset");
-    assert_problem(r, 422, &["lab"]).await;
-    let r = post(json!({"preset": "paper", "rate": 5}))
-        .await
-        .expect("field");
-    assert_problem(r, 422, &["rate"]).await;
-    // The schema's int64 seed: 2^63 is out of range, as is a fraction or a negative number.
-    let r =
-        post(json!({"preset": "paper", "samples": 1000, "seed": 9_223_372_036_854_775_808_u64}))
-            .await
-            .expect("seed 2^63");
-    assert_problem(r, 422, &["seed", "whole number"]).await;
-    let r = post(json!({"preset": "paper", "samples": 1000.5}))
-        .await
-        .expect("fraction");
-    assert_problem(r, 422, &["samples", "whole number"]).await;
-    let r = post(json!({"preset": "paper", "samples": 1000, "seed": -1}))
-        .await
-        .expect("negative seed");
-    assert_problem(r, 422, &["seed", "whole number"]).await;
+    // Each bad body and what its problem must name. The seed is the schema's int64, so 2^63
+    // is out of range; a fraction or a negative number is not a whole number.
+    let cases = [
+        (
+            json!({"preset": "paper", "samples": 0}),
+            &["samples", "between 1 and"][..],
+        ),
+        (
+            json!({"preset": "paper", "samples": 20_000_000}),
+            &["20000000"][..],
+        ),
+        (json!({"preset": "lab"}), &["lab"][..]),
+        (json!({"preset": "paper", "rate": 5}), &["rate"][..]),
+        (
+            json!({"preset": "paper", "samples": 1000, "seed": 9_223_372_036_854_775_808_u64}),
+            &["seed", "whole number"][..],
+        ),
+        (
+            json!({"preset": "paper", "samples": 1000.5}),
+            &["samples", "whole number"][..],
+        ),
+        (
+            json!({"preset": "paper", "samples": 1000, "seed": -1}),
+            &["seed", "whole number"][..],
+        ),
+    ];
+    for (body, words) in cases {
+        let r = post(body).await.expect("simulate");
+        assert_problem(r, 422, words).await;
+    }
 }
 
 /// JSON Schema's `integer` admits a number with a zero fraction; so does the API.
@@ -276,37 +278,26 @@ async fn preview_envelopes_equal_a_direct_computation() {
         }
     }
     // Errors: a bad range, too many points, an unknown job.
-    let r = s
-        .client
-        .get(format!("{}/v1/jobs/{jid}/preview?start=10&end=10", s.base))
-        .send()
-        .await
-        .expect("range");
-    assert_problem(r, 400, &["start < end", "123457"]).await;
-    let r = s
-        .client
-        .get(format!("{}/v1/jobs/{jid}/preview?end=200000", s.base))
-        .send()
-        .await
-        .expect("past end");
-    assert_problem(r, 400, &["200000"]).await;
-    let r = s
-        .client
-        .get(format!("{}/v1/jobs/{jid}/preview?points=0", s.base))
-        .send()
-        .await
-        .expect("points");
-    assert_problem(r, 400, &["points"]).await;
-    let r = s
-        .client
-        .get(format!(
-            "{}/v1/jobs/01a27000-0000-7000-8000-000000000000/preview",
-            s.base
-        ))
-        .send()
-        .await
-        .expect("unknown");
-    assert_problem(r, 404, &["job"]).await;
+    let unknown = "01a27000-0000-7000-8000-000000000000";
+    let cases = [
+        (
+            format!("{jid}/preview?start=10&end=10"),
+            400,
+            &["start < end", "123457"][..],
+        ),
+        (format!("{jid}/preview?end=200000"), 400, &["200000"][..]),
+        (format!("{jid}/preview?points=0"), 400, &["points"][..]),
+        (format!("{unknown}/preview"), 404, &["job"][..]),
+    ];
+    for (path, status, words) in cases {
+        let r = s
+            .client
+            .get(format!("{}/v1/jobs/{path}", s.base))
+            .send()
+            .await
+            .expect("preview");
+        assert_problem(r, status, words).await;
+    }
     // After the trace is deleted the compensated series is still there, the raw one is null.
     let r = s
         .client
