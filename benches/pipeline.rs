@@ -83,13 +83,13 @@ fn analyse(path: &Path, samples: usize) {
         ("preprocessing", t.preprocessing_s, Stage::Preprocessing),
         ("identification", t.identification_s, Stage::Identification),
         ("compensation", t.compensation_s, Stage::Compensation),
-        ("allan (2 curves)", t.allan_s, Stage::Allan),
+        ("allan (after)", t.allan_s, Stage::Allan),
     ];
     for (name, wall, stage) in stages {
         println!("  {name:<16}  {wall:8.3}   {}", show(cpu_of(stage)));
     }
     println!(
-        "  total             {total_s:8.3}   {:.2}  (the before curve runs during compensation)",
+        "  total             {total_s:8.3}   {:.2}  (the before curve runs during identification and compensation)",
         end_cpu - cpu_start
     );
     println!(

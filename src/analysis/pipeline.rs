@@ -9,10 +9,11 @@
 //!    that is optionally differenced and always demeaned, made in one pass (+8N);
 //! 2. identification on the working copy: correlogram and every candidate model;
 //! 3. compensation: the Kalman filter overwrites the working copy with the compensated trace
-//!    block by block, accumulating the variances as it goes (no further buffer). Meanwhile
-//!    the Allan "before" curve of the raw samples runs on a second thread (its phase store,
-//!    12 bytes per sample, +12N); for a differenced series that curve is computed before the
-//!    filter instead, from the working copy;
+//!    block by block, accumulating the variances as it goes (no further buffer). From the
+//!    start of identification to here the Allan "before" curve of the raw samples runs on a
+//!    thread of its own (its phase store, 12 bytes per sample, +12N), filling the gaps that
+//!    identification and the single-threaded filter leave on two cores; for a differenced
+//!    series that curve is computed before the filter instead, from the working copy;
 //! 4. Allan deviation after compensation (+12N, the "before" store is gone by then).
 //!
 //! Peak: the trace, the working copy and one phase store, 28N bytes, unless identification
@@ -305,9 +306,10 @@ pub struct AllanExtreme {
     pub deviation_nm: f64,
 }
 
-/// Wall-clock seconds per stage. The "before" Allan curve runs while the filter runs, so
-/// `allan_s` is the wall time the Allan stage adds beyond `compensation_s`; the stages sum to
-/// `total_s` (up to the report's own assembly).
+/// Wall-clock seconds per stage. The "before" Allan curve runs on its own thread during
+/// identification and compensation, so `allan_s` is the wall time the Allan stage adds after
+/// compensation (waiting for that curve, if it is still running, and the "after" curve); the
+/// stages sum to `total_s` (up to the report's own assembly).
 #[derive(Debug, Clone, Default, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Timings {
     pub preprocessing_s: f64,
@@ -334,53 +336,52 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     let (preprocessing, mut series) = preprocess(&trace.samples, &options.preprocessing)?;
     timings.preprocessing_s = started.elapsed().as_secs_f64();
 
-    let stage_start = Instant::now();
-    control.checkpoint(Stage::Identification, 0.0)?;
-    let identification = identify(&series, trace.rate_hz, &options.identification, control)?;
-    timings.identification_s = stage_start.elapsed().as_secs_f64();
-
-    // Steps 5 and 6. The filter overwrites the working copy with the compensated trace, so
-    // the "before" curve must be computed from something else or first. Undifferenced, the
-    // raw samples serve (the Allan deviation ignores a constant offset) and that curve runs
-    // on a second thread while the filter runs; differenced, it is computed first. Either
-    // way at most one phase store (12 bytes per sample) is alive next to the trace and the
-    // working copy.
-    control.checkpoint(Stage::Compensation, 0.0)?;
-    let allan_start = Instant::now();
+    // Steps 2-6. The filter overwrites the working copy with the compensated trace, so the
+    // "before" curve must come from something else or first. Undifferenced, the raw samples
+    // serve (the Allan deviation ignores a constant offset), and that curve runs on its own
+    // thread from the start of identification: identification keeps both cores busy only
+    // part of the time (its collecting thread, the tail of the last candidate, the
+    // single-threaded filter after it), and the curve fills those gaps. Differenced, the
+    // curve is computed from the working copy before the filter. Either way at most one
+    // phase store (12 bytes per sample) is alive next to the trace and the working copy.
     let before_curve =
         |x: &[f64]| allan::overlapping_adev(x, trace.rate_hz, DataKind::Frequency, &options.allan);
-    let (compensation, before) = if preprocessing.differenced {
-        let before = before_curve(&series)?;
+    let (identification, compensation, before, after) = std::thread::scope(|scope| {
+        let before_worker =
+            (!preprocessing.differenced).then(|| scope.spawn(|| before_curve(&trace.samples)));
+
+        let stage_start = Instant::now();
+        control.checkpoint(Stage::Identification, 0.0)?;
+        let identification = identify(&series, trace.rate_hz, &options.identification, control)?;
+        timings.identification_s = stage_start.elapsed().as_secs_f64();
+
+        control.checkpoint(Stage::Compensation, 0.0)?;
+        let before = match before_worker {
+            Some(worker) => BeforeCurve::Running(worker),
+            None => BeforeCurve::Done(before_curve(&series)?),
+        };
         let stage_start = Instant::now();
         let compensation =
             compensate(&mut series, &identification, &options.compensation, control)?;
         timings.compensation_s = stage_start.elapsed().as_secs_f64();
-        (compensation, before)
-    } else {
-        std::thread::scope(|scope| {
-            let worker = scope.spawn(|| before_curve(&trace.samples));
-            let stage_start = Instant::now();
-            let compensation =
-                compensate(&mut series, &identification, &options.compensation, control);
-            timings.compensation_s = stage_start.elapsed().as_secs_f64();
+
+        let stage_start = Instant::now();
+        let before = match before {
             // The worker runs only the Allan code; a panic there is a bug, so re-raise it.
-            let before = worker
+            BeforeCurve::Running(worker) => worker
                 .join()
-                .unwrap_or_else(|p| std::panic::resume_unwind(p));
-            Ok::<_, AnalysisError>((compensation?, before?))
-        })?
-    };
+                .unwrap_or_else(|p| std::panic::resume_unwind(p))?,
+            BeforeCurve::Done(curve) => curve,
+        };
+        control.checkpoint(Stage::Allan, 0.5)?;
+        let after =
+            allan::overlapping_adev(&series, trace.rate_hz, DataKind::Frequency, &options.allan)?;
+        timings.allan_s = stage_start.elapsed().as_secs_f64();
+        Ok::<_, AnalysisError>((identification, compensation, before, after))
+    })?;
     let compensated = series;
 
-    control.checkpoint(Stage::Allan, 0.5)?;
-    let after = allan::overlapping_adev(
-        &compensated,
-        trace.rate_hz,
-        DataKind::Frequency,
-        &options.allan,
-    )?;
     let allan = allan_report(before, after);
-    timings.allan_s = allan_start.elapsed().as_secs_f64() - timings.compensation_s;
     timings.total_s = started.elapsed().as_secs_f64();
     control.checkpoint(Stage::Allan, 1.0)?;
 
@@ -406,6 +407,12 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         report,
         compensated,
     })
+}
+
+/// The "before" Allan curve: still being computed on a worker thread, or already done.
+enum BeforeCurve<'scope> {
+    Running(std::thread::ScopedJoinHandle<'scope, Result<AllanCurve, AnalysisError>>),
+    Done(AllanCurve),
 }
 
 /// Step 1: moments, normality and runs tests on the raw samples; returns the series to model

@@ -1,0 +1,150 @@
+//! How `analysis::pipeline::run` wires its stages together: which series each Allan curve is
+//! computed from (the raw samples, or the differenced working copy), that the compensated
+//! trace is what the "after" curve sees, and that cancellation during identification stops
+//! the run cleanly while the "before" curve is being computed on its own thread.
+//!
+//! The statistics themselves are tested against their references elsewhere (allan_*,
+//! kalman_*, identification_*); here each curve is compared with the public Allan function
+//! applied to the series the pipeline documents it uses.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use driftlab::analysis::AnalysisError;
+use driftlab::analysis::allan::{DataKind, overlapping_adev};
+use driftlab::analysis::pipeline::{self, Control, Options, Stage};
+use driftlab::analysis::stationarity;
+use driftlab::trace::{Source, Trace, Unit};
+
+/// SplitMix64 normals (Box-Muller), seeded.
+fn normals(n: usize, seed: u64) -> Vec<f64> {
+    let mut state = seed;
+    let mut uniform = move || {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 1e-300
+    };
+    (0..n)
+        .map(|_| (-2.0 * uniform().ln()).sqrt() * (2.0 * std::f64::consts::PI * uniform()).cos())
+        .collect()
+}
+
+fn trace(samples: Vec<f64>) -> Trace {
+    Trace {
+        samples,
+        rate_hz: 1000.0,
+        unit: Unit::Nm,
+        scale_nm_per_v: None,
+        source: Source::default(),
+    }
+}
+
+/// An AR(1) bead-like series on an offset: stationary, so the runs tests accept it.
+fn stationary(n: usize) -> Vec<f64> {
+    let mut x = 0.0;
+    normals(n, 7)
+        .into_iter()
+        .map(|e| {
+            x = 0.6 * x + e;
+            250.0 + x
+        })
+        .collect()
+}
+
+/// A random walk: its segment means wander, so the runs test rejects stationarity.
+fn wandering(n: usize) -> Vec<f64> {
+    let mut x = 0.0;
+    normals(n, 11)
+        .into_iter()
+        .map(|e| {
+            x += e;
+            x
+        })
+        .collect()
+}
+
+#[test]
+fn undifferenced_curves_are_those_of_the_raw_and_the_compensated_samples() {
+    let trace = trace(stationary(200_000));
+    let options = Options::default();
+    let out = pipeline::run(&trace, &options, &Control::none()).expect("pipeline");
+    assert!(!out.report.preprocessing.differenced);
+    assert_eq!(out.compensated.len(), trace.samples.len());
+
+    let before = overlapping_adev(&trace.samples, 1000.0, DataKind::Frequency, &options.allan)
+        .expect("before");
+    let after = overlapping_adev(
+        &out.compensated,
+        1000.0,
+        DataKind::Frequency,
+        &options.allan,
+    )
+    .expect("after");
+    assert_eq!(out.report.allan.before, before);
+    assert_eq!(out.report.allan.after, after);
+    let t = &out.report.timings;
+    let stages = t.preprocessing_s + t.identification_s + t.compensation_s + t.allan_s;
+    assert!(
+        stages <= t.total_s,
+        "stages {stages} s exceed the total {} s",
+        t.total_s
+    );
+}
+
+#[test]
+fn differenced_before_curve_is_that_of_the_differenced_demeaned_series() {
+    let trace = trace(wandering(200_000));
+    let mut options = Options::default();
+    options.preprocessing.difference_if_nonstationary = true;
+    let out = pipeline::run(&trace, &options, &Control::none()).expect("pipeline");
+    assert!(
+        !out.report.preprocessing.stationary,
+        "a random walk must fail the runs test"
+    );
+    assert!(out.report.preprocessing.differenced);
+    assert_eq!(out.compensated.len(), trace.samples.len() - 1);
+
+    let mut working = stationarity::difference(&trace.samples);
+    stationarity::remove_mean(&mut working);
+    let before =
+        overlapping_adev(&working, 1000.0, DataKind::Frequency, &options.allan).expect("before");
+    let after = overlapping_adev(
+        &out.compensated,
+        1000.0,
+        DataKind::Frequency,
+        &options.allan,
+    )
+    .expect("after");
+    assert_eq!(out.report.allan.before, before);
+    assert_eq!(out.report.allan.after, after);
+}
+
+#[test]
+fn cancelling_during_identification_stops_the_run() {
+    let trace = trace(stationary(1 << 20));
+    let polls = AtomicUsize::new(0);
+    let seen_identification = AtomicUsize::new(0);
+    let progress = |stage: Stage, _fraction: f64| {
+        if stage == Stage::Identification {
+            seen_identification.fetch_add(1, Ordering::SeqCst);
+        }
+    };
+    // Cancel at the first poll after identification has reported progress, i.e. while the
+    // "before" curve is running on its thread.
+    let cancelled = || {
+        polls.fetch_add(1, Ordering::SeqCst);
+        seen_identification.load(Ordering::SeqCst) > 0
+    };
+    let control = Control {
+        progress: &progress,
+        cancelled: &cancelled,
+    };
+    let result = pipeline::run(&trace, &Options::default(), &control);
+    assert!(
+        matches!(result, Err(AnalysisError::Cancelled)),
+        "expected Cancelled, got {:?}",
+        result.map(|o| o.report.identification.selected)
+    );
+    assert!(seen_identification.load(Ordering::SeqCst) > 0);
+}
