@@ -64,6 +64,16 @@ fn wandering(n: usize) -> Vec<f64> {
         .collect()
 }
 
+/// The report's "before" curve is that of `before_series`, its "after" curve that of the
+/// compensated output.
+fn assert_curves_of(out: &pipeline::Output, before_series: &[f64], options: &Options) {
+    let curve = |x: &[f64]| {
+        overlapping_adev(x, 1000.0, DataKind::Frequency, &options.allan).expect("curve")
+    };
+    assert_eq!(out.report.allan.before, curve(before_series));
+    assert_eq!(out.report.allan.after, curve(&out.compensated));
+}
+
 #[test]
 fn undifferenced_curves_are_those_of_the_raw_and_the_compensated_samples() {
     let trace = trace(stationary(200_000));
@@ -72,17 +82,7 @@ fn undifferenced_curves_are_those_of_the_raw_and_the_compensated_samples() {
     assert!(!out.report.preprocessing.differenced);
     assert_eq!(out.compensated.len(), trace.samples.len());
 
-    let before = overlapping_adev(&trace.samples, 1000.0, DataKind::Frequency, &options.allan)
-        .expect("before");
-    let after = overlapping_adev(
-        &out.compensated,
-        1000.0,
-        DataKind::Frequency,
-        &options.allan,
-    )
-    .expect("after");
-    assert_eq!(out.report.allan.before, before);
-    assert_eq!(out.report.allan.after, after);
+    assert_curves_of(&out, &trace.samples, &options);
     let t = &out.report.timings;
     let stages = t.preprocessing_s + t.identification_s + t.compensation_s + t.allan_s;
     assert!(
@@ -107,17 +107,7 @@ fn differenced_before_curve_is_that_of_the_differenced_demeaned_series() {
 
     let mut working = stationarity::difference(&trace.samples);
     stationarity::remove_mean(&mut working);
-    let before =
-        overlapping_adev(&working, 1000.0, DataKind::Frequency, &options.allan).expect("before");
-    let after = overlapping_adev(
-        &out.compensated,
-        1000.0,
-        DataKind::Frequency,
-        &options.allan,
-    )
-    .expect("after");
-    assert_eq!(out.report.allan.before, before);
-    assert_eq!(out.report.allan.after, after);
+    assert_curves_of(&out, &working, &options);
 }
 
 #[test]
