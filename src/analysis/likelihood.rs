@@ -25,6 +25,9 @@ use super::{AnalysisError, ArmaModel};
 /// zeroes each block while it is in cache, instead of a separate pass over N values.
 const BLOCK: usize = 4096;
 
+/// ln(2 pi), the constant of the filter's own log-likelihood.
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
 /// Exact Gaussian log-likelihood of the zero-mean series `x` under `model`.
 ///
 /// `residuals` is cleared and filled with the N one-step prediction errors
@@ -44,14 +47,17 @@ pub fn gaussian_loglik(
     }
     let ss = StateSpace::harvey(model, 0.0)?;
     let mut kf = KalmanFilter::new(&ss, &KalmanOptions::default())?;
+    let mut tail = ArTail::new(model);
     residuals.clear();
     residuals.reserve(x.len());
-    for block in x.chunks(BLOCK) {
+    for (b, block) in x.chunks(BLOCK).enumerate() {
         let start = residuals.len();
         residuals.resize(start + block.len(), 0.0);
-        kf.innovations(block, &mut residuals[start..]);
+        if !tail.filter(&kf, x, b * BLOCK, &mut residuals[start..]) {
+            kf.innovations(block, &mut residuals[start..]);
+        }
     }
-    finish(&kf, model)
+    finish(&kf, &tail, model)
 }
 
 /// [`gaussian_loglik`] without a series-length buffer: the prediction errors are handed to
@@ -72,24 +78,102 @@ pub(crate) fn gaussian_loglik_streamed(
     }
     let ss = StateSpace::harvey(model, 0.0)?;
     let mut kf = KalmanFilter::new(&ss, &KalmanOptions::default())?;
+    let mut tail = ArTail::new(model);
     let mut buf = vec![0.0; BLOCK.min(x.len())];
-    for block in x.chunks(BLOCK) {
+    for (b, block) in x.chunks(BLOCK).enumerate() {
         let v = &mut buf[..block.len()];
-        kf.innovations(block, v);
+        if !tail.filter(&kf, x, b * BLOCK, v) {
+            kf.innovations(block, v);
+        }
         on_block(v)?;
     }
-    finish(&kf, model)
+    finish(&kf, &tail, model)
+}
+
+/// The steady-state part of a pure AR(p) likelihood. Once the filter's gain has converged
+/// (within the first block, after p samples in exact arithmetic), its prediction error is
+/// the FIR `v_t = x_t - sum_i phi_i x_{t-i}` and its variance the constant steady F, so the
+/// remaining blocks are filtered by that FIR (vectorised, independent of the latency of the
+/// state recursion) and their squares summed; the filter has then seen only the first block.
+struct ArTail {
+    phi: Vec<f64>,
+    /// Whether the model is a pure AR.
+    eligible: bool,
+    /// The steady F once the FIR has taken over.
+    f: Option<f64>,
+    ssq: f64,
+    count: usize,
+    missing: usize,
+}
+
+impl ArTail {
+    fn new(model: &ArmaModel) -> Self {
+        Self {
+            phi: model.phi.clone(),
+            eligible: model.theta.is_empty() && !model.phi.is_empty(),
+            f: None,
+            ssq: 0.0,
+            count: 0,
+            missing: 0,
+        }
+    }
+
+    /// Prediction errors of `x[start..start + v.len()]` by the FIR, if the filter `kf` has
+    /// reached its steady state without a missing sample; false when the filter must run.
+    fn filter(&mut self, kf: &KalmanFilter, x: &[f64], start: usize, v: &mut [f64]) -> bool {
+        if self.f.is_none() {
+            let steady = self.eligible
+                && start >= self.phi.len()
+                && kf.converged_at().is_some()
+                && kf.missing_samples() == 0
+                && kf.degenerate_at().is_none();
+            if !steady {
+                return false;
+            }
+            self.f = Some(kf.innovation_variance());
+        }
+        let end = start + v.len();
+        v.copy_from_slice(&x[start..end]);
+        for (i, f) in self.phi.iter().enumerate() {
+            for (vi, xi) in v.iter_mut().zip(&x[start - 1 - i..end - 1 - i]) {
+                *vi -= f * xi;
+            }
+        }
+        let mut lanes = [0.0f64; 4];
+        let mut chunks = v.chunks_exact(4);
+        for c in &mut chunks {
+            for (acc, e) in lanes.iter_mut().zip(c) {
+                *acc += e * e;
+            }
+        }
+        let rest: f64 = chunks.remainder().iter().map(|e| e * e).sum();
+        self.ssq += (lanes[0] + lanes[2]) + (lanes[1] + lanes[3]) + rest;
+        self.count += v.len();
+        if !self.ssq.is_finite() {
+            self.missing += x[start..end].iter().filter(|s| !s.is_finite()).count();
+        }
+        true
+    }
+
+    /// `-0.5 sum (ln(2 pi F) + v^2 / F)` over the samples the FIR filtered.
+    fn loglik(&self) -> f64 {
+        match self.f {
+            Some(f) if self.count > 0 => {
+                -0.5 * (self.count as f64 * (LN_2PI + f.ln())
+                    + self.ssq / f)
+            }
+            _ => 0.0,
+        }
+    }
 }
 
 /// The checks and the log-likelihood at the end of a filter pass.
-fn finish(kf: &KalmanFilter, model: &ArmaModel) -> Result<f64, AnalysisError> {
-    if kf.missing_samples() > 0 {
+fn finish(kf: &KalmanFilter, tail: &ArTail, model: &ArmaModel) -> Result<f64, AnalysisError> {
+    let missing = kf.missing_samples() + tail.missing;
+    if missing > 0 {
         return Err(AnalysisError::InvalidOption {
             name: "samples",
-            reason: format!(
-                "the series contains {} non-finite values",
-                kf.missing_samples()
-            ),
+            reason: format!("the series contains {missing} non-finite values"),
         });
     }
     if let Some(t) = kf.degenerate_at() {
@@ -98,7 +182,7 @@ fn finish(kf: &KalmanFilter, model: &ArmaModel) -> Result<f64, AnalysisError> {
             reason: format!("prediction error variance is not positive at sample {t}"),
         });
     }
-    let llf = kf.loglik();
+    let llf = kf.loglik() + tail.loglik();
     if !llf.is_finite() {
         return Err(AnalysisError::InvalidOption {
             name: "samples",
