@@ -123,7 +123,8 @@ fn main() {
 }
 
 /// The issue-2 acceptance stage on the paper preset: preprocessing as the pipeline does it
-/// (moments, normality, demeaned copy, two runs tests) followed by identify().
+/// (moments, normality, demeaned copy, two runs tests) followed by identify(), then the same
+/// with the fused preprocessing `stationarity::prepare`.
 fn preprocessing_and_identification() {
     use driftlab::analysis::moments::{moments, normality};
     use driftlab::analysis::simulate::{paper_preset_with, simulate_bead};
@@ -146,6 +147,24 @@ fn preprocessing_and_identification() {
         let (c2, t2) = (cpu_seconds(), t0.elapsed().as_secs_f64());
         println!(
             "  preprocessing wall {t1:.3} s cpu {:.2} s | identify wall {:.3} s cpu {:.2} s | \
+             total wall {t2:.3} s cpu {:.2} s  ({})",
+            c1 - c0,
+            t2 - t1,
+            c2 - c1,
+            c2 - c0,
+            id.selected
+        );
+    }
+    // The same stage with the fused two-thread preprocessing (`stationarity::prepare`).
+    for _ in 0..3 {
+        let (c0, t0) = (cpu_seconds(), Instant::now());
+        let p = driftlab::analysis::stationarity::prepare(&raw, 20, 0.05).unwrap();
+        black_box(normality(&p.moments, 0.05).unwrap());
+        let (c1, t1) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        let id = identify(&p.demeaned, params.rate_hz, &sel, &mut |_, _| Ok(())).unwrap();
+        let (c2, t2) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        println!(
+            "  prepare() wall {t1:.3} s cpu {:.2} s | identify wall {:.3} s cpu {:.2} s | \
              total wall {t2:.3} s cpu {:.2} s  ({})",
             c1 - c0,
             t2 - t1,

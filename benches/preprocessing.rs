@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use driftlab::analysis::moments::moments;
 use driftlab::analysis::spectrum::welch;
-use driftlab::analysis::stationarity::{SegmentStatistic, remove_mean, runs_test};
+use driftlab::analysis::stationarity::{SegmentStatistic, prepare, remove_mean, runs_test};
 
 const N: usize = 10_000_000;
 const RATE_HZ: f64 = 100_000.0;
@@ -104,6 +104,23 @@ fn main() {
             black_box(moments(black_box(&x)).ok());
             black_box(runs_test(black_box(&x), 20, SegmentStatistic::Mean, 0.05).ok());
             black_box(remove_mean(black_box(&mut work)));
+        }),
+    );
+    report(
+        "moments + mean + copy + 2 runs tests, seq.",
+        time(|| {
+            black_box(moments(black_box(&x)).ok());
+            let mut copy = x.clone();
+            black_box(remove_mean(&mut copy));
+            black_box(runs_test(&copy, 20, SegmentStatistic::Mean, 0.05).ok());
+            black_box(runs_test(&copy, 20, SegmentStatistic::MeanSquare, 0.05).ok());
+        }),
+    );
+    // prepare() runs on two threads: its thread CPU time is only the calling thread's share.
+    report(
+        "the same by prepare() (2 threads)",
+        time(|| {
+            black_box(prepare(black_box(&x), 20, 0.05).ok());
         }),
     );
     report(

@@ -46,7 +46,7 @@ const FFT_MIN_BLOCK: usize = 4096;
 
 /// Number of blocks whose spectra are summed before folding into the running total, so that
 /// rounding errors grow with the square root of the block count rather than linearly.
-pub(crate) const FOLD_EVERY: usize = 32;
+const FOLD_EVERY: usize = 32;
 
 /// Biased sample autocovariance `c_0..c_max_lag` (length `max_lag + 1`), dividing by N.
 ///
@@ -389,44 +389,6 @@ impl LagSumStream {
     /// The sample mean and the demeaned sums `S_0..S_max_lag`, with the checks of
     /// `demeaned_lag_sums_checked` (at least two samples, finite, non-zero variance).
     pub(crate) fn finish(self) -> Result<(f64, Vec<f64>), AnalysisError> {
-        // After the last block buf[..width] holds the last `width` values of d, newest last.
-        let centred = CentredSums {
-            totals: &self.totals,
-            head: &self.head,
-            tail: &self.buf[..self.width],
-            sum: self.sum,
-            n: self.n,
-            centre: self.centre.unwrap_or(0.0),
-            finite: self.finite,
-        };
-        centred.demeaned(self.max_lag)
-    }
-}
-
-/// Lag sums of a streamed series formed about a provisional centre, with what is needed to
-/// move them exactly to the sample mean (see [`LagSumStream`]).
-pub(crate) struct CentredSums<'a> {
-    /// `S_k = sum_{t>=k} d_t d_{t-k}` of `d = x - centre`, at least up to the lags wanted.
-    pub(crate) totals: &'a [f64],
-    /// The first values of d (at least `min(max_lag, n)`).
-    pub(crate) head: &'a [f64],
-    /// The last values of d, newest last, at least `max_lag` of them (zeros before the
-    /// start of a series shorter than that).
-    pub(crate) tail: &'a [f64],
-    /// Sum of all values of d.
-    pub(crate) sum: f64,
-    /// Number of samples.
-    pub(crate) n: usize,
-    /// The centre.
-    pub(crate) centre: f64,
-    /// Whether every value was finite.
-    pub(crate) finite: bool,
-}
-
-impl CentredSums<'_> {
-    /// The sample mean and the demeaned sums `S_0..S_max_lag`, with the checks of
-    /// `demeaned_lag_sums_checked` (at least two samples, finite, non-zero variance).
-    pub(crate) fn demeaned(&self, max_lag: usize) -> Result<(f64, Vec<f64>), AnalysisError> {
         let n = self.n;
         if n < 2 {
             return Err(AnalysisError::TooFewSamples {
@@ -435,19 +397,21 @@ impl CentredSums<'_> {
                 got: n,
             });
         }
+        let c = self.centre.unwrap_or(0.0);
         let m = self.sum / n as f64;
-        let mean = self.centre + m;
+        let mean = c + m;
         if !self.finite || !mean.is_finite() {
             return Err(non_finite());
         }
-        let w = self.tail.len();
-        let eff = max_lag.min(n - 1);
-        let mut sums = vec![0.0; max_lag + 1];
+        // After the last block buf[..width] holds the last `width` values of d, newest last.
+        let w = self.width;
+        let eff = self.max_lag.min(n - 1);
+        let mut sums = vec![0.0; self.max_lag + 1];
         let (mut head_sum, mut tail_sum) = (0.0, 0.0);
-        for (k, (out, total)) in sums.iter_mut().zip(self.totals).take(eff + 1).enumerate() {
+        for (k, (out, total)) in sums.iter_mut().zip(&self.totals).take(eff + 1).enumerate() {
             if k > 0 {
                 head_sum += self.head[k - 1];
-                tail_sum += self.tail[w - k];
+                tail_sum += self.buf[w - k];
             }
             let a = self.sum - head_sum;
             let b = self.sum - tail_sum;

@@ -31,7 +31,7 @@ use super::AnalysisError;
 /// Samples per block: summed by plain independent accumulators before the block is folded
 /// into the compensated total (or merged into the moments); short enough to bound the
 /// plain-sum error and stay in L1 cache, long enough to amortise the folding.
-const BLOCK: usize = 256;
+pub(crate) const BLOCK: usize = 256;
 /// Independent accumulators per block, so the compiler can vectorise the inner loop.
 const LANES: usize = 8;
 /// Samples per step of the power-sum loop (four sums each).
@@ -40,13 +40,13 @@ const POWER_LANES: usize = 4;
 /// Neumaier's compensated accumulator (Kahan-Babuska): the running sum and the lost low-order
 /// part, which is only added back at the end.
 #[derive(Clone, Copy, Default)]
-struct Neumaier {
+pub(crate) struct Neumaier {
     sum: f64,
     compensation: f64,
 }
 
 impl Neumaier {
-    fn add(&mut self, value: f64) {
+    pub(crate) fn add(&mut self, value: f64) {
         let t = self.sum + value;
         if self.sum.abs() >= value.abs() {
             self.compensation += (self.sum - t) + value;
@@ -56,7 +56,7 @@ impl Neumaier {
         self.sum = t;
     }
 
-    fn total(self) -> f64 {
+    pub(crate) fn total(self) -> f64 {
         self.sum + self.compensation
     }
 }
@@ -160,7 +160,7 @@ impl Central {
 }
 
 /// Plain sum with independent lane accumulators (vectorisable), for short slices.
-fn lane_sum(x: &[f64]) -> f64 {
+pub(crate) fn lane_sum(x: &[f64]) -> f64 {
     let mut lanes = [0.0f64; LANES];
     let mut chunks = x.chunks_exact(LANES);
     for c in &mut chunks {

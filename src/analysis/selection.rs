@@ -54,8 +54,7 @@ use super::correlation::{
 };
 use super::likelihood::gaussian_loglik_streamed;
 use super::spectrum::{
-    DEFAULT_SEGMENT_LEN, HalfBlockWelch, MIN_SEGMENT_LEN, PsdSummary, WelchStream,
-    summarize_residual_psd,
+    DEFAULT_SEGMENT_LEN, MIN_SEGMENT_LEN, PsdSummary, WelchStream, summarize_residual_psd,
 };
 use super::{AnalysisError, ArmaModel};
 
@@ -899,47 +898,23 @@ fn score(
         out.error = Some("the AR part is not stationary; the exact likelihood is undefined".into());
         return Ok(out);
     }
-    let max_lag = ljung_box_max_lag(&opts.ljung_box_lags, n);
+    let mut lag_sums = LagSumStream::new(ljung_box_max_lag(&opts.ljung_box_lags, n));
     let l = opts.psd_segment_len;
     // As `welch` requires: a usable segment length and at least one segment.
-    let psd_ok = l >= MIN_SEGMENT_LEN && n >= l;
-    let check_cancel = || {
+    let mut psd = (l >= MIN_SEGMENT_LEN && n >= l).then(|| WelchStream::new(l));
+    let mut on_block = |v: &[f64]| -> Result<(), AnalysisError> {
         if cancel.load(Ordering::Relaxed) {
-            Err(AnalysisError::Cancelled)
-        } else {
-            Ok(())
+            return Err(AnalysisError::Cancelled);
         }
+        lag_sums.push(v);
+        if let Some(w) = &mut psd
+            && w.push(v).is_err()
+        {
+            psd = None;
+        }
+        Ok(())
     };
-    // The usual case: one FFT per L/2 prediction errors gives both the Welch segments and
-    // the Ljung-Box lag sums. Otherwise the lag sums are summed directly.
-    let (llf, psd, sums) = if psd_ok && HalfBlockWelch::supports(l, max_lag) {
-        let mut acc = HalfBlockWelch::new(l, Some(max_lag));
-        let llf = gaussian_loglik_streamed(x, &model, &mut |v: &[f64]| {
-            check_cancel()?;
-            acc.push(v);
-            Ok(())
-        });
-        let (psd, sums) = acc.finish(rate_hz);
-        (llf, psd.ok(), sums.and_then(|s| s.ok()))
-    } else {
-        let mut lag_sums = LagSumStream::new(max_lag);
-        let mut psd = psd_ok.then(|| WelchStream::new(l));
-        let llf = gaussian_loglik_streamed(x, &model, &mut |v: &[f64]| {
-            check_cancel()?;
-            lag_sums.push(v);
-            if let Some(w) = &mut psd
-                && w.push(v).is_err()
-            {
-                psd = None;
-            }
-            Ok(())
-        });
-        let psd = psd
-            .filter(|w| w.segments() > 0)
-            .and_then(|w| w.finish(rate_hz).ok());
-        (llf, psd, lag_sums.finish().ok())
-    };
-    let llf = match llf {
+    let llf = match gaussian_loglik_streamed(x, &model, &mut on_block) {
         Ok(v) if v.is_finite() => v,
         Ok(v) => {
             out.error = Some(format!("the log-likelihood is not finite ({v})"));
@@ -955,13 +930,12 @@ fn score(
     out.loglik = llf;
     out.aic = -2.0 * llf + 2.0 * k;
     out.bic = -2.0 * llf + k * (n as f64).ln();
-    out.ljung_box = ljung_box_from_sums(
-        sums.as_ref().map(|(_, s)| s.as_slice()),
-        n,
-        &opts.ljung_box_lags,
-        c.p + c.q,
-    );
-    out.residual_psd = psd.and_then(|p| summarize_residual_psd(p).ok());
+    let sums = lag_sums.finish().ok().map(|(_, s)| s);
+    out.ljung_box = ljung_box_from_sums(sums.as_deref(), n, &opts.ljung_box_lags, c.p + c.q);
+    out.residual_psd = psd
+        .filter(|w| w.segments() > 0)
+        .and_then(|w| w.finish(rate_hz).ok())
+        .and_then(|p| summarize_residual_psd(p).ok());
     if !invertible {
         out.error = Some(
             "the MA part is not invertible; an equivalent invertible model exists".to_string(),

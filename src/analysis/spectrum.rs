@@ -29,9 +29,7 @@ use realfft::RealFftPlanner;
 use serde::{Deserialize, Serialize};
 
 use super::AnalysisError;
-use super::correlation::{CentredSums, FOLD_EVERY};
 use super::moments::{accurate_sum, check_finite};
-use realfft::num_complex::Complex;
 
 /// Segment length unless the caller chooses another (clamped by [`default_segment_len`]).
 pub const DEFAULT_SEGMENT_LEN: usize = 4096;
@@ -93,19 +91,9 @@ pub fn welch(x: &[f64], rate_hz: f64, segment_len: usize) -> Result<Psd, Analysi
             got: x.len(),
         });
     }
-    let step = segment_len - segment_len / 2;
-    let segments = (x.len() - segment_len) / step + 1;
-    let used = &x[..(segments - 1) * step + segment_len];
-    if HalfBlockWelch::supports(segment_len, 0) {
-        let mut acc = HalfBlockWelch::new(segment_len, None);
-        acc.push(used);
-        let (psd, _) = acc.finish(rate_hz);
-        if psd.is_err() {
-            check_finite(used, "Welch PSD")?;
-        }
-        return psd;
-    }
     let mut acc = WelchAccumulator::new(segment_len);
+    let step = acc.step();
+    let segments = (x.len() - segment_len) / step + 1;
     for s in 0..segments {
         acc.add_segment(&x[s * step..s * step + segment_len])?;
     }
@@ -196,62 +184,47 @@ impl WelchAccumulator {
     /// The averaged one-sided density. Errors: no segment, or a non-finite power (a
     /// non-finite sample, or an overflow).
     pub(crate) fn finish(self, rate_hz: f64) -> Result<Psd, AnalysisError> {
-        density(
-            &self.power,
-            self.window.len(),
-            self.window_power,
-            self.segments,
-            rate_hz,
-        )
-    }
-}
-
-/// The one-sided density from the summed periodograms `power` (bins `0..=L/2`) of
-/// `segments` segments of `l` samples. Errors: no segment, or a non-finite power (a
-/// non-finite sample, or an overflow).
-fn density(
-    power: &[f64],
-    l: usize,
-    window_power: f64,
-    segments: usize,
-    rate_hz: f64,
-) -> Result<Psd, AnalysisError> {
-    if segments == 0 {
-        return Err(AnalysisError::TooFewSamples {
-            step: "Welch PSD (one segment)",
-            needed: l,
-            got: 0,
-        });
-    }
-    if !power.iter().all(|p| p.is_finite()) {
-        return Err(AnalysisError::InvalidOption {
-            name: "samples",
-            reason: "Welch PSD: the segment power overflows f64 or a sample is not finite".into(),
-        });
-    }
-    let scale = 1.0 / (rate_hz * window_power * segments as f64);
-    let last_doubled = (l - 1) / 2;
-    let density_nm2_per_hz = power
-        .iter()
-        .enumerate()
-        .map(|(k, p)| {
-            let one_sided = if (1..=last_doubled).contains(&k) {
-                2.0
-            } else {
-                1.0
-            };
-            p * scale * one_sided
+        let l = self.window.len();
+        let segments = self.segments;
+        if segments == 0 {
+            return Err(AnalysisError::TooFewSamples {
+                step: "Welch PSD (one segment)",
+                needed: l,
+                got: 0,
+            });
+        }
+        if !self.is_finite() {
+            return Err(AnalysisError::InvalidOption {
+                name: "samples",
+                reason: "Welch PSD: the segment power overflows f64 or a sample is not finite"
+                    .into(),
+            });
+        }
+        let scale = 1.0 / (rate_hz * self.window_power * segments as f64);
+        let last_doubled = (l - 1) / 2;
+        let density_nm2_per_hz = self
+            .power
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let one_sided = if (1..=last_doubled).contains(&k) {
+                    2.0
+                } else {
+                    1.0
+                };
+                p * scale * one_sided
+            })
+            .collect();
+        let frequency_hz = (0..self.power.len())
+            .map(|k| k as f64 * rate_hz / l as f64)
+            .collect();
+        Ok(Psd {
+            frequency_hz,
+            density_nm2_per_hz,
+            segment_len: l,
+            segments,
         })
-        .collect();
-    let frequency_hz = (0..power.len())
-        .map(|k| k as f64 * rate_hz / l as f64)
-        .collect();
-    Ok(Psd {
-        frequency_hz,
-        density_nm2_per_hz,
-        segment_len: l,
-        segments,
-    })
+    }
 }
 
 /// Welch PSD of a series that arrives block by block (any block sizes): keeps the last L
@@ -313,278 +286,6 @@ impl WelchStream {
     /// The averaged density (errors as [`WelchAccumulator::finish`]).
     pub(crate) fn finish(self, rate_hz: f64) -> Result<Psd, AnalysisError> {
         self.acc.finish(rate_hz)
-    }
-}
-
-/// Welch's average for an even segment length L, built from half-blocks: the series is cut
-/// into blocks of `B = L/2` samples (the segment step), and each block, less a centre `c`
-/// (the mean of the first block) and zero-padded to L, is transformed ONCE by a real FFT of
-/// size L. Segment s is blocks s and s + 1, so its spectrum is `Y_k = H_{s,k} + (-1)^k
-/// H_{s+1,k}`; removing the segment mean sets `Y_0 = 0` (the centre only affects bin 0);
-/// the periodic Hann window is the three-tap convolution `X_k = Y_k/2 - (Y_{k-1} +
-/// Y_{k+1})/4` (with `Y_{-1} = conj(Y_1)`, `Y_{B+1} = conj(Y_{B-1})`), and `|X_k|^2` is
-/// averaged. This is scipy's Welch exactly (same segments, window, detrending and scaling),
-/// with one FFT per B samples like the segment-by-segment form, and it also yields the
-/// lag-product sums up to lag B of the whole series from the same transforms (the spectrum
-/// of each block with itself and with the next one, as `correlation::fft_lag_sums` does),
-/// which model selection uses for its Ljung-Box statistics. Samples that arrive in any
-/// block sizes are buffered to whole blocks. Memory O(L), time O(N log L).
-pub(crate) struct HalfBlockWelch {
-    half: usize,
-    fft: std::sync::Arc<dyn realfft::RealToComplex<f64>>,
-    input: Vec<f64>,
-    prev: Vec<Complex<f64>>,
-    cur: Vec<Complex<f64>>,
-    seg: Vec<Complex<f64>>,
-    scratch: Vec<Complex<f64>>,
-    power: Vec<f64>,
-    window_power: f64,
-    segments: usize,
-    /// Blocks transformed so far (the last one may be partial once `finish` starts).
-    blocks: usize,
-    centre: Option<f64>,
-    /// Samples waiting for a whole block.
-    pending: Vec<f64>,
-    lags: Option<LagSpectra>,
-}
-
-/// The lag-sum part of [`HalfBlockWelch`].
-struct LagSpectra {
-    max_lag: usize,
-    power: Vec<f64>,
-    cross: Vec<Complex<f64>>,
-    power_tot: Vec<f64>,
-    cross_tot: Vec<Complex<f64>>,
-    head: Vec<f64>,
-    /// The last `max_lag` values of d, newest last (zeros before the start).
-    tail: Vec<f64>,
-    sum: f64,
-    n: usize,
-}
-
-impl HalfBlockWelch {
-    /// An empty average for segments of an even `l >= MIN_SEGMENT_LEN` samples, with the
-    /// lag sums up to `max_lag <= l/2` when asked (checked by callers).
-    pub(crate) fn new(l: usize, max_lag: Option<usize>) -> Self {
-        let half = l / 2;
-        let window_power: f64 = (0..l)
-            .map(|j| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * j as f64 / l as f64).cos())
-            .map(|w| w * w)
-            .sum();
-        let fft = RealFftPlanner::<f64>::new().plan_fft_forward(l);
-        let zero = Complex::new(0.0, 0.0);
-        let bins = half + 1;
-        let lags = max_lag.map(|max_lag| LagSpectra {
-            max_lag,
-            power: vec![0.0; bins],
-            cross: vec![zero; bins],
-            power_tot: vec![0.0; bins],
-            cross_tot: vec![zero; bins],
-            head: Vec::with_capacity(max_lag),
-            tail: vec![0.0; max_lag],
-            sum: 0.0,
-            n: 0,
-        });
-        Self {
-            half,
-            input: fft.make_input_vec(),
-            prev: vec![zero; bins],
-            cur: vec![zero; bins],
-            seg: vec![zero; bins + 1],
-            scratch: fft.make_scratch_vec(),
-            fft,
-            power: vec![0.0; bins],
-            window_power,
-            segments: 0,
-            blocks: 0,
-            centre: None,
-            pending: Vec::with_capacity(half),
-            lags,
-        }
-    }
-
-    /// Whether a segment length and lag can use this form.
-    pub(crate) fn supports(l: usize, max_lag: usize) -> bool {
-        l >= MIN_SEGMENT_LEN && l.is_multiple_of(2) && max_lag <= l / 2
-    }
-
-    /// Appends the next samples of the series.
-    pub(crate) fn push(&mut self, mut block: &[f64]) {
-        let b = self.half;
-        if !self.pending.is_empty() {
-            let take = (b - self.pending.len()).min(block.len());
-            self.pending.extend_from_slice(&block[..take]);
-            block = &block[take..];
-            if self.pending.len() < b {
-                return;
-            }
-            let pending = std::mem::take(&mut self.pending);
-            self.add_block(&pending);
-            self.pending = pending;
-            self.pending.clear();
-        }
-        let mut chunks = block.chunks_exact(b);
-        for hb in &mut chunks {
-            self.add_block(hb);
-        }
-        self.pending.extend_from_slice(chunks.remainder());
-    }
-
-    /// Transforms one block (`half` samples, or fewer for the last one, which only the lag
-    /// sums use) and adds the segment it closes.
-    fn add_block(&mut self, hb: &[f64]) {
-        let b = self.half;
-        let c = *self
-            .centre
-            .get_or_insert_with(|| accurate_sum(hb) / hb.len() as f64);
-        for (dst, &v) in self.input.iter_mut().zip(hb) {
-            *dst = v - c;
-        }
-        // The FFT uses its input as scratch: clear the padding every time.
-        self.input[hb.len()..].fill(0.0);
-        if let Some(lag) = &mut self.lags {
-            let d = &self.input[..hb.len()];
-            if lag.head.len() < lag.max_lag {
-                let take = (lag.max_lag - lag.head.len()).min(d.len());
-                lag.head.extend_from_slice(&d[..take]);
-            }
-            let h = lag.max_lag;
-            if d.len() >= h {
-                lag.tail.copy_from_slice(&d[d.len() - h..]);
-            } else {
-                lag.tail.copy_within(d.len().., 0);
-                lag.tail[h - d.len()..].copy_from_slice(d);
-            }
-            lag.sum += accurate_sum(d);
-            lag.n += d.len();
-        }
-        // Lengths are fixed by construction, so the FFT cannot fail.
-        self.fft
-            .process_with_scratch(&mut self.input, &mut self.cur, &mut self.scratch)
-            .expect("FFT buffers sized by the plan");
-        if let Some(lag) = &mut self.lags {
-            lag.add(&self.prev, &self.cur, self.blocks);
-        }
-        if self.blocks > 0 && hb.len() == b {
-            self.add_segment();
-        }
-        std::mem::swap(&mut self.prev, &mut self.cur);
-        self.blocks += 1;
-    }
-
-    /// `|X_k|^2` of the segment made of the blocks in `prev` and `cur`.
-    fn add_segment(&mut self) {
-        let b = self.half;
-        let y = &mut self.seg;
-        for (k, (dst, (p, c))) in y.iter_mut().zip(self.prev.iter().zip(&self.cur)).enumerate() {
-            // (-1)^k: block s + 1 starts B = L/2 samples into the segment.
-            *dst = if k % 2 == 0 { p + c } else { p - c };
-        }
-        // The segment's own mean removed.
-        y[0] = Complex::new(0.0, 0.0);
-        y[b + 1] = y[b - 1].conj();
-        let edge = y[1].conj(); // Y_{-1}
-        let mut left = edge;
-        for k in 0..=b {
-            let x = 0.5 * y[k] - 0.25 * (left + y[k + 1]);
-            left = y[k];
-            self.power[k] += x.norm_sqr();
-        }
-        self.segments += 1;
-    }
-
-    /// The averaged one-sided density, and the demeaned lag sums (mean and `S_0..S_max`)
-    /// when asked for. The density's errors are those of [`WelchAccumulator::finish`]; the
-    /// lag sums' those of `correlation::LagSumStream::finish`.
-    #[allow(clippy::type_complexity)]
-    pub(crate) fn finish(
-        mut self,
-        rate_hz: f64,
-    ) -> (
-        Result<Psd, AnalysisError>,
-        Option<Result<(f64, Vec<f64>), AnalysisError>>,
-    ) {
-        if !self.pending.is_empty() && self.lags.is_some() {
-            let pending = std::mem::take(&mut self.pending);
-            self.add_block(&pending);
-        }
-        let l = 2 * self.half;
-        let psd = density(&self.power, l, self.window_power, self.segments, rate_hz);
-        let centre = self.centre.unwrap_or(0.0);
-        let sums = self.lags.map(|lag| lag.finish(l, self.blocks, centre));
-        (psd, sums)
-    }
-}
-
-impl LagSpectra {
-    /// Adds block `b`'s power spectrum and, from the second block on, the cross spectrum
-    /// of the previous block with it.
-    fn add(&mut self, prev: &[Complex<f64>], cur: &[Complex<f64>], b: usize) {
-        if b > 0 {
-            for ((acc, p), c) in self.cross.iter_mut().zip(prev).zip(cur) {
-                acc.re += p.re * c.re + p.im * c.im;
-                acc.im += p.re * c.im - p.im * c.re;
-            }
-        }
-        for (acc, c) in self.power.iter_mut().zip(cur) {
-            *acc += c.re * c.re + c.im * c.im;
-        }
-        if (b + 1).is_multiple_of(FOLD_EVERY) {
-            self.fold();
-        }
-    }
-
-    fn fold(&mut self) {
-        for (t, p) in self.power_tot.iter_mut().zip(self.power.iter_mut()) {
-            *t += *p;
-            *p = 0.0;
-        }
-        for (t, p) in self.cross_tot.iter_mut().zip(self.cross.iter_mut()) {
-            *t += *p;
-            *p = Complex::new(0.0, 0.0);
-        }
-    }
-
-    fn finish(mut self, l: usize, blocks: usize, centre: f64) -> Result<(f64, Vec<f64>), AnalysisError> {
-        let _ = blocks;
-        self.fold();
-        let bins = self.power_tot.len();
-        let mut total: Vec<Complex<f64>> = self
-            .power_tot
-            .iter()
-            .zip(&self.cross_tot)
-            .enumerate()
-            .map(|(f, (pw, cr))| {
-                // conj(A_i) A_{i+1} carries the shift of block i+1 by B = L/2: e^{-i pi f}.
-                let sign = if f % 2 == 0 { 1.0 } else { -1.0 };
-                Complex::new(pw + sign * cr.re, sign * cr.im)
-            })
-            .collect();
-        // The correlation is real: its DC and Nyquist bins are real (rounding aside).
-        total[0].im = 0.0;
-        total[bins - 1].im = 0.0;
-        let finite = total.iter().all(|c| c.re.is_finite() && c.im.is_finite());
-        let inv = RealFftPlanner::<f64>::new().plan_fft_inverse(l);
-        let mut out = inv.make_output_vec();
-        let mut scratch = inv.make_scratch_vec();
-        let totals: Vec<f64> = if finite {
-            inv.process_with_scratch(&mut total, &mut out, &mut scratch)
-                .expect("FFT buffers sized by the plan");
-            let scale = 1.0 / l as f64;
-            out[..=self.max_lag].iter().map(|v| v * scale).collect()
-        } else {
-            vec![f64::NAN; self.max_lag + 1]
-        };
-        CentredSums {
-            totals: &totals,
-            head: &self.head,
-            tail: &self.tail,
-            sum: self.sum,
-            n: self.n,
-            centre,
-            finite: finite && self.sum.is_finite(),
-        }
-        .demeaned(self.max_lag)
     }
 }
 
@@ -687,96 +388,27 @@ pub(crate) fn summarize_residual_psd(psd: Psd) -> Result<PsdSummary, AnalysisErr
 mod tests {
     use super::*;
 
-    /// Feeds `x` in uneven blocks starting with `first` samples.
-    fn feed(x: &[f64], first: usize, mut push: impl FnMut(&[f64])) {
-        let mut rest = x;
-        let mut size = first;
-        while !rest.is_empty() {
-            let take = size.min(rest.len());
-            push(&rest[..take]);
-            rest = &rest[take..];
-            size = size % 5000 + 333;
-        }
-    }
-
-    fn signal(n: usize) -> Vec<f64> {
-        (0..n)
-            .map(|t| ((t as f64) * 0.013).sin() + ((t * 7 % 31) as f64) * 0.1 + 3.0)
-            .collect()
-    }
-
     #[test]
     fn streamed_segments_are_those_of_welch() {
-        // Whatever the block sizes, the streams must see exactly welch's segments.
-        let x = signal(50_003);
+        // Whatever the block sizes, the stream must see exactly welch's segments.
+        let x: Vec<f64> = (0..50_003)
+            .map(|t| ((t as f64) * 0.013).sin() + ((t * 7 % 31) as f64) * 0.1)
+            .collect();
         for &l in &[4usize, 255, 256, 4096] {
             let want = welch(&x, 1e3, l).unwrap();
             for &first in &[1usize, 100, 4096, 9999] {
-                let got = if l % 2 == 0 {
-                    let mut s = HalfBlockWelch::new(l, Some(l / 2));
-                    feed(&x, first, |b| s.push(b));
-                    s.finish(1e3).0.unwrap()
-                } else {
-                    let mut s = WelchStream::new(l);
-                    feed(&x, first, |b| s.push(b).unwrap());
-                    s.finish(1e3).unwrap()
-                };
+                let mut s = WelchStream::new(l);
+                let mut rest = &x[..];
+                let mut size = first;
+                while !rest.is_empty() {
+                    let take = size.min(rest.len());
+                    s.push(&rest[..take]).unwrap();
+                    rest = &rest[take..];
+                    size = size % 5000 + 333;
+                }
+                let got = s.finish(1e3).unwrap();
                 assert_eq!(got.segments, want.segments, "l={l}");
                 assert_eq!(got.density_nm2_per_hz, want.density_nm2_per_hz, "l={l}");
-            }
-        }
-    }
-
-    #[test]
-    fn half_blocks_equal_segment_by_segment_welch() {
-        // The half-block form against the direct one (window, mean removal, FFT per
-        // segment), to rounding, including the edge bins 0, 1 and L/2.
-        let x = signal(30_001);
-        for &l in &[4usize, 6, 256, 1000, 4096] {
-            let fast = welch(&x, 1e3, l).unwrap();
-            let mut acc = WelchAccumulator::new(l);
-            let step = acc.step();
-            let segments = (x.len() - l) / step + 1;
-            for s in 0..segments {
-                acc.add_segment(&x[s * step..s * step + l]).unwrap();
-            }
-            let direct = acc.finish(1e3).unwrap();
-            assert_eq!(fast.segments, direct.segments);
-            let top = direct.density_nm2_per_hz.iter().cloned().fold(0.0, f64::max);
-            for (k, (a, b)) in fast
-                .density_nm2_per_hz
-                .iter()
-                .zip(&direct.density_nm2_per_hz)
-                .enumerate()
-            {
-                assert!(
-                    (a - b).abs() <= 1e-12 * b.abs() + 1e-14 * top,
-                    "l={l} k={k}: {a:e} vs {b:e}"
-                );
-            }
-        }
-    }
-
-    #[test]
-    fn half_block_lag_sums_equal_naive_demeaned_sums() {
-        for &n in &[2usize, 3, 17, 100, 2049, 9000, 20_003] {
-            let x = signal(n);
-            let mean = x.iter().sum::<f64>() / n as f64;
-            for &(l, h) in &[(4usize, 2usize), (64, 20), (4096, 20), (4096, 2048)] {
-                let mut s = HalfBlockWelch::new(l, Some(h));
-                feed(&x, 77, |b| s.push(b));
-                let (_, sums) = s.finish(1e3);
-                let (m, got) = sums.unwrap().unwrap();
-                assert!((m - mean).abs() <= 1e-12 * mean.abs(), "mean n={n}");
-                assert_eq!(got.len(), h + 1);
-                let s0: f64 = x.iter().map(|v| (v - mean) * (v - mean)).sum();
-                for (k, g) in got.iter().enumerate() {
-                    let want: f64 = (k..n).map(|t| (x[t] - mean) * (x[t - k] - mean)).sum();
-                    assert!(
-                        (g - want).abs() <= 1e-11 * s0,
-                        "n={n} l={l} k={k}: {g} vs {want}"
-                    );
-                }
             }
         }
     }

@@ -31,7 +31,8 @@ use serde::{Deserialize, Serialize};
 use statrs::function::factorial::ln_binomial;
 
 use super::AnalysisError;
-use super::moments::{accurate_sum, check_finite};
+use super::correlation::worker_count;
+use super::moments::{self, BLOCK, Moments, Neumaier, accurate_sum, check_finite, lane_sum};
 
 /// Number of segments of the paper's (and the reference's) runs test.
 pub const DEFAULT_SEGMENTS: usize = 20;
@@ -104,30 +105,47 @@ pub fn runs_test(
     statistic: SegmentStatistic,
     alpha: f64,
 ) -> Result<RunsTest, AnalysisError> {
-    if segments < MIN_SEGMENTS {
-        return Err(AnalysisError::InvalidOption {
-            name: "segments",
-            reason: format!("the runs test needs at least {MIN_SEGMENTS} segments, got {segments}"),
-        });
-    }
-    if x.len() < segments {
-        return Err(AnalysisError::TooFewSamples {
-            step: "runs test (one sample per segment)",
-            needed: segments,
-            got: x.len(),
-        });
-    }
-    check_alpha(alpha)?;
-
+    check_runs_options(x.len(), segments, alpha)?;
     let segment_len = x.len() / segments;
     let used = segment_len * segments;
-    let mut stats: Vec<f64> = x[..used]
+    let stats: Vec<f64> = x[..used]
         .chunks_exact(segment_len)
         .map(|seg| match statistic {
             SegmentStatistic::Mean => accurate_sum(seg) / segment_len as f64,
             SegmentStatistic::MeanSquare => mean_square(seg),
         })
         .collect();
+    runs_test_from_stats(x, stats, statistic, alpha)
+}
+
+/// Checks of [`runs_test`] that come before any statistic is computed.
+fn check_runs_options(n: usize, segments: usize, alpha: f64) -> Result<(), AnalysisError> {
+    if segments < MIN_SEGMENTS {
+        return Err(AnalysisError::InvalidOption {
+            name: "segments",
+            reason: format!("the runs test needs at least {MIN_SEGMENTS} segments, got {segments}"),
+        });
+    }
+    if n < segments {
+        return Err(AnalysisError::TooFewSamples {
+            step: "runs test (one sample per segment)",
+            needed: segments,
+            got: n,
+        });
+    }
+    check_alpha(alpha)
+}
+
+/// The runs test of `x` from its segment statistics (one per segment, in order).
+fn runs_test_from_stats(
+    x: &[f64],
+    mut stats: Vec<f64>,
+    statistic: SegmentStatistic,
+    alpha: f64,
+) -> Result<RunsTest, AnalysisError> {
+    let segments = stats.len();
+    let segment_len = x.len() / segments;
+    let used = segment_len * segments;
     if let Some(i) = stats.iter().position(|s| !s.is_finite()) {
         // The first non-finite sample lies in the first segment whose statistic is not finite.
         check_finite(&x[..(i + 1) * segment_len], "runs test")?;
@@ -299,6 +317,131 @@ pub fn runs_acceptance_range(n1: usize, n2: usize, alpha: f64) -> (usize, usize,
         }
     }
     (lower, upper, lower_tail + upper_tail)
+}
+
+/// The preprocessing of a raw record in two passes on up to two threads (see [`prepare`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prepared {
+    /// [`moments`](super::moments::moments) of the raw samples.
+    pub moments: Moments,
+    /// The mean removed, `accurate_sum(raw) / n` (as [`remove_mean`] computes it).
+    pub mean_removed_nm: f64,
+    /// `raw - mean_removed_nm`, sample by sample.
+    pub demeaned: Vec<f64>,
+    /// [`runs_test`] of `demeaned` on the segment means.
+    pub runs_mean: RunsTest,
+    /// [`runs_test`] of `demeaned` on the segment mean squares.
+    pub runs_mean_square: RunsTest,
+}
+
+/// Samples per chunk of the fused copy-and-statistics pass: a multiple of the summation
+/// block and of the lane count, so the per-segment sums are formed exactly as
+/// [`runs_test`] forms them, while the chunk just written is still in cache.
+const CHUNK: usize = 32 * BLOCK;
+
+/// Moments, the demeaned copy and both runs tests of a raw record, with exactly the numbers
+/// of `moments(raw)`, `accurate_sum(raw) / n`, `raw.iter().map(|v| v - mean)` and
+/// `runs_test(&demeaned, segments, Mean | MeanSquare, alpha)` called one after the other
+/// (the same operations in the same order), and the same error for the same input: the
+/// moments' first, then the runs tests' (means, then mean squares).
+///
+/// Cost: pass 1 reads the record for the moments on one thread while the other sums it for
+/// the mean; pass 2 writes the demeaned copy and sums each segment's values and squares
+/// from the chunk just written, the segments split between two threads (records of
+/// 2^20 samples or more on a machine with two cores). Memory: the copy (N values).
+pub fn prepare(raw: &[f64], segments: usize, alpha: f64) -> Result<Prepared, AnalysisError> {
+    let n = raw.len();
+    let two = worker_count(n) > 1;
+    let (moments, mean) = if two {
+        std::thread::scope(|s| {
+            let sum = s.spawn(|| accurate_sum(raw));
+            let m = moments::moments(raw);
+            // A panic in the helper is a bug; re-raise it here.
+            let total = sum.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+            (m, total)
+        })
+    } else {
+        (moments::moments(raw), accurate_sum(raw))
+    };
+    let moments = moments?;
+    let mean_removed_nm = mean / n as f64;
+    check_runs_options(n, segments, alpha)?;
+
+    let segment_len = n / segments;
+    let mut demeaned = vec![0.0; n];
+    let mut means = vec![0.0; segments];
+    let mut squares = vec![0.0; segments];
+    {
+        let work = |raw: &[f64], out: &mut [f64], means: &mut [f64], squares: &mut [f64]| {
+            for (((src, dst), m), q) in raw
+                .chunks(segment_len)
+                .zip(out.chunks_mut(segment_len))
+                .zip(means.iter_mut())
+                .zip(squares.iter_mut())
+            {
+                (*m, *q) = copy_segment(src, dst, mean_removed_nm);
+            }
+        };
+        let used = segment_len * segments;
+        let (head, rest) = demeaned.split_at_mut(used);
+        for (d, v) in rest.iter_mut().zip(&raw[used..]) {
+            *d = v - mean_removed_nm;
+        }
+        if two && segments >= 2 {
+            let first = segments / 2;
+            let cut = first * segment_len;
+            let (out_a, out_b) = head.split_at_mut(cut);
+            let (means_a, means_b) = means.split_at_mut(first);
+            let (sq_a, sq_b) = squares.split_at_mut(first);
+            std::thread::scope(|s| {
+                let work = &work;
+                let other = s.spawn(move || work(&raw[cut..used], out_b, means_b, sq_b));
+                work(&raw[..cut], out_a, means_a, sq_a);
+                other.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+            });
+        } else {
+            work(&raw[..used], head, &mut means, &mut squares);
+        }
+    }
+    let runs_mean = runs_test_from_stats(&demeaned, means, SegmentStatistic::Mean, alpha)?;
+    let runs_mean_square =
+        runs_test_from_stats(&demeaned, squares, SegmentStatistic::MeanSquare, alpha)?;
+    Ok(Prepared {
+        moments,
+        mean_removed_nm,
+        demeaned,
+        runs_mean,
+        runs_mean_square,
+    })
+}
+
+/// Writes `src - mean` into `dst` and returns the mean and the mean square of what it wrote,
+/// summed as `accurate_sum` and `mean_square` sum a whole segment.
+fn copy_segment(src: &[f64], dst: &mut [f64], mean: f64) -> (f64, f64) {
+    let len = src.len();
+    let mut total = Neumaier::default();
+    let mut lanes = [0.0f64; 8];
+    let mut tail = 0.0;
+    for (s, d) in src.chunks(CHUNK).zip(dst.chunks_mut(CHUNK)) {
+        for (o, v) in d.iter_mut().zip(s) {
+            *o = v - mean;
+        }
+        for block in d.chunks(BLOCK) {
+            total.add(lane_sum(block));
+        }
+        let mut eights = d.chunks_exact(8);
+        for c in &mut eights {
+            for (acc, &v) in lanes.iter_mut().zip(c) {
+                *acc += v * v;
+            }
+        }
+        // Only the segment's last chunk can leave a remainder (CHUNK is a multiple of 8).
+        tail += eights.remainder().iter().map(|v| v * v).sum::<f64>();
+    }
+    (
+        total.total() / len as f64,
+        (lanes.iter().sum::<f64>() + tail) / len as f64,
+    )
 }
 
 /// First differences `x[i+1] - x[i]`, one shorter than `x` (empty for fewer than 2 samples):
