@@ -24,11 +24,7 @@ fn record(n: usize, seed: u64) -> Vec<f64> {
         .collect()
 }
 
-fn one_by_one(
-    raw: &[f64],
-    segments: usize,
-    alpha: f64,
-) -> Result<(f64, Vec<f64>), AnalysisError> {
+fn one_by_one(raw: &[f64], segments: usize, alpha: f64) -> Result<(f64, Vec<f64>), AnalysisError> {
     moments(raw)?;
     let mut demeaned = raw.to_vec();
     let mean = remove_mean(&mut demeaned);

@@ -26,8 +26,10 @@
 //! correlogram and every AR fit (FFT, two threads); one streamed long-AR residual pass per
 //! long-AR order shared by the ARMA candidates (O(N log M), no stored residual series) plus
 //! one bias-correction pass per ARMA candidate; per candidate ONE fused pass: the Kalman
-//! filter's prediction errors, 4096 at a time, feed the exact likelihood, the Ljung-Box lag
-//! sums and the Welch segments while they are in cache (O(N (m + h) + N log L)).
+//! filter's prediction errors (for pure AR candidates its exact steady-state FIR after the
+//! first block, see `analysis::likelihood`), 4096 at a time, feed the exact likelihood, the
+//! Ljung-Box lag sums and the Welch segments while they are in cache
+//! (O(N (m + h) + N log L)).
 //! Threads (N >= 2^20 and two cores): two workers take jobs from a queue, the
 //! Hannan-Rissanen fits first (each queues its ARMA candidates when done), then the AR
 //! candidates, so one core fits the ARMA models while the other scores the AR ones; the
