@@ -1,6 +1,6 @@
 //! Identification timings on a 1e7-sample ARMA(2,1) (the paper's model): autocovariance to
 //! the long-AR lag 259, the correlogram to lag 50, the long-AR residuals, Hannan-Rissanen
-//! ARMA(2,1), one likelihood pass, Ljung-Box, and identify() with the paper's five
+//! ARMA(2,1), one likelihood pass of ARMA(2,1) and of AR(3), Ljung-Box, and identify() with the paper's five
 //! candidates, then preprocessing + identify() on the paper preset (the issue-2 acceptance
 //! stage). Prints the best wall time of a few runs and the mean process CPU time (user +
 //! system, all threads), in seconds.
@@ -90,6 +90,14 @@ fn main() {
     };
     let t = best_of(reps, || gaussian_loglik(&x, &model, &mut resid).unwrap());
     println!("gaussian_loglik ARMA(2,1)       {t}");
+    let ar3 = ArmaModel {
+        phi: vec![0.8938, -0.1394, 0.0195],
+        theta: vec![],
+        sigma2: 66.6,
+    };
+    let t = best_of(reps, || gaussian_loglik(&x, &ar3, &mut resid).unwrap());
+    println!("gaussian_loglik AR(3)           {t}  (filter for 4096 samples, then FIR)");
+    gaussian_loglik(&x, &model, &mut resid).unwrap();
     let t = best_of(reps, || ljung_box(&resid, &[10, 20], 3));
     println!("ljung_box lags 10, 20           {t}");
     let t = best_of(reps, || residual_psd_summary(&resid, 1e5, 4096).unwrap());

@@ -197,3 +197,32 @@ fn finish(kf: &KalmanFilter, tail: &ArTail, model: &ArmaModel) -> Result<f64, An
     }
     Ok(llf)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pure_ar_switches_to_the_fir_after_the_first_block() {
+        let model = ArmaModel {
+            phi: vec![0.6, -0.2],
+            theta: Vec::new(),
+            sigma2: 2.0,
+        };
+        let x: Vec<f64> = (0..3 * BLOCK + 17)
+            .map(|t| ((t as f64) * 0.37).sin() + ((t * 7 % 13) as f64) * 0.1)
+            .collect();
+        let ss = StateSpace::harvey(&model, 0.0).unwrap();
+        let mut kf = KalmanFilter::new(&ss, &KalmanOptions::default()).unwrap();
+        let mut tail = ArTail::new(&model);
+        let mut v = vec![0.0; BLOCK];
+        kf.innovations(&x[..BLOCK], &mut v);
+        let mut w = vec![0.0; BLOCK];
+        assert!(tail.filter(&kf, &x, BLOCK, &mut w));
+        // The filter's own prediction errors of the same block, to rounding.
+        kf.innovations(&x[BLOCK..2 * BLOCK], &mut v);
+        for (a, b) in v.iter().zip(&w) {
+            assert!((a - b).abs() <= 1e-12, "{a} vs {b}");
+        }
+    }
+}
