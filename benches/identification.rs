@@ -1,6 +1,6 @@
 //! Identification timings on a 1e7-sample ARMA(2,1) (the paper's model): autocovariance to
 //! the long-AR lag 259, the correlogram to lag 50, the long-AR residuals, Hannan-Rissanen
-//! ARMA(2,1), one likelihood pass, Ljung-Box, and identify() with the paper's five
+//! ARMA(2,1), one likelihood pass of ARMA(2,1) and of AR(3), Ljung-Box, and identify() with the paper's five
 //! candidates, then preprocessing + identify() on the paper preset (the issue-2 acceptance
 //! stage). Prints the best wall time of a few runs and the mean process CPU time (user +
 //! system, all threads), in seconds.
@@ -90,6 +90,14 @@ fn main() {
     };
     let t = best_of(reps, || gaussian_loglik(&x, &model, &mut resid).unwrap());
     println!("gaussian_loglik ARMA(2,1)       {t}");
+    let ar3 = ArmaModel {
+        phi: vec![0.8938, -0.1394, 0.0195],
+        theta: vec![],
+        sigma2: 66.6,
+    };
+    let t = best_of(reps, || gaussian_loglik(&x, &ar3, &mut resid).unwrap());
+    println!("gaussian_loglik AR(3)           {t}  (filter for 4096 samples, then FIR)");
+    gaussian_loglik(&x, &model, &mut resid).unwrap();
     let t = best_of(reps, || ljung_box(&resid, &[10, 20], 3));
     println!("ljung_box lags 10, 20           {t}");
     let t = best_of(reps, || residual_psd_summary(&resid, 1e5, 4096).unwrap());
@@ -123,7 +131,8 @@ fn main() {
 }
 
 /// The issue-2 acceptance stage on the paper preset: preprocessing as the pipeline does it
-/// (moments, normality, demeaned copy, two runs tests) followed by identify().
+/// (moments, normality, demeaned copy, two runs tests) followed by identify(), then the same
+/// with the fused preprocessing `stationarity::prepare`.
 fn preprocessing_and_identification() {
     use driftlab::analysis::moments::{moments, normality};
     use driftlab::analysis::simulate::{paper_preset_with, simulate_bead};
@@ -146,6 +155,24 @@ fn preprocessing_and_identification() {
         let (c2, t2) = (cpu_seconds(), t0.elapsed().as_secs_f64());
         println!(
             "  preprocessing wall {t1:.3} s cpu {:.2} s | identify wall {:.3} s cpu {:.2} s | \
+             total wall {t2:.3} s cpu {:.2} s  ({})",
+            c1 - c0,
+            t2 - t1,
+            c2 - c1,
+            c2 - c0,
+            id.selected
+        );
+    }
+    // The same stage with the fused two-thread preprocessing (`stationarity::prepare`).
+    for _ in 0..3 {
+        let (c0, t0) = (cpu_seconds(), Instant::now());
+        let p = driftlab::analysis::stationarity::prepare(&raw, 20, 0.05).unwrap();
+        black_box(normality(&p.moments, 0.05).unwrap());
+        let (c1, t1) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        let id = identify(&p.demeaned, params.rate_hz, &sel, &mut |_, _| Ok(())).unwrap();
+        let (c2, t2) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        println!(
+            "  prepare() wall {t1:.3} s cpu {:.2} s | identify wall {:.3} s cpu {:.2} s | \
              total wall {t2:.3} s cpu {:.2} s  ({})",
             c1 - c0,
             t2 - t1,
