@@ -29,10 +29,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind};
 use crate::analysis::kalman::{self, KalmanOptions};
-use crate::analysis::moments::{self, Moments, Normality, accurate_sum};
+use crate::analysis::moments::{self, Moments, Normality};
 use crate::analysis::selection::{self, Identification, SelectionOptions};
 use crate::analysis::state_space::{Form, MeasurementNoise, StateSpace};
-use crate::analysis::stationarity::{self, RunsTest, SegmentStatistic};
+use crate::analysis::stationarity::{self, RunsTest};
 use crate::analysis::{AnalysisError, ArmaModel};
 use crate::trace::{Source, Trace, Unit};
 
@@ -421,19 +421,18 @@ fn preprocess(
     raw: &[f64],
     options: &PreprocessingOptions,
 ) -> Result<(Preprocessing, Vec<f64>), AnalysisError> {
-    let moments = moments::moments(raw)?;
-    let normality = moments::normality(&moments, options.normality_alpha)?;
     // The runs tests look at the demeaned series, so that the mean-square statistic follows
-    // the variance of the fluctuation rather than the square of a constant offset.
-    // The working copy is made and demeaned in one pass (the same mean and subtraction as
-    // `stationarity::remove_mean`, without first copying the raw samples).
-    let mean_removed_nm = accurate_sum(raw) / raw.len() as f64;
-    let demeaned: Vec<f64> = raw.iter().map(|v| v - mean_removed_nm).collect();
-    let runs = |statistic| {
-        stationarity::runs_test(&demeaned, options.segments, statistic, options.runs_alpha)
-    };
-    let runs_mean = runs(SegmentStatistic::Mean)?;
-    let runs_mean_square = runs(SegmentStatistic::MeanSquare)?;
+    // the variance of the fluctuation rather than the square of a constant offset. The
+    // moments, the mean, the demeaned working copy and both runs tests come from one fused
+    // two-pass, two-thread step (the same numbers as the separate calls).
+    let stationarity::Prepared {
+        moments,
+        mean_removed_nm,
+        demeaned,
+        runs_mean,
+        runs_mean_square,
+    } = stationarity::prepare(raw, options.segments, options.runs_alpha)?;
+    let normality = moments::normality(&moments, options.normality_alpha)?;
     let stationary = runs_mean.stationary && runs_mean_square.stationary;
 
     let mut steps = vec![
