@@ -30,11 +30,46 @@ use super::DataKind;
 #[derive(Debug, Clone)]
 pub(crate) struct PhaseStore {
     /// Grid-rounded leading parts (exact multiples of a power of two).
-    pub(crate) hi: Vec<f64>,
+    hi: Aligned<f64>,
     /// Remainders, `|lo| <= grid/2`.
-    pub(crate) lo: Vec<f32>,
+    lo: Aligned<f32>,
     /// The exact power of two the data were multiplied by before summing.
     pub(crate) scale: f64,
+}
+
+/// A zero-initialised buffer whose first element sits on a 64-byte boundary (a cache line),
+/// so that the Allan kernels' vector loads at offsets that are multiples of 8 points never
+/// straddle two lines (a large `Vec` from the allocator starts 16 bytes past a page).
+#[derive(Debug, Clone)]
+struct Aligned<T> {
+    buf: Vec<T>,
+    start: usize,
+    len: usize,
+}
+
+impl<T: Copy + Default> Aligned<T> {
+    fn zeroed(len: usize) -> Self {
+        const LINE: usize = 64;
+        let size = std::mem::size_of::<T>();
+        let mut buf = vec![T::default(); len + LINE / size];
+        prefer_huge_pages(&mut buf);
+        // The allocation is aligned to `T`, so the distance to the next line is a whole
+        // number of elements.
+        let start = (buf.as_ptr() as usize).next_multiple_of(LINE) - buf.as_ptr() as usize;
+        Self {
+            buf,
+            start: start / size,
+            len,
+        }
+    }
+
+    fn as_slice(&self) -> &[T] {
+        &self.buf[self.start..self.start + self.len]
+    }
+
+    fn as_mut_slice(&mut self) -> &mut [T] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
 }
 
 /// What the first pass over the samples finds: everything the phase and the noise
@@ -83,29 +118,69 @@ impl PhaseStore {
             DataKind::Phase => x.len(),
         };
         let (scale, reference, grid) = (prep.scale, prep.reference, prep.grid);
-        let mut hi = vec![0.0_f64; n_phase];
-        let mut lo = vec![0.0_f32; n_phase];
-        prefer_huge_pages(&mut hi);
-        prefer_huge_pages(&mut lo);
+        let mut hi_buf = Aligned::zeroed(n_phase);
+        let mut lo_buf = Aligned::zeroed(n_phase);
+        let (hi, lo) = (hi_buf.as_mut_slice(), lo_buf.as_mut_slice());
         match kind {
             // P_0 = 0 is already in place.
             DataKind::Frequency => {
                 running_sum(x, scale, reference, grid, &mut hi[1..], &mut lo[1..]);
             }
-            DataKind::Phase => offsets(x, scale, reference, grid, &mut hi, &mut lo),
+            DataKind::Phase => offsets(x, scale, reference, grid, hi, lo),
         }
-        Self { hi, lo, scale }
+        Self {
+            hi: hi_buf,
+            lo: lo_buf,
+            scale,
+        }
     }
 
     /// Number of phase points.
     pub(crate) fn len(&self) -> usize {
-        self.hi.len()
+        self.hi.len
+    }
+
+    /// The grid parts `hi_k`, starting on a cache line.
+    #[inline]
+    pub(crate) fn hi(&self) -> &[f64] {
+        self.hi.as_slice()
+    }
+
+    /// The remainders `lo_k`, starting on a cache line.
+    #[inline]
+    pub(crate) fn lo(&self) -> &[f32] {
+        self.lo.as_slice()
+    }
+
+    /// Hints the CPU to fetch phase points `start..start + len` (clipped to the store) into
+    /// cache; no effect on any value.
+    #[inline]
+    pub(crate) fn prefetch(&self, start: usize, len: usize) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let (hi, lo) = (self.hi(), self.lo());
+            let end = (start + len).min(hi.len());
+            // One hint per 64-byte line of each part (both start on a line).
+            for i in (start..end).step_by(8) {
+                // SAFETY: `i < hi.len()`, so the pointer is inside the buffer; a prefetch
+                // reads nothing the program sees and cannot fault.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(hi.as_ptr().add(i).cast()) };
+            }
+            for i in (start..end).step_by(16) {
+                // SAFETY: as above, `i < lo.len() == hi.len()`.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(lo.as_ptr().add(i).cast()) };
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (start, len);
     }
 
     /// `P_b - P_a` in scaled units (exact `hi` difference plus `lo` difference).
     #[inline]
     pub(crate) fn diff(&self, a: usize, b: usize) -> f64 {
-        (self.hi[b] - self.hi[a]) + (f64::from(self.lo[b]) - f64::from(self.lo[a]))
+        let (hi, lo) = (self.hi(), self.lo());
+        (hi[b] - hi[a]) + (f64::from(lo[b]) - f64::from(lo[a]))
     }
 }
 

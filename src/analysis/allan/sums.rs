@@ -23,8 +23,22 @@ use std::ops::Range;
 
 use super::phase::PhaseStore;
 
-/// Terms per block: 4096 f64 + 4096 f32 of each stream stay in L1/L2.
+/// Terms per block of the near pass: with factors below [`FAR_MIN`] the three streams of a
+/// block lie within 12 KiB + 2 * 48 KiB and stay in L1/L2 for all of them.
 const BLOCK: usize = 4096;
+
+/// Factors from this one up are far: their streams are tens of KiB or more apart, so in the
+/// near pass each of them would stream its own regions from memory.
+const FAR_MIN: usize = 4096;
+
+/// Window lengths (terms) of a chain: from 4 KiB of grid parts (plus 2 KiB of remainders)
+/// down to 512 bytes, below which a window is too short to stream well.
+const WINDOW_MAX: usize = 512;
+const WINDOW_MIN: usize = 64;
+
+/// Longest a window stays in use along a chain, in chain steps: `CHAIN_SPAN + 1` windows of
+/// `WINDOW_MAX` terms are 0.8 MB, well inside one core's L2 (2 MB here).
+const CHAIN_SPAN: usize = 128;
 
 /// Below this many terms (all taus together) a second thread costs more than it saves.
 const PARALLEL_MIN_TERMS: usize = 1 << 20;
@@ -40,19 +54,84 @@ pub(crate) struct TauSum {
     pub(crate) terms: usize,
 }
 
+/// Far factors served by one walk: all are multiples of `stride`, and the walk visits the
+/// windows `j + k stride` (`j` a multiple of `window`, `k = 0, 1, ...`) of each chain `j`.
+#[derive(Debug, Clone)]
+struct Group {
+    stride: usize,
+    window: usize,
+    /// Indices into the factor list.
+    members: Vec<usize>,
+}
+
+/// Which factors go through the near pass and which through chain walks.
+#[derive(Debug, Clone)]
+struct Plan {
+    /// Indices into the factor list, increasing.
+    near: Vec<usize>,
+    groups: Vec<Group>,
+}
+
+impl Plan {
+    /// Far factors join the open group while they are multiples of its stride and span at
+    /// most [`CHAIN_SPAN`] steps; a far factor without a usable window length goes near.
+    fn new(ms: &[usize]) -> Self {
+        let mut near = Vec::new();
+        let mut groups: Vec<Group> = Vec::new();
+        for (index, &m) in ms.iter().enumerate() {
+            if m < FAR_MIN {
+                near.push(index);
+                continue;
+            }
+            if let Some(g) = groups.last_mut() {
+                if m % g.stride == 0 && 2 * (m / g.stride) <= CHAIN_SPAN {
+                    g.members.push(index);
+                    continue;
+                }
+            }
+            match (WINDOW_MIN..=WINDOW_MAX).rev().find(|w| m % w == 0) {
+                Some(window) => groups.push(Group {
+                    stride: m,
+                    window,
+                    members: vec![index],
+                }),
+                None => near.push(index),
+            }
+        }
+        Self { near, groups }
+    }
+}
+
 /// The sums for every `m` in `ms` (each must satisfy `2m < store.len()`), on two threads
-/// when `parallel`. The result does not depend on `parallel`.
+/// when `parallel`. The result does not depend on `parallel`: the work is cut into the same
+/// two halves either way, each summed in a fixed order, and the halves are added last.
 pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Vec<TauSum> {
     let np = store.len();
     let terms: Vec<usize> = ms.iter().map(|&m| np.saturating_sub(2 * m)).collect();
-    let max_terms = terms.iter().copied().max().unwrap_or(0);
-    let n_blocks = max_terms.div_ceil(BLOCK);
-    let split = balanced_split(&terms, n_blocks);
+    let plan = Plan::new(ms);
+    let near_terms: Vec<usize> = plan.near.iter().map(|&t| terms[t]).collect();
+    let n_blocks = near_terms.iter().copied().max().unwrap_or(0).div_ceil(BLOCK);
+    let split = balanced_split(&near_terms, n_blocks);
+    let half = |first: bool| {
+        let mut acc = vec![Compensated::default(); ms.len()];
+        let blocks = if first { 0..split } else { split..n_blocks };
+        near_pass(store, ms, &terms, &plan.near, blocks, &mut acc);
+        for g in &plan.groups {
+            let chains = g.stride / g.window;
+            let range = if first {
+                0..chains / 2
+            } else {
+                chains / 2..chains
+            };
+            chain_walks(store, ms, &terms, g, range, &mut acc);
+        }
+        acc
+    };
     let work: usize = terms.iter().sum();
     let (first, second) = if parallel && work >= PARALLEL_MIN_TERMS {
         std::thread::scope(|scope| {
-            let handle = scope.spawn(|| sums_over_blocks(store, ms, &terms, split..n_blocks));
-            let first = sums_over_blocks(store, ms, &terms, 0..split);
+            let handle = scope.spawn(|| half(false));
+            let first = half(true);
             // A panic in the worker is a bug in this module (all indices are checked
             // above), so propagating it is the honest outcome.
             let second = handle
@@ -61,20 +140,42 @@ pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Ve
             (first, second)
         })
     } else {
-        (
-            sums_over_blocks(store, ms, &terms, 0..split),
-            sums_over_blocks(store, ms, &terms, split..n_blocks),
-        )
+        (half(true), half(false))
     };
     ms.iter()
         .zip(&terms)
         .zip(first.iter().zip(&second))
         .map(|((&m, &t), (a, b))| TauSum {
             m,
-            sum_sq: a + b,
+            sum_sq: a.value() + b.value(),
             terms: t,
         })
         .collect()
+}
+
+/// Neumaier's compensated sum of block sums: the per-tau total then carries no rounding
+/// from the number of blocks, whatever order the blocks are visited in.
+#[derive(Debug, Clone, Copy, Default)]
+struct Compensated {
+    sum: f64,
+    comp: f64,
+}
+
+impl Compensated {
+    #[inline]
+    fn add(&mut self, v: f64) {
+        let t = self.sum + v;
+        self.comp += if self.sum.abs() >= v.abs() {
+            (self.sum - t) + v
+        } else {
+            (v - t) + self.sum
+        };
+        self.sum = t;
+    }
+
+    fn value(&self) -> f64 {
+        self.sum + self.comp
+    }
 }
 
 /// Block index that halves the work (terms summed over all taus).
@@ -94,23 +195,66 @@ fn balanced_split(terms: &[usize], n_blocks: usize) -> usize {
     n_blocks
 }
 
-/// Per-tau sums over the given blocks.
-fn sums_over_blocks(
+/// The near pass over the given blocks: each block is summed for every near factor before
+/// moving on, so the block's streams are read from memory once for all of them.
+fn near_pass(
     store: &PhaseStore,
     ms: &[usize],
     terms: &[usize],
+    near: &[usize],
     blocks: Range<usize>,
-) -> Vec<f64> {
-    let mut sums = vec![0.0; ms.len()];
+    acc: &mut [Compensated],
+) {
     for b in blocks {
         let start = b * BLOCK;
-        for ((sum, &m), &t) in sums.iter_mut().zip(ms).zip(terms) {
-            if start < t {
-                *sum += block_sum(store, m, start, (start + BLOCK).min(t));
+        for &t in near {
+            if start < terms[t] {
+                acc[t].add(block_sum(store, ms[t], start, (start + BLOCK).min(terms[t])));
             }
         }
     }
-    sums
+}
+
+/// The chain walks `chains` of group `g`. Chain `c` visits the windows `j + k stride`,
+/// `j = c window`; at step `k` every member `m = q stride` sums its terms `j + k stride ..
+/// + window`, which read the windows `k`, `k + q` and `k + 2q` of the chain. A window is
+/// thus fetched from memory once, `2q` steps before its last use, and served from cache to
+/// all three roles of every member (at most [`CHAIN_SPAN`] steps). Memory order jumps by
+/// `stride` from window to window, which no hardware prefetcher follows, so the window that
+/// first comes into use at the next step is prefetched.
+fn chain_walks(
+    store: &PhaseStore,
+    ms: &[usize],
+    terms: &[usize],
+    g: &Group,
+    chains: Range<usize>,
+    acc: &mut [Compensated],
+) {
+    let longest = g.members.iter().map(|&t| terms[t]).max().unwrap_or(0);
+    let span = g
+        .members
+        .iter()
+        .map(|&t| 2 * (ms[t] / g.stride))
+        .max()
+        .unwrap_or(0);
+    for c in chains {
+        let j = c * g.window;
+        let mut i0 = j;
+        // The first `span` windows are needed at once; later, one new window per step.
+        for k in 0..=span {
+            store.prefetch(j + k * g.stride, g.window);
+        }
+        while i0 < longest {
+            store.prefetch(i0 + (span + 1) * g.stride, g.window);
+            for &t in &g.members {
+                if i0 < terms[t] {
+                    let i1 = (i0 + g.window).min(terms[t]);
+                    acc[t].add(block_sum(store, ms[t], i0, i1));
+                }
+            }
+            i0 += g.stride;
+        }
+    }
 }
 
 /// Accumulator lanes of [`block_sum`]: term `k` of a block goes to lane `k % LANES`, the
@@ -123,11 +267,18 @@ const LANES: usize = 16;
 
 /// `sum_{i=i0}^{i1-1} D_i(m)^2`, `D_i = P_{i+2m} - 2 P_{i+m} + P_i` from the two-part phase.
 pub(crate) fn block_sum(store: &PhaseStore, m: usize, i0: usize, i1: usize) -> f64 {
-    let (hi, lo) = (&store.hi[..], &store.lo[..]);
+    let (hi, lo) = (store.hi(), store.lo());
     // The three streams must lie inside the store; the kernels rely on it.
     assert!(i0 <= i1 && i1 + 2 * m <= hi.len() && hi.len() == lo.len());
     #[cfg(target_arch = "x86_64")]
     {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX-512F and FMA (checked just above), and the
+            // assertion above keeps every load of the kernel inside `hi` and `lo`.
+            return unsafe { block_sum_avx512(hi, lo, m, i0, i1) };
+        }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above), and the assertion above
             // keeps every load of the kernel inside `hi` and `lo`.
@@ -175,6 +326,51 @@ unsafe fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize)
         }
         for (g, a) in acc.iter().enumerate() {
             _mm256_storeu_pd(lanes.as_mut_ptr().add(4 * g), *a);
+        }
+    }
+    finish(hi, lo, m, i0, full, n, &lanes)
+}
+
+/// The kernel in AVX-512 intrinsics, in exactly the lane order of [`block_sum_body`]: lanes
+/// 0..8 and 8..16 are the two accumulator registers. `h2 - 2 h1` is formed by one fused
+/// multiply-add, which rounds exactly as the separate multiply and subtract (the product by
+/// 2 is exact), so the result is bitwise that of the other kernels.
+///
+/// # Safety
+/// The CPU must support AVX-512F and FMA, and `i1 + 2m <= hi.len() == lo.len()`, `i0 <= i1`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+unsafe fn block_sum_avx512(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
+    use std::arch::x86_64::*;
+    let n = i1 - i0;
+    let full = n / LANES * LANES;
+    let mut lanes = [0.0_f64; LANES];
+    // SAFETY: as in `block_sum_avx2`: `k + 16 <= full <= n`, so the last load ends at
+    // `i0 + 2m + n = i1 + 2m`.
+    unsafe {
+        let (h, l) = (hi.as_ptr().add(i0), lo.as_ptr().add(i0));
+        let two = _mm512_set1_pd(2.0);
+        let two_s = _mm256_set1_ps(2.0);
+        let mut acc = [_mm512_setzero_pd(); LANES / 8];
+        let mut k = 0;
+        while k < full {
+            for (g, a) in acc.iter_mut().enumerate() {
+                let o = k + 8 * g;
+                let h0 = _mm512_loadu_pd(h.add(o));
+                let h1 = _mm512_loadu_pd(h.add(o + m));
+                let h2 = _mm512_loadu_pd(h.add(o + 2 * m));
+                let l0 = _mm256_loadu_ps(l.add(o));
+                let l1 = _mm256_loadu_ps(l.add(o + m));
+                let l2 = _mm256_loadu_ps(l.add(o + 2 * m));
+                let dh = _mm512_add_pd(_mm512_fnmadd_pd(two, h1, h2), h0);
+                let dl = _mm256_add_ps(_mm256_fnmadd_ps(two_s, l1, l2), l0);
+                let d = _mm512_add_pd(dh, _mm512_cvtps_pd(dl));
+                *a = _mm512_add_pd(*a, _mm512_mul_pd(d, d));
+            }
+            k += LANES;
+        }
+        for (g, a) in acc.iter().enumerate() {
+            _mm512_storeu_pd(lanes.as_mut_ptr().add(8 * g), *a);
         }
     }
     finish(hi, lo, m, i0, full, n, &lanes)
@@ -251,16 +447,8 @@ pub(crate) fn modified_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)>
         return None;
     }
     let n_terms = np - 3 * m + 1;
-    let d = |i: usize| {
-        term(
-            store.hi[i],
-            store.hi[i + m],
-            store.hi[i + 2 * m],
-            store.lo[i],
-            store.lo[i + m],
-            store.lo[i + 2 * m],
-        )
-    };
+    let (hi, lo) = (store.hi(), store.lo());
+    let d = |i: usize| term(hi[i], hi[i + m], hi[i + 2 * m], lo[i], lo[i + m], lo[i + 2 * m]);
     let mut inner: f64 = (0..m).map(d).sum();
     let mut total = inner * inner;
     for j in 1..n_terms {
