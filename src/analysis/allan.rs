@@ -42,10 +42,12 @@
 //! The phase is kept in a compensated two-part form (`allan/phase.rs`): on 1e7 samples with
 //! a 1e6 offset and a slow drift the deviations match an exact integer computation to
 //! ~1e-15 relative, where a plain f64 prefix sum is off by ~5e-9. Time: two passes over the
-//! samples to build the phase, one blocked pass for the Allan sums of all taus (O(N) per
-//! tau), one or two streaming passes for the noise identification of all taus (O(N/m) per
-//! tau), O(1) per tau for the EDF. A single curve uses two threads: the noise
-//! identification runs while the phase is built, then the Allan sums are split in halves;
+//! samples to build the phase; the Allan sums, O(N) per tau, in one blocked pass over the
+//! phase for the taus below 4096 samples and one chain walk per group of larger taus
+//! (`allan/sums.rs`; three passes over the phase for an octave list); one or two streaming
+//! passes over the samples for the noise identification of all taus (O(N/m) per tau);
+//! O(1) per tau for the EDF. A single curve uses two threads: the noise identification runs
+//! while the phase is built, then the Allan sums are split in halves;
 //! [`overlapping_adev_pair`] puts one curve on each thread instead. Memory: 12 bytes per
 //! phase point plus O(taus).
 

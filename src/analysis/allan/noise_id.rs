@@ -27,6 +27,9 @@
 //!
 //! Cost: the series of all factors are produced by one streaming cascade over the samples
 //! (`allan/levels.rs`), O(N) in all and O(N/m) per factor, with O(1) state per factor. The
+//! nine lag-1 sums of a series and of its two differences are formed in one fused pass
+//! over each chunk (`DiffChain`, AVX2 intrinsics; before, nine separate passes plus two
+//! difference buffers per chunk). The
 //! lag-1 part needs only the samples and their scaling, not the phase store, so a curve runs
 //! it on a second thread while the store is built. For
 //! frequency data one pass suffices: the differenced series do not see a linear trend (their
@@ -269,26 +272,17 @@ impl Visitor for FreqPass {
 /// See [`FreqPass`].
 #[derive(Debug, Clone, Default)]
 struct FreqMoments {
-    v: Moments,
     /// `sum_k k v_k`.
     kv: f64,
-    w: Moments,
-    u: Moments,
-    dw: Vec<f64>,
-    du: Vec<f64>,
+    /// Moments of `v` and of its first two differences `w`, `u`.
+    chain: DiffChain,
 }
 
 impl FreqMoments {
     #[inline(always)]
     fn push(&mut self, k0: usize, values: &[f64], index: &[f64]) {
-        let prev_v = (self.v.n > 0).then_some(self.v.last);
-        let prev_w = (self.w.n > 0).then_some(self.w.last);
         self.kv += k0 as f64 * lane_sum(values) + lane_dot(values, index);
-        self.v.extend(values);
-        differences(values, prev_v, &mut self.dw);
-        self.w.extend(&self.dw);
-        differences(&self.dw, prev_w, &mut self.du);
-        self.u.extend(&self.du);
+        self.chain.push(values);
     }
 
     /// Lag-1 autocorrelation of the least-squares residual `z = v - a - b t`
@@ -299,7 +293,7 @@ impl FreqMoments {
     /// written out below); the mean of `z` is zero. `None` when `sum z^2` is below 1e-9 of
     /// the variance of `v`, where cancellation could dominate.
     fn residual_r1(&self) -> Option<f64> {
-        let m = &self.v;
+        let m = &self.chain.levels[0];
         if m.n < 3 {
             return Some(0.0);
         }
@@ -329,7 +323,8 @@ impl FreqMoments {
     /// The lag-1 exponent `p`, or `None` if level 0 needs the exact two-pass computation.
     fn exponent(&self) -> Option<i32> {
         let r0 = self.residual_r1()?;
-        Some(lag1_exponent([r0, self.w.r1(), self.u.r1()]))
+        let [_, w, u] = &self.chain.levels;
+        Some(lag1_exponent([r0, w.r1(), u.r1()]))
     }
 }
 
@@ -496,22 +491,18 @@ struct Moments {
 }
 
 impl Moments {
+    /// Appends one value.
     #[inline(always)]
-    fn extend(&mut self, v: &[f64]) {
-        let (Some(&head), Some(&tail)) = (v.first(), v.last()) else {
-            return;
-        };
+    fn push_one(&mut self, v: f64) {
         if self.n == 0 {
-            self.first = head;
+            self.first = v;
         } else {
-            self.lag += self.last * head;
+            self.lag += self.last * v;
         }
-        let [sum, sq, lag] = sum_square_lag(v);
-        self.sum += sum;
-        self.sq += sq;
-        self.lag += lag;
-        self.last = tail;
-        self.n += v.len();
+        self.sum += v;
+        self.sq += v * v;
+        self.last = v;
+        self.n += 1;
     }
 
     /// `sum_{k<n-1} (a_k - abar)(a_{k+1} - abar) / sum_k (a_k - abar)^2` (0 if degenerate),
@@ -530,60 +521,197 @@ impl Moments {
     }
 }
 
-/// Lag-1 moments of a detrended series `z` (level 0) and of its first and second
-/// differences (levels 1 and 2), fed chunk by chunk.
+/// Lag-1 moments of a series `v` (level 0) and of its first and second differences
+/// `w_k = v_k - v_{k-1}`, `u_k = w_k - w_{k-1}` (levels 1 and 2), fed chunk by chunk. All
+/// nine sums are formed in one pass over each chunk: the differences at `k` and `k - 1`
+/// need only `v_k .. v_{k-3}`.
+#[derive(Debug, Clone, Default)]
+struct DiffChain {
+    levels: [Moments; DMAX + 1],
+}
+
+/// Lanes of [`DiffChain::push_run`]: nine accumulators of four lanes fit the sixteen AVX2
+/// registers with room for the temporaries.
+const RUN_LANES: usize = 4;
+
+impl DiffChain {
+    #[inline(always)]
+    fn push(&mut self, values: &[f64]) {
+        // The first three values of a chunk reach back into the previous one; they, and a
+        // series' first values (no differences yet), go one by one.
+        let head = values.len().min(3);
+        for &v in &values[..head] {
+            self.push_one(v);
+        }
+        if values.len() > head {
+            self.push_run(values);
+        }
+    }
+
+    #[inline(always)]
+    fn push_one(&mut self, v: f64) {
+        let [lv, lw, lu] = &mut self.levels;
+        if lv.n > 0 {
+            let w = v - lv.last;
+            if lw.n > 0 {
+                lu.push_one(w - lw.last);
+            }
+            lw.push_one(w);
+        }
+        lv.push_one(v);
+    }
+
+    /// Values `3..` of `a` (the first three were pushed one by one, so every difference
+    /// and lag product of the run lies inside `a`).
+    #[inline(always)]
+    fn push_run(&mut self, a: &[f64]) {
+        let n = a.len();
+        // `s[q][i] = a[i + 3 - q]`: the value, and the three before it, of run element `i`.
+        let s = [&a[3..], &a[2..n - 1], &a[1..n - 2], &a[..n - 3]];
+        let total = run_sums(s);
+        let count = n - 3;
+        for (d, level) in self.levels.iter_mut().enumerate() {
+            level.sum += total[3 * d];
+            level.sq += total[3 * d + 1];
+            level.lag += total[3 * d + 2];
+            level.n += count;
+        }
+        let (v, v1, v2) = (a[n - 1], a[n - 2], a[n - 3]);
+        let (w, w1) = (v - v1, v1 - v2);
+        self.levels[0].last = v;
+        self.levels[1].last = w;
+        self.levels[2].last = w - w1;
+    }
+
+    fn exponent(&self) -> i32 {
+        lag1_exponent(self.levels.each_ref().map(Moments::r1))
+    }
+}
+
+/// For run elements `i` with value `v = s[0][i]` and predecessors `v1 = s[1][i]`,
+/// `v2 = s[2][i]`, `v3 = s[3][i]`, the sums of `v, v^2, v1 v` and of the same for the
+/// differences `w = v - v1`, `w1 = v1 - v2` and `u = w - w1`, `u1 = w1 - (v2 - v3)`. Lane
+/// `l` takes the elements `i = l mod RUN_LANES` of the full groups, the lanes are added left
+/// to right and the rest last; the AVX2 kernel keeps that order exactly.
+#[inline(always)]
+fn run_sums(s: [&[f64]; 4]) -> [f64; 9] {
+    let n = s[0].len();
+    assert!(s.iter().all(|q| q.len() == n));
+    let full = n / RUN_LANES * RUN_LANES;
+    #[cfg(target_arch = "x86_64")]
+    let lanes = if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above), and the four slices have
+        // `n >= full` elements (asserted above), all the kernel reads.
+        unsafe { run_lanes_avx2(s, full) }
+    } else {
+        run_lanes(s, full)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let lanes = run_lanes(s, full);
+    let mut total = [0.0_f64; 9];
+    for (t, l) in total.iter_mut().zip(&lanes) {
+        *t = l.iter().sum::<f64>();
+    }
+    let mut tail = [0.0_f64; 9];
+    let rest = |q: usize| &s[q][full..];
+    for (((&v, &v1), &v2), &v3) in rest(0).iter().zip(rest(1)).zip(rest(2)).zip(rest(3)) {
+        let (w, w1, w2) = (v - v1, v1 - v2, v2 - v3);
+        let (u, u1) = (w - w1, w1 - w2);
+        let t = [v, v * v, v1 * v, w, w * w, w1 * w, u, u * u, u1 * u];
+        for (a, t) in tail.iter_mut().zip(t) {
+            *a += t;
+        }
+    }
+    for (t, r) in total.iter_mut().zip(tail) {
+        *t += r;
+    }
+    total
+}
+
+/// The lanes of [`run_sums`] over the first `full` elements, portable.
+#[inline(always)]
+fn run_lanes(s: [&[f64]; 4], full: usize) -> [[f64; RUN_LANES]; 9] {
+    let mut acc = [[0.0_f64; RUN_LANES]; 9];
+    for i in (0..full).step_by(RUN_LANES) {
+        for l in 0..RUN_LANES {
+            let (v, v1, v2, v3) = (s[0][i + l], s[1][i + l], s[2][i + l], s[3][i + l]);
+            let (w, w1, w2) = (v - v1, v1 - v2, v2 - v3);
+            let (u, u1) = (w - w1, w1 - w2);
+            let t = [v, v * v, v1 * v, w, w * w, w1 * w, u, u * u, u1 * u];
+            for (a, t) in acc.iter_mut().zip(t) {
+                a[l] += t;
+            }
+        }
+    }
+    acc
+}
+
+/// The lanes of [`run_sums`] in AVX2 intrinsics (the compiler pairs the nine sums instead
+/// of the lanes when it vectorises [`run_lanes`]), in exactly its order and roundings.
+///
+/// # Safety
+/// The CPU must support AVX2, and every slice of `s` must have at least `full` elements,
+/// `full` a multiple of [`RUN_LANES`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_lanes_avx2(s: [&[f64]; 4], full: usize) -> [[f64; RUN_LANES]; 9] {
+    use std::arch::x86_64::*;
+    let mut out = [[0.0_f64; RUN_LANES]; 9];
+    // SAFETY: `i + 4 <= full <= len` for every load (the caller's contract).
+    unsafe {
+        let p = s.map(<[f64]>::as_ptr);
+        let mut acc = [_mm256_setzero_pd(); 9];
+        let mut i = 0;
+        while i < full {
+            let v = _mm256_loadu_pd(p[0].add(i));
+            let v1 = _mm256_loadu_pd(p[1].add(i));
+            let v2 = _mm256_loadu_pd(p[2].add(i));
+            let v3 = _mm256_loadu_pd(p[3].add(i));
+            let w = _mm256_sub_pd(v, v1);
+            let w1 = _mm256_sub_pd(v1, v2);
+            let w2 = _mm256_sub_pd(v2, v3);
+            let u = _mm256_sub_pd(w, w1);
+            let u1 = _mm256_sub_pd(w1, w2);
+            let t = [
+                v,
+                _mm256_mul_pd(v, v),
+                _mm256_mul_pd(v1, v),
+                w,
+                _mm256_mul_pd(w, w),
+                _mm256_mul_pd(w1, w),
+                u,
+                _mm256_mul_pd(u, u),
+                _mm256_mul_pd(u1, u),
+            ];
+            for (a, t) in acc.iter_mut().zip(t) {
+                *a = _mm256_add_pd(*a, t);
+            }
+            i += RUN_LANES;
+        }
+        for (o, a) in out.iter_mut().zip(acc) {
+            _mm256_storeu_pd(o.as_mut_ptr(), a);
+        }
+    }
+    out
+}
+
+/// Lag-1 moments of a detrended series `z` and of its first two differences.
 #[derive(Debug, Clone, Default)]
 struct LagChain {
-    levels: [Moments; DMAX + 1],
+    chain: DiffChain,
     z: Vec<f64>,
-    w: Vec<f64>,
-    u: Vec<f64>,
 }
 
 impl LagChain {
     #[inline(always)]
     fn push(&mut self, k0: usize, values: &[f64], trend: &mut Trend) {
         trend.residuals(k0, values, &mut self.z);
-        // Last values of the previous chunk, for the differences across the boundary.
-        let prev_z = (self.levels[0].n > 0).then_some(self.levels[0].last);
-        let prev_w = (self.levels[1].n > 0).then_some(self.levels[1].last);
-        self.levels[0].extend(&self.z);
-        differences(&self.z, prev_z, &mut self.w);
-        self.levels[1].extend(&self.w);
-        differences(&self.w, prev_w, &mut self.u);
-        self.levels[2].extend(&self.u);
+        self.chain.push(&self.z);
     }
 
     fn exponent(&self) -> i32 {
-        lag1_exponent([
-            self.levels[0].r1(),
-            self.levels[1].r1(),
-            self.levels[2].r1(),
-        ])
+        self.chain.exponent()
     }
-}
-
-/// `out = [a_0 - prev, a_1 - a_0, ...]` (without the first term when `prev` is `None`).
-#[inline(always)]
-fn differences(a: &[f64], prev: Option<f64>, out: &mut Vec<f64>) {
-    out.clear();
-    if let (Some(p), Some(&a0)) = (prev, a.first()) {
-        out.push(a0 - p);
-    }
-    out.extend(a.windows(2).map(|w| w[1] - w[0]));
-}
-
-/// `[sum a_k, sum a_k^2, sum a_k a_{k+1}]`.
-#[inline(always)]
-fn sum_square_lag(a: &[f64]) -> [f64; 3] {
-    if a.is_empty() {
-        return [0.0; 3];
-    }
-    [
-        lane_sum(a),
-        lane_dot(a, a),
-        lane_dot(&a[..a.len() - 1], &a[1..]),
-    ]
 }
 
 /// Lanes of the reductions below: eight, so that two vector accumulators hide the add
@@ -704,8 +832,10 @@ mod tests {
             .iter()
             .zip(&single.levels)
             .map(|(c, f)| {
-                let exact = [c.levels[0].r1(), c.levels[1].r1(), c.levels[2].r1()];
-                let fast = f.residual_r1().map(|r0| [r0, f.w.r1(), f.u.r1()]);
+                let [z, w, u] = &c.chain.levels;
+                let exact = [z.r1(), w.r1(), u.r1()];
+                let [_, fw, fu] = &f.chain.levels;
+                let fast = f.residual_r1().map(|r0| [r0, fw.r1(), fu.r1()]);
                 (exact, fast)
             })
             .collect()

@@ -18,9 +18,11 @@
 //! 5e-16 of the data range for N = 1e7, independent of offset and drift.
 //!
 //! Cost: two passes over the input (range and mean, [`Prepared`], then the running sum,
-//! [`PhaseStore::build`], chunked so that all but one add per sample vectorises), O(N); memory 12 bytes per phase point (an f64 and
-//! an f32), on Linux advised onto transparent huge pages (a 1e7-sample store is 120 MB and
-//! faulting it in 4 KiB pages costs as much as computing it).
+//! [`PhaseStore::build`], chunked so that all but one add per sample vectorises), O(N);
+//! memory 12 bytes per phase point (an f64 and an f32; the page zeroing of a fresh 120 MB
+//! store for 1e7 samples is a sizeable part of building it), on Linux advised onto
+//! transparent huge pages, and both parts start on a 64-byte cache line so that the Allan
+//! kernels' vector loads at multiples of 8 points never straddle two lines.
 
 use crate::analysis::AnalysisError;
 

@@ -5,26 +5,44 @@
 //! `sigma^2 = sum_{i=0}^{Np-2m-1} D_i^2 / (2 (m tau0)^2 (Np - 2m))`,
 //! `D_i = x_{i+2m} - 2 x_{i+m} + x_i`; `Np - 2m` is the term count Stable32 reports.
 //!
-//! Shape: the terms are visited in blocks of `BLOCK` consecutive `i`; each block is summed
-//! for every averaging factor before moving on, so the `x_i` stream of a block is read from
-//! cache once for all taus (and for octave taus the `x_{i+2m}` stream of one tau is the
-//! `x_{i+m}` stream of the next), and every block sum is added to the per-tau total — a
-//! two-level summation whose rounding error is ~`(BLOCK/4 + Np/BLOCK) eps` relative. The
-//! per-tau state is only `(m, sum, terms)`, so a running (streaming) version can feed the
-//! same block function as samples arrive.
+//! Shape: the factors are split in two kinds by how far apart their three streams are.
+//! - Near factors (`m < FAR_MIN` = 4096): the terms are visited in blocks of `BLOCK`
+//!   consecutive `i`, each block summed for every near factor before moving on, so a block's
+//!   streams come from memory once for all of them and from L1/L2 for the rest.
+//! - Far factors are grouped (an octave list gives two groups, 2^12..2^18 and 2^19..): all
+//!   members of a group are multiples of its smallest member `s` (the stride) and at most
+//!   `CHAIN_SPAN / 2` times it. The store is cut into windows of `w <= WINDOW_MAX` points
+//!   (`w` divides `s`), and each chain `j, j + s, j + 2s, ...` of windows is walked once for
+//!   the whole group: at step `k` member `q s` sums the terms of window `k`, whose streams
+//!   are windows `k`, `k + q` and `k + 2q` of the chain. A window thus comes from memory once
+//!   per group and serves all three roles of all members from L2 (the next window is
+//!   prefetched, as no hardware prefetcher follows the stride). Before this, the in-order
+//!   block pass streamed each far factor's regions from memory separately, about one pass
+//!   over the 120 MB store per far factor.
 //!
-//! Cost: O(Np) per tau (per term two exact f64 operations on the grid parts, two f32 ones on
-//! the remainders, a multiply and an add; AVX2 intrinsics with four independent accumulator
-//! registers when the CPU has AVX2, the same lane order in portable code otherwise, so the
-//! result does not depend on the CPU), memory O(number of taus). For large `m` the three streams are far apart and the pass is memory-bound. The block range is split in two fixed halves so that one curve
-//! can use two threads, with results identical to the single-threaded order.
+//! Every block or window sum is added to its factor's total by Neumaier's compensated
+//! summation, so the rounding error is ~`BLOCK/16 eps` relative (the per-lane sums within
+//! one block) whatever the number of blocks or their order. The per-tau state is only
+//! `(m, sum, terms)`.
+//!
+//! Cost: O(Np) per tau, about 2.2e8 terms for 22 octave taus on 1e7 samples. Per term: two
+//! exact f64 operations on the grid parts (one fused multiply-add, exact because the product
+//! by 2 is), two f32 ones on the remainders, a conversion, an add and a fused multiply-add
+//! into the square sum. Kernels: AVX-512 (two accumulator registers of eight lanes, the
+//! sixteen remainders of a group in one register), AVX2 + FMA (four registers of four
+//! lanes), and portable code (`mul_add`), all with the same sixteen lanes in the same order
+//! and the same roundings, so the result does not depend on the CPU. Memory traffic: one
+//! pass over the store for the near factors and one per far group (three passes for an
+//! octave list); memory O(number of taus). The near blocks are split in two halves by work
+//! and each group's chains in two halves, so one curve can use two threads; each half is
+//! summed in the same fixed order either way, so the result does not depend on `parallel`.
 
 use std::ops::Range;
 
 use super::phase::PhaseStore;
 
-/// Terms per block of the near pass: with factors below [`FAR_MIN`] the three streams of a
-/// block lie within 12 KiB + 2 * 48 KiB and stay in L1/L2 for all of them.
+/// Terms per block of the near pass: with factors below [`FAR_MIN`] a block's streams lie
+/// within 8192 + 4096 points (150 KB) and stay in L2 for all of them.
 const BLOCK: usize = 4096;
 
 /// Factors from this one up are far: their streams are tens of KiB or more apart, so in the
@@ -83,11 +101,12 @@ impl Plan {
                 near.push(index);
                 continue;
             }
-            if let Some(g) = groups.last_mut() {
-                if m % g.stride == 0 && 2 * (m / g.stride) <= CHAIN_SPAN {
-                    g.members.push(index);
-                    continue;
-                }
+            if let Some(g) = groups.last_mut()
+                && m % g.stride == 0
+                && 2 * (m / g.stride) <= CHAIN_SPAN
+            {
+                g.members.push(index);
+                continue;
             }
             match (WINDOW_MIN..=WINDOW_MAX).rev().find(|w| m % w == 0) {
                 Some(window) => groups.push(Group {
@@ -110,7 +129,12 @@ pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Ve
     let terms: Vec<usize> = ms.iter().map(|&m| np.saturating_sub(2 * m)).collect();
     let plan = Plan::new(ms);
     let near_terms: Vec<usize> = plan.near.iter().map(|&t| terms[t]).collect();
-    let n_blocks = near_terms.iter().copied().max().unwrap_or(0).div_ceil(BLOCK);
+    let n_blocks = near_terms
+        .iter()
+        .copied()
+        .max()
+        .unwrap_or(0)
+        .div_ceil(BLOCK);
     let split = balanced_split(&near_terms, n_blocks);
     let half = |first: bool| {
         let mut acc = vec![Compensated::default(); ms.len()];
@@ -209,15 +233,20 @@ fn near_pass(
         let start = b * BLOCK;
         for &t in near {
             if start < terms[t] {
-                acc[t].add(block_sum(store, ms[t], start, (start + BLOCK).min(terms[t])));
+                acc[t].add(block_sum(
+                    store,
+                    ms[t],
+                    start,
+                    (start + BLOCK).min(terms[t]),
+                ));
             }
         }
     }
 }
 
 /// The chain walks `chains` of group `g`. Chain `c` visits the windows `j + k stride`,
-/// `j = c window`; at step `k` every member `m = q stride` sums its terms `j + k stride ..
-/// + window`, which read the windows `k`, `k + q` and `k + 2q` of the chain. A window is
+/// `j = c window`; at step `k` every member `m = q stride` sums its `window` terms from
+/// `j + k stride` on, which read the windows `k`, `k + q` and `k + 2q` of the chain. A window is
 /// thus fetched from memory once, `2q` steps before its last use, and served from cache to
 /// all three roles of every member (at most [`CHAIN_SPAN`] steps). Memory order jumps by
 /// `stride` from window to window, which no hardware prefetcher follows, so the window that
@@ -259,10 +288,11 @@ fn chain_walks(
 
 /// Accumulator lanes of [`block_sum`]: term `k` of a block goes to lane `k % LANES`, the
 /// lanes are added left to right at the end, and the terms past the last full group of
-/// `LANES` are summed separately and added last. Sixteen lanes are four AVX2 registers, so
-/// four independent add chains hide the add latency that bounds a single-register loop.
-/// Every implementation below keeps exactly this order, so the result does not depend on
-/// the CPU.
+/// `LANES` are summed separately and added last. Sixteen lanes are four AVX2 registers (two
+/// AVX-512 ones), independent add chains that hide the latency bounding a single-register
+/// loop. Every implementation below keeps exactly this order and uses fused multiply-adds
+/// at the same places, so the result does not depend on the CPU (the portable `mul_add` is
+/// slow only on CPUs without FMA, which also lack AVX2).
 const LANES: usize = 16;
 
 /// `sum_{i=i0}^{i1-1} D_i(m)^2`, `D_i = P_{i+2m} - 2 P_{i+m} + P_i` from the two-part phase.
@@ -279,9 +309,10 @@ pub(crate) fn block_sum(store: &PhaseStore, m: usize, i0: usize, i1: usize) -> f
             // assertion above keeps every load of the kernel inside `hi` and `lo`.
             return unsafe { block_sum_avx512(hi, lo, m, i0, i1) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above), and the assertion above
-            // keeps every load of the kernel inside `hi` and `lo`.
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX2 and FMA (checked just above), and the assertion
+            // above keeps every load of the kernel inside `hi` and `lo`.
             return unsafe { block_sum_avx2(hi, lo, m, i0, i1) };
         }
     }
@@ -292,9 +323,9 @@ pub(crate) fn block_sum(store: &PhaseStore, m: usize, i0: usize, i1: usize) -> f
 /// compiler does not keep four accumulator registers apart when it vectorises that loop).
 ///
 /// # Safety
-/// The CPU must support AVX2, and `i1 + 2m <= hi.len() == lo.len()`, `i0 <= i1`.
+/// The CPU must support AVX2 and FMA, and `i1 + 2m <= hi.len() == lo.len()`, `i0 <= i1`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
     use std::arch::x86_64::*;
     let n = i1 - i0;
@@ -320,7 +351,7 @@ unsafe fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize)
                 let dh = _mm256_add_pd(_mm256_sub_pd(h2, _mm256_mul_pd(two, h1)), h0);
                 let dl = _mm_add_ps(_mm_sub_ps(l2, _mm_mul_ps(two_s, l1)), l0);
                 let d = _mm256_add_pd(dh, _mm256_cvtps_pd(dl));
-                *a = _mm256_add_pd(*a, _mm256_mul_pd(d, d));
+                *a = _mm256_fmadd_pd(d, d, *a);
             }
             k += LANES;
         }
@@ -332,9 +363,9 @@ unsafe fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize)
 }
 
 /// The kernel in AVX-512 intrinsics, in exactly the lane order of [`block_sum_body`]: lanes
-/// 0..8 and 8..16 are the two accumulator registers. `h2 - 2 h1` is formed by one fused
-/// multiply-add, which rounds exactly as the separate multiply and subtract (the product by
-/// 2 is exact), so the result is bitwise that of the other kernels.
+/// 0..8 and 8..16 are the two accumulator registers. `h2 - 2 h1` (and `l2 - 2 l1`) is one
+/// fused multiply-add, which rounds exactly as the separate multiply and subtract of the
+/// other kernels (the product by 2 is exact), so the result is bitwise theirs.
 ///
 /// # Safety
 /// The CPU must support AVX-512F and FMA, and `i1 + 2m <= hi.len() == lo.len()`, `i0 <= i1`.
@@ -350,22 +381,27 @@ unsafe fn block_sum_avx512(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usiz
     unsafe {
         let (h, l) = (hi.as_ptr().add(i0), lo.as_ptr().add(i0));
         let two = _mm512_set1_pd(2.0);
-        let two_s = _mm256_set1_ps(2.0);
+        let two_s = _mm512_set1_ps(2.0);
         let mut acc = [_mm512_setzero_pd(); LANES / 8];
         let mut k = 0;
         while k < full {
-            for (g, a) in acc.iter_mut().enumerate() {
+            // The sixteen remainders of the group in one register, widened in two halves.
+            let l0 = _mm512_loadu_ps(l.add(k));
+            let l1 = _mm512_loadu_ps(l.add(k + m));
+            let l2 = _mm512_loadu_ps(l.add(k + 2 * m));
+            let dl = _mm512_add_ps(_mm512_fnmadd_ps(two_s, l1, l2), l0);
+            let halves = [
+                _mm512_castps512_ps256(dl),
+                _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(dl))),
+            ];
+            for ((g, a), dl) in acc.iter_mut().enumerate().zip(halves) {
                 let o = k + 8 * g;
                 let h0 = _mm512_loadu_pd(h.add(o));
                 let h1 = _mm512_loadu_pd(h.add(o + m));
                 let h2 = _mm512_loadu_pd(h.add(o + 2 * m));
-                let l0 = _mm256_loadu_ps(l.add(o));
-                let l1 = _mm256_loadu_ps(l.add(o + m));
-                let l2 = _mm256_loadu_ps(l.add(o + 2 * m));
                 let dh = _mm512_add_pd(_mm512_fnmadd_pd(two, h1, h2), h0);
-                let dl = _mm256_add_ps(_mm256_fnmadd_ps(two_s, l1, l2), l0);
                 let d = _mm512_add_pd(dh, _mm512_cvtps_pd(dl));
-                *a = _mm512_add_pd(*a, _mm512_mul_pd(d, d));
+                *a = _mm512_fmadd_pd(d, d, *a);
             }
             k += LANES;
         }
@@ -403,7 +439,7 @@ fn block_sum_body(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64
         let (b0, b1, b2) = (view32(l[0]), view32(l[1]), view32(l[2]));
         for j in 0..LANES {
             let d = term(a0[j], a1[j], a2[j], b0[j], b1[j], b2[j]);
-            acc[j] += d * d;
+            acc[j] = d.mul_add(d, acc[j]);
         }
         k += LANES;
     }
@@ -431,7 +467,7 @@ fn finish(
             lo[i + m],
             lo[i + 2 * m],
         );
-        tail += d * d;
+        tail = d.mul_add(d, tail);
     }
     lanes.iter().sum::<f64>() + tail
 }
@@ -448,7 +484,16 @@ pub(crate) fn modified_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)>
     }
     let n_terms = np - 3 * m + 1;
     let (hi, lo) = (store.hi(), store.lo());
-    let d = |i: usize| term(hi[i], hi[i + m], hi[i + 2 * m], lo[i], lo[i + m], lo[i + 2 * m]);
+    let d = |i: usize| {
+        term(
+            hi[i],
+            hi[i + m],
+            hi[i + 2 * m],
+            lo[i],
+            lo[i + m],
+            lo[i + 2 * m],
+        )
+    };
     let mut inner: f64 = (0..m).map(d).sum();
     let mut total = inner * inner;
     for j in 1..n_terms {
