@@ -568,6 +568,7 @@ fn compensate(
     };
     let mut kf = kalman::KalmanFilter::new(&state_space, &options.kalman)?;
     let mut input = [0.0_f64; FILTER_BLOCK];
+    let mut difference = [0.0_f64; FILTER_BLOCK];
     let (mut before, mut estimate, mut residual) =
         (Spread::default(), Spread::default(), Spread::default());
     let total = series.len();
@@ -581,13 +582,15 @@ fn compensate(
         let y = &mut input[..block.len()];
         y.copy_from_slice(block);
         kf.process(y, block)?;
-        before.merge(Spread::of(y.iter().copied()));
-        estimate.merge(Spread::of(block.iter().copied()));
-        residual.merge(Spread::of(y.iter().zip(block.iter()).map(|(a, e)| a - e)));
+        let d = &mut difference[..block.len()];
+        for ((d, &a), &e) in d.iter_mut().zip(y.iter()).zip(block.iter()) {
+            *d = a - e;
+        }
+        before.merge(Spread::of(y));
+        estimate.merge(Spread::of(block));
+        residual.merge(Spread::of(d));
         if options.output == CompensatedOutput::Residual {
-            for (out, &v) in block.iter_mut().zip(y.iter()) {
-                *out = v - *out;
-            }
+            block.copy_from_slice(d);
         }
     }
     if let Some(k) = kf.degenerate_at() {
@@ -634,16 +637,28 @@ struct Spread {
 }
 
 impl Spread {
-    /// Two passes over one block (cheap: `values` is an L1-resident block).
-    fn of(values: impl Iterator<Item = f64> + Clone) -> Spread {
-        let (n, sum) = values
-            .clone()
-            .fold((0.0, 0.0), |(n, s), v| (n + 1.0, s + v));
-        if n == 0.0 {
+    /// Two passes over one L1-resident block, each with independent lane accumulators (a
+    /// single running sum would make every add wait for the previous one).
+    fn of(values: &[f64]) -> Spread {
+        if values.is_empty() {
             return Spread::default();
         }
-        let mean = sum / n;
-        let m2 = values.map(|v| (v - mean) * (v - mean)).sum();
+        let n = values.len() as f64;
+        let mean = moments::lane_sum(values) / n;
+        const LANES: usize = 8;
+        let mut lanes = [0.0_f64; LANES];
+        let mut chunks = values.chunks_exact(LANES);
+        for c in &mut chunks {
+            for (acc, &v) in lanes.iter_mut().zip(c) {
+                *acc += (v - mean) * (v - mean);
+            }
+        }
+        let tail: f64 = chunks
+            .remainder()
+            .iter()
+            .map(|v| (v - mean) * (v - mean))
+            .sum();
+        let m2 = lanes.iter().sum::<f64>() + tail;
         Spread { n, mean, m2 }
     }
 
