@@ -25,7 +25,9 @@
 //! residuals are an FIR filter computed by FFT overlap-save (O(N log M), M ~ 64 L). In
 //! [`hannan_rissanen`] they are never stored: each block of residuals feeds the step-2 normal
 //! equations `X'X`, `X'y`, `y'y` (at most 12 x 12) while it is in cache, so the fit needs
-//! O(M) memory. Step 3 is one more streaming pass (Z, V, W generated block by block). The
+//! O(M) memory. Step 3 is one more streaming pass (Z, V, W generated block by block; for the
+//! low orders of the paper's candidates the two all-pole recursions Z and V run interleaved in
+//! one loop, so their latency chains overlap). The
 //! small systems are solved by Cholesky in f64. [`long_ar_residuals`] and
 //! [`hannan_rissanen_from_residuals`] offer the same computation with a stored residual
 //! series (N - L values) for callers that want the residuals.
@@ -827,11 +829,10 @@ fn bias_correction_regression(x: &[f64], phi: &[f64], theta: &[f64]) -> NormalEq
                 *ui -= f * xi;
             }
         }
-        iir(&neg_theta, u, &mut zb, H);
+        iir_pair(&neg_theta, phi, u, &mut zb, &mut vb, H);
         for ((w, z), ui) in wb[H..H + b].iter_mut().zip(&zb[H..H + b]).zip(u.iter()) {
             *w = 2.0 * z - ui;
         }
-        iir(phi, &zb[H..H + b], &mut vb, H);
         let mut cols: [&[f64]; MAX_AR_ORDER + MAX_MA_ORDER] = [&[]; MAX_AR_ORDER + MAX_MA_ORDER];
         for j in 1..=p {
             cols[j - 1] = &vb[H - j..H - j + b];
@@ -896,21 +897,105 @@ fn iir_kernel<const ORD: usize, const FMA: bool>(
     // state[j] = the output j + 1 steps back
     let mut state: [f64; ORD] = std::array::from_fn(|j| out[h - 1 - j]);
     for (o, &v) in out[h..h + input.len()].iter_mut().zip(input) {
-        let mut y = v;
-        for j in (0..ORD).rev() {
-            y = if FMA {
-                coef[j].mul_add(state[j], y)
-            } else {
-                y + coef[j] * state[j]
-            };
+        *o = all_pole_step::<ORD, FMA>(&coef, &mut state, v);
+    }
+}
+
+/// `zb = u / (1 - sum cz_j B^(j+1))` and then `vb = zb / (1 - sum cv_j B^(j+1))` over the
+/// block, both with their previous outputs in `[..h]`: exactly two [`iir`] calls, but for the
+/// low orders of the paper's ARMA candidates in one loop. The two recursions are separate
+/// dependency chains, so interleaved their latencies overlap; every output is formed by the
+/// same operations in the same order as by [`iir`], so the numbers are identical.
+fn iir_pair(cz: &[f64], cv: &[f64], u: &[f64], zb: &mut [f64], vb: &mut [f64], h: usize) {
+    match (cz.len(), cv.len()) {
+        (1, 1) => iir_pair_n::<1, 1>(cz, cv, u, zb, vb, h),
+        (1, 2) => iir_pair_n::<1, 2>(cz, cv, u, zb, vb, h),
+        (1, 3) => iir_pair_n::<1, 3>(cz, cv, u, zb, vb, h),
+        (2, 1) => iir_pair_n::<2, 1>(cz, cv, u, zb, vb, h),
+        (2, 2) => iir_pair_n::<2, 2>(cz, cv, u, zb, vb, h),
+        _ => {
+            iir(cz, u, zb, h);
+            let b = u.len();
+            iir(cv, &zb[h..h + b], vb, h);
         }
-        for j in (1..ORD).rev() {
-            state[j] = state[j - 1];
+    }
+}
+
+fn iir_pair_n<const Q: usize, const P: usize>(
+    cz: &[f64],
+    cv: &[f64],
+    u: &[f64],
+    zb: &mut [f64],
+    vb: &mut [f64],
+    h: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports FMA (checked just above).
+            unsafe { iir_pair_fma::<Q, P>(cz, cv, u, zb, vb, h) };
+            return;
         }
-        if ORD > 0 {
-            state[0] = y;
-        }
-        *o = y;
+    }
+    iir_pair_kernel::<Q, P, false>(cz, cv, u, zb, vb, h);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "fma")]
+fn iir_pair_fma<const Q: usize, const P: usize>(
+    cz: &[f64],
+    cv: &[f64],
+    u: &[f64],
+    zb: &mut [f64],
+    vb: &mut [f64],
+    h: usize,
+) {
+    iir_pair_kernel::<Q, P, true>(cz, cv, u, zb, vb, h);
+}
+
+/// One all-pole step, as [`iir_kernel`] forms it: `y = v + sum_j coef_j state_j`, summed from
+/// the oldest term, then the state shifted.
+#[inline(always)]
+fn all_pole_step<const ORD: usize, const FMA: bool>(
+    coef: &[f64; ORD],
+    state: &mut [f64; ORD],
+    v: f64,
+) -> f64 {
+    let mut y = v;
+    for j in (0..ORD).rev() {
+        y = if FMA {
+            coef[j].mul_add(state[j], y)
+        } else {
+            y + coef[j] * state[j]
+        };
+    }
+    for j in (1..ORD).rev() {
+        state[j] = state[j - 1];
+    }
+    if ORD > 0 {
+        state[0] = y;
+    }
+    y
+}
+
+#[inline(always)]
+fn iir_pair_kernel<const Q: usize, const P: usize, const FMA: bool>(
+    cz: &[f64],
+    cv: &[f64],
+    u: &[f64],
+    zb: &mut [f64],
+    vb: &mut [f64],
+    h: usize,
+) {
+    let b = u.len();
+    let coef_z: [f64; Q] = std::array::from_fn(|j| cz[j]);
+    let coef_v: [f64; P] = std::array::from_fn(|j| cv[j]);
+    let mut state_z: [f64; Q] = std::array::from_fn(|j| zb[h - 1 - j]);
+    let mut state_v: [f64; P] = std::array::from_fn(|j| vb[h - 1 - j]);
+    for ((&ui, zo), vo) in u.iter().zip(&mut zb[h..h + b]).zip(&mut vb[h..h + b]) {
+        let z = all_pole_step::<Q, FMA>(&coef_z, &mut state_z, ui);
+        *zo = z;
+        *vo = all_pole_step::<P, FMA>(&coef_v, &mut state_v, z);
     }
 }
 
