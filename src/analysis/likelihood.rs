@@ -45,26 +45,12 @@ pub fn gaussian_loglik(
     model: &ArmaModel,
     residuals: &mut Vec<f64>,
 ) -> Result<f64, AnalysisError> {
-    if x.is_empty() {
-        return Err(AnalysisError::TooFewSamples {
-            step: "Gaussian log-likelihood",
-            needed: 1,
-            got: 0,
-        });
-    }
-    let ss = StateSpace::harvey(model, 0.0)?;
-    let mut kf = KalmanFilter::new(&ss, &KalmanOptions::default())?;
-    let mut tail = ArTail::new(model);
     residuals.clear();
     residuals.reserve(x.len());
-    for (b, block) in x.chunks(BLOCK).enumerate() {
-        let start = residuals.len();
-        residuals.resize(start + block.len(), 0.0);
-        if !tail.filter(&kf, x, b * BLOCK, &mut residuals[start..]) {
-            kf.innovations(block, &mut residuals[start..]);
-        }
-    }
-    finish(&kf, &tail, model)
+    gaussian_loglik_streamed(x, model, &mut |v| {
+        residuals.extend_from_slice(v);
+        Ok(())
+    })
 }
 
 /// [`gaussian_loglik`] without a series-length buffer: the prediction errors are handed to
