@@ -19,7 +19,7 @@ use driftlab::analysis::arma::{HannanRissanenOptions, hannan_rissanen, long_ar_r
 use driftlab::analysis::correlation::{autocovariance, correlogram};
 use driftlab::analysis::likelihood::gaussian_loglik;
 use driftlab::analysis::selection::{SelectionOptions, identify, ljung_box};
-use driftlab::analysis::spectrum::residual_psd_summary;
+use driftlab::analysis::spectrum::{Overlap, residual_psd_summary};
 
 /// Process CPU time (user + system) in seconds, from /proc/self/stat (Linux; 0 elsewhere).
 /// On a shared, loaded machine it shows the work done better than the wall clock.
@@ -100,8 +100,14 @@ fn main() {
     gaussian_loglik(&x, &model, &mut resid).unwrap();
     let t = best_of(reps, || ljung_box(&resid, &[10, 20], 3));
     println!("ljung_box lags 10, 20           {t}");
-    let t = best_of(reps, || residual_psd_summary(&resid, 1e5, 4096).unwrap());
-    println!("residual_psd_summary (4096)     {t}");
+    let t = best_of(reps, || {
+        residual_psd_summary(&resid, 1e5, 4096, Overlap::None).unwrap()
+    });
+    println!("residual_psd_summary (4096)     {t}  (disjoint segments, the default)");
+    let t = best_of(reps, || {
+        residual_psd_summary(&resid, 1e5, 4096, Overlap::Half).unwrap()
+    });
+    println!("  the same at 50 % overlap      {t}");
     drop(resid);
 
     let sel = SelectionOptions::default();

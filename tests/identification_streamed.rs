@@ -49,7 +49,8 @@ fn fused_scores_equal_the_stored_residual_scores() {
                 want.q
             );
         }
-        let psd = residual_psd_summary(&resid, 1e5, opts.psd_segment_len).unwrap();
+        let psd =
+            residual_psd_summary(&resid, 1e5, opts.psd_segment_len, opts.psd_overlap).unwrap();
         assert_eq!(c.residual_psd.as_ref(), Some(&psd), "{} PSD", c.name);
     }
     assert_eq!(id.selected, "ARMA(2,1)");

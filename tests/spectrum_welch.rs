@@ -3,7 +3,8 @@
 
 use driftlab::analysis::AnalysisError;
 use driftlab::analysis::spectrum::{
-    DEFAULT_SUMMARY_POINTS, Psd, default_segment_len, residual_psd_summary, summarize, welch,
+    DEFAULT_SUMMARY_POINTS, Overlap, Psd, default_segment_len, residual_psd_summary, summarize,
+    welch, welch_with_overlap,
 };
 use std::f64::consts::PI;
 
@@ -84,6 +85,55 @@ fn white_noise_level_and_parseval() {
         (integral / s2 - 1.0).abs() < 0.01,
         "integral {integral} vs {s2}"
     );
+}
+
+#[test]
+fn disjoint_segments_layout() {
+    let x = white(10_000, 1.0, 1);
+    let p = welch_with_overlap(&x, FS, 1000, Overlap::None).unwrap();
+    assert_eq!((p.segments, p.overlap), (10, Overlap::None));
+    let p = welch_with_overlap(&x[..9_999], FS, 1000, Overlap::None).unwrap();
+    assert_eq!(p.segments, 9);
+    assert_eq!(welch(&x, FS, 1000).unwrap().overlap, Overlap::Half);
+}
+
+/// The degrees of freedom the module doc states, from the spread of the interior bins of
+/// white Gaussian noise around their level. Bins 2..L/2-2 of a Hann periodogram are exactly
+/// level x chi2(2)/2 (the window's square has no component at twice their frequency), so:
+/// - disjoint segments, K of them: each bin is level x chi2(2K)/(2K), variance 1/K;
+/// - half overlap, K' segments: neighbours' periodograms are correlated 1/36 (the squared
+///   overlap sum of the Hann window, (L/16)^2 / (3L/8)^2), variance (1 + 2/36 (1 - 1/K'))/K'.
+#[test]
+fn bin_spread_matches_the_degrees_of_freedom() {
+    let (n, l) = (1usize << 22, 4096usize);
+    let x = white(n, 1.0, 99);
+    let k = (n / l) as f64;
+    let k_half = (2 * n / l - 1) as f64;
+    for (overlap, segments, want) in [
+        (Overlap::None, k, 1.0 / k),
+        (
+            Overlap::Half,
+            k_half,
+            (1.0 + 2.0 / 36.0 * (1.0 - 1.0 / k_half)) / k_half,
+        ),
+    ] {
+        let p = welch_with_overlap(&x, FS, l, overlap).unwrap();
+        assert_eq!(p.segments as f64, segments);
+        let level = 2.0 / FS;
+        let r: Vec<f64> = p.density_nm2_per_hz[2..l / 2 - 1]
+            .iter()
+            .map(|d| d / level)
+            .collect();
+        let mean = r.iter().sum::<f64>() / r.len() as f64;
+        let var = r.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (r.len() - 1) as f64;
+        // 2045 bins, neighbours correlated 4/9: each variance is estimated to about 4 %, so
+        // this tells the two overlaps' degrees of freedom (a factor 1.9) apart, not the 1/36.
+        assert!((mean - 1.0).abs() < 0.005, "{overlap:?}: mean {mean}");
+        assert!(
+            (var / want - 1.0).abs() < 0.15,
+            "{overlap:?}: bin variance {var:e}, want {want:e}"
+        );
+    }
 }
 
 #[test]
@@ -243,6 +293,7 @@ fn summary_bands_tile_the_interior() {
         density_nm2_per_hz: freq.clone(),
         segment_len: l,
         segments: 1,
+        overlap: Overlap::Half,
     };
     let s = summarize(&psd, 128);
     assert_eq!(s.frequency_hz.len(), 128);
@@ -278,6 +329,7 @@ fn summary_bands_tile_the_interior() {
         density_nm2_per_hz: (0..=8).map(f64::from).collect(),
         segment_len: 16,
         segments: 1,
+        overlap: Overlap::Half,
     };
     assert_eq!(
         summarize(&small, 128).frequency_hz,
@@ -291,6 +343,7 @@ fn summary_bands_tile_the_interior() {
         density_nm2_per_hz: vec![],
         segment_len: 0,
         segments: 0,
+        overlap: Overlap::Half,
     };
     let e = summarize(&empty, 10);
     assert!(e.frequency_hz.is_empty() && e.flatness.is_nan());
@@ -298,7 +351,11 @@ fn summary_bands_tile_the_interior() {
 
 #[test]
 fn residual_summary_of_white_residuals() {
-    let s = residual_psd_summary(&white(1 << 18, 3.0, 11), FS, 4096).unwrap();
+    let s = residual_psd_summary(&white(1 << 18, 3.0, 11), FS, 4096, Overlap::None).unwrap();
+    assert_eq!(
+        (s.segment_len, s.segments, s.overlap),
+        (4096, 64, Overlap::None)
+    );
     assert!(s.frequency_hz.len() <= DEFAULT_SUMMARY_POINTS);
     assert!(s.flatness > 0.95, "flatness {}", s.flatness);
     let level = 2.0 * 3.0 / FS;
@@ -346,7 +403,7 @@ fn bad_input_gives_errors() {
     let p = welch(&constant, FS, 1024).unwrap();
     assert!(p.density_nm2_per_hz.iter().all(|&d| d == 0.0));
     assert_eq!(
-        residual_psd_summary(&constant, FS, 1024),
+        residual_psd_summary(&constant, FS, 1024, Overlap::None),
         Err(AnalysisError::ZeroVariance)
     );
 }

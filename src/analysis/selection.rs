@@ -56,7 +56,7 @@ use super::correlation::{
 };
 use super::likelihood::gaussian_loglik_streamed;
 use super::spectrum::{
-    DEFAULT_SEGMENT_LEN, MIN_SEGMENT_LEN, PsdSummary, WelchStream, summarize_residual_psd,
+    DEFAULT_SEGMENT_LEN, MIN_SEGMENT_LEN, Overlap, PsdSummary, WelchStream, summarize_residual_psd,
 };
 use super::{AnalysisError, ArmaModel};
 
@@ -255,6 +255,11 @@ pub struct SelectionOptions {
     pub parsimony_threshold: Option<f64>,
     /// Welch segment length (samples) of the residual PSD summary.
     pub psd_segment_len: usize,
+    /// Overlap of the residual PSD's Welch segments. `none` (default): disjoint Hann
+    /// segments, N/L of them, 2 N/L degrees of freedom per bin (4882 on 1e7 samples with
+    /// L = 4096). `half`: scipy's default, about 1.9 times the degrees of freedom for twice
+    /// the FFTs, which are most of the scoring time of a candidate.
+    pub psd_overlap: Overlap,
     /// Largest lag of the reported ACF/PACF (clamped to N - 1).
     pub acf_max_lag: usize,
 }
@@ -269,6 +274,7 @@ impl Default for SelectionOptions {
             ljung_box_lags: vec![10, 20],
             parsimony_threshold: None,
             psd_segment_len: DEFAULT_SEGMENT_LEN,
+            psd_overlap: Overlap::None,
             acf_max_lag: 50,
         }
     }
@@ -903,7 +909,7 @@ fn score(
     let mut lag_sums = LagSumStream::new(ljung_box_max_lag(&opts.ljung_box_lags, n));
     let l = opts.psd_segment_len;
     // As `welch` requires: a usable segment length and at least one segment.
-    let mut psd = (l >= MIN_SEGMENT_LEN && n >= l).then(|| WelchStream::new(l));
+    let mut psd = (l >= MIN_SEGMENT_LEN && n >= l).then(|| WelchStream::new(l, opts.psd_overlap));
     let mut on_block = |v: &[f64]| -> Result<(), AnalysisError> {
         if cancel.load(Ordering::Relaxed) {
             return Err(AnalysisError::Cancelled);

@@ -4,9 +4,11 @@
 //! Reference: P. D. Welch, "The use of fast Fourier transform for the estimation of power
 //! spectra", IEEE Trans. Audio Electroacoust. 15(2):70-73 (1967). Conventions are those of
 //! `scipy.signal.welch(x, fs, window='hann', nperseg=L, noverlap=L//2, detrend='constant',
-//! scaling='density', return_onesided=True, average='mean')`:
-//! - segments of `L` samples start every `step = L - L/2` samples; trailing samples that do
-//!   not fill a segment are not used;
+//! scaling='density', return_onesided=True, average='mean')`, or `noverlap=0` with
+//! [`Overlap::None`]:
+//! - segments of `L` samples start every `step = L - L/2` samples ([`Overlap::Half`], what
+//!   [`welch`] uses) or every `L` samples ([`Overlap::None`]); trailing samples that do not
+//!   fill a segment are not used;
 //! - each segment has its own mean removed, then is multiplied by the periodic Hann window
 //!   `w[j] = 0.5 - 0.5 cos(2 pi j / L)`;
 //! - with `X_k` the DFT of the windowed segment, the density is
@@ -19,7 +21,14 @@
 //! through the window's leakage, lowers bin 1), and bin L/2 is not doubled. The summary
 //! statistics therefore use the interior bins `1..=(L-1)/2` only.
 //!
-//! Complexity O(N log L) (one real FFT of length L per segment, about 2N/L segments), memory
+//! Overlap and precision: with disjoint segments each interior bin of white Gaussian noise is
+//! an average of `K = N/L` independent chi-squared(2) periodogram values, `2K` degrees of
+//! freedom; half overlap doubles the segments, and the periodograms of Hann segments half a
+//! segment apart are correlated (coefficient `(sum_j w[j] w[j + L/2] / sum_j w[j]^2)^2 =
+//! 1/36`), so by Welch's variance formula the degrees of freedom are about
+//! `2 (2K) / (1 + 2/36) = 3.8 K`, for twice the FFTs.
+//!
+//! Complexity O(N log L) (one real FFT of length L per segment, N/L or about 2N/L segments), memory
 //! O(L): the FFT is planned once and its buffers are reused for every segment. The same
 //! average can be fed block by block (`WelchStream`, for residuals that are produced in blocks
 //! and never stored): it keeps at most 4L samples and forms exactly the segments of [`welch`].
@@ -38,6 +47,28 @@ pub const MIN_SEGMENT_LEN: usize = 4;
 /// Points of the report's decimated spectrum.
 pub const DEFAULT_SUMMARY_POINTS: usize = 128;
 
+/// How far consecutive segments overlap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Overlap {
+    /// Disjoint segments (a step of L samples): N/L segments, 2 N/L degrees of freedom per
+    /// interior bin.
+    None,
+    /// Half a segment (a step of L - L/2 samples), scipy's default: about 2 N/L segments and
+    /// 3.8 N/L degrees of freedom, for twice the FFTs.
+    Half,
+}
+
+impl Overlap {
+    /// Samples between the starts of consecutive segments of `l` samples.
+    pub fn step(self, l: usize) -> usize {
+        match self {
+            Overlap::None => l,
+            Overlap::Half => l - l / 2,
+        }
+    }
+}
+
 /// A one-sided power spectral density.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Psd {
@@ -49,6 +80,8 @@ pub struct Psd {
     pub segment_len: usize,
     /// Number of segments averaged.
     pub segments: usize,
+    /// Overlap of consecutive segments.
+    pub overlap: Overlap,
 }
 
 /// The default segment length for `n` samples: [`DEFAULT_SEGMENT_LEN`], or the largest power
@@ -70,6 +103,16 @@ pub fn default_segment_len(n: usize) -> usize {
 /// Errors: `rate_hz` not positive and finite, `segment_len < MIN_SEGMENT_LEN`, fewer samples
 /// than `segment_len`, a non-finite sample.
 pub fn welch(x: &[f64], rate_hz: f64, segment_len: usize) -> Result<Psd, AnalysisError> {
+    welch_with_overlap(x, rate_hz, segment_len, Overlap::Half)
+}
+
+/// [`welch`] with the given segment overlap.
+pub fn welch_with_overlap(
+    x: &[f64],
+    rate_hz: f64,
+    segment_len: usize,
+    overlap: Overlap,
+) -> Result<Psd, AnalysisError> {
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         return Err(AnalysisError::InvalidOption {
             name: "rate_hz",
@@ -91,7 +134,7 @@ pub fn welch(x: &[f64], rate_hz: f64, segment_len: usize) -> Result<Psd, Analysi
             got: x.len(),
         });
     }
-    let mut acc = WelchAccumulator::new(segment_len);
+    let mut acc = WelchAccumulator::new(segment_len, overlap);
     let step = acc.step();
     let segments = (x.len() - segment_len) / step + 1;
     for s in 0..segments {
@@ -115,11 +158,13 @@ pub(crate) struct WelchAccumulator {
     scratch: Vec<realfft::num_complex::Complex<f64>>,
     power: Vec<f64>,
     segments: usize,
+    overlap: Overlap,
 }
 
 impl WelchAccumulator {
-    /// An empty average for segments of `l >= MIN_SEGMENT_LEN` samples (checked by callers).
-    pub(crate) fn new(l: usize) -> Self {
+    /// An empty average for segments of `l >= MIN_SEGMENT_LEN` samples (checked by callers)
+    /// that start `overlap.step(l)` samples apart.
+    pub(crate) fn new(l: usize, overlap: Overlap) -> Self {
         let window: Vec<f64> = (0..l)
             .map(|j| 0.5 - 0.5 * (2.0 * std::f64::consts::PI * j as f64 / l as f64).cos())
             .collect();
@@ -138,13 +183,13 @@ impl WelchAccumulator {
             scratch,
             power,
             segments: 0,
+            overlap,
         }
     }
 
-    /// Samples between segment starts (50 % overlap).
+    /// Samples between segment starts.
     pub(crate) fn step(&self) -> usize {
-        let l = self.window.len();
-        l - l / 2
+        self.overlap.step(self.window.len())
     }
 
     /// Segment length L.
@@ -223,13 +268,14 @@ impl WelchAccumulator {
             density_nm2_per_hz,
             segment_len: l,
             segments,
+            overlap: self.overlap,
         })
     }
 }
 
 /// Welch PSD of a series that arrives block by block (any block sizes): keeps the last L
 /// samples and adds a segment each time a segment start plus L samples have arrived, so the
-/// segments are those of [`welch`] on the concatenated series. Memory O(L).
+/// segments are those of [`welch_with_overlap`] on the concatenated series. Memory O(L).
 pub(crate) struct WelchStream {
     acc: WelchAccumulator,
     /// The most recent samples, oldest first; at most L + one block are kept.
@@ -241,10 +287,10 @@ pub(crate) struct WelchStream {
 }
 
 impl WelchStream {
-    /// A stream with segments of `l >= MIN_SEGMENT_LEN` samples.
-    pub(crate) fn new(l: usize) -> Self {
+    /// A stream with segments of `l >= MIN_SEGMENT_LEN` samples, `overlap.step(l)` apart.
+    pub(crate) fn new(l: usize, overlap: Overlap) -> Self {
         Self {
-            acc: WelchAccumulator::new(l),
+            acc: WelchAccumulator::new(l, overlap),
             tail: Vec::with_capacity(4 * l),
             tail_start: 0,
             next_start: 0,
@@ -299,8 +345,9 @@ pub struct PsdSummary {
     pub density_nm2_per_hz: Vec<f64>,
     /// Spectral flatness of the interior bins: geometric over arithmetic mean of the density
     /// (1 for a flat spectrum; about `1 - phi^2` for an AR(1) by Kolmogorov's formula). The
-    /// estimation noise lowers it by about `1/dof`, dof ~ 1.9 x segments for Hann at 50 %
-    /// overlap. 0 if a bin is 0; NaN when there are no interior bins or all are 0.
+    /// estimation noise lowers it by about `1/dof`: dof = 2 x segments for disjoint Hann
+    /// segments, about 1.9 x segments at 50 % overlap. 0 if a bin is 0; NaN when there are no
+    /// interior bins or all are 0.
     #[schema(nullable)]
     pub flatness: f64,
     /// Mean density of the lowest tenth of the interior bins over that of the highest tenth
@@ -308,6 +355,12 @@ pub struct PsdSummary {
     /// white residuals, large when low-frequency structure is left. NaN without interior bins.
     #[schema(nullable)]
     pub low_high_ratio: f64,
+    /// Samples per Welch segment, L.
+    pub segment_len: usize,
+    /// Segments averaged.
+    pub segments: usize,
+    /// Overlap of consecutive segments.
+    pub overlap: Overlap,
 }
 
 /// Summarises a PSD: band-averaged log-spaced decimation to at most `points` bands (at least
@@ -321,6 +374,9 @@ pub fn summarize(psd: &Psd, points: usize) -> PsdSummary {
             density_nm2_per_hz: Vec::new(),
             flatness: f64::NAN,
             low_high_ratio: f64::NAN,
+            segment_len: psd.segment_len,
+            segments: psd.segments,
+            overlap: psd.overlap,
         };
     }
     let freq = &psd.frequency_hz[1..=last];
@@ -361,6 +417,9 @@ pub fn summarize(psd: &Psd, points: usize) -> PsdSummary {
         density_nm2_per_hz,
         flatness,
         low_high_ratio,
+        segment_len: psd.segment_len,
+        segments: psd.segments,
+        overlap: psd.overlap,
     }
 }
 
@@ -372,8 +431,9 @@ pub fn residual_psd_summary(
     x: &[f64],
     rate_hz: f64,
     segment_len: usize,
+    overlap: Overlap,
 ) -> Result<PsdSummary, AnalysisError> {
-    summarize_residual_psd(welch(x, rate_hz, segment_len)?)
+    summarize_residual_psd(welch_with_overlap(x, rate_hz, segment_len, overlap)?)
 }
 
 /// [`residual_psd_summary`] of an already computed PSD.
@@ -394,10 +454,13 @@ mod tests {
         let x: Vec<f64> = (0..50_003)
             .map(|t| ((t as f64) * 0.013).sin() + ((t * 7 % 31) as f64) * 0.1)
             .collect();
-        for &l in &[4usize, 255, 256, 4096] {
-            let want = welch(&x, 1e3, l).unwrap();
+        for (&l, overlap) in [4usize, 255, 256, 4096]
+            .iter()
+            .flat_map(|l| [(l, Overlap::Half), (l, Overlap::None)])
+        {
+            let want = welch_with_overlap(&x, 1e3, l, overlap).unwrap();
             for &first in &[1usize, 100, 4096, 9999] {
-                let mut s = WelchStream::new(l);
+                let mut s = WelchStream::new(l, overlap);
                 let mut rest = &x[..];
                 let mut size = first;
                 while !rest.is_empty() {

@@ -9,6 +9,7 @@ use super::input::{FormatArg, InputArgs};
 use crate::analysis::allan::TauSpec;
 use crate::analysis::pipeline::{self, CompensatedOutput, Control, Options};
 use crate::analysis::selection::{CandidateSpec, Criterion};
+use crate::analysis::spectrum::Overlap;
 use crate::analysis::state_space::{Form, MeasurementNoise};
 use crate::trace::{self, Format, WriteOptions};
 
@@ -33,6 +34,10 @@ pub struct AnalyzeArgs {
     /// (the paper's caution that AIC over-fits). Off by default.
     #[arg(long, value_name = "UNITS")]
     pub parsimony: Option<f64>,
+    /// Overlap of the Welch segments of each candidate's residual spectrum: none (disjoint
+    /// Hann segments) or half (scipy's default; twice the FFTs).
+    #[arg(long, value_enum, default_value_t = OverlapArg::None)]
+    pub psd_overlap: OverlapArg,
     /// Difference the series when a runs test rejects stationarity.
     #[arg(long)]
     pub difference: bool,
@@ -82,6 +87,13 @@ pub enum CriterionArg {
     Bic,
 }
 
+/// Welch segment overlaps on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OverlapArg {
+    None,
+    Half,
+}
+
 /// State-space forms on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum FormArg {
@@ -117,6 +129,10 @@ impl AnalyzeArgs {
             CriterionArg::Bic => Criterion::Bic,
         };
         selection.parsimony_threshold = self.parsimony;
+        selection.psd_overlap = match self.psd_overlap {
+            OverlapArg::None => Overlap::None,
+            OverlapArg::Half => Overlap::Half,
+        };
         let compensation = &mut options.compensation;
         compensation.form = match self.form {
             FormArg::Paper => Form::Paper,
