@@ -112,3 +112,39 @@ fn reference_results_oadev_freq() {
     }
     eprintln!("ref_results oadev_freq: worst relative error {worst:.1e}");
 }
+
+/// A curve built in the memory another curve left behind (stale values in every cell, of a
+/// larger, offset series) still gives the published values, and exactly the curve of a fresh
+/// store; a too-small spare is replaced, not used.
+#[test]
+fn nbs14_1000_point_in_reused_phase_memory() {
+    use driftlab::analysis::allan::{AllanBuffers, overlapping_adev_reusing};
+    let published = [2.922319e-01, 9.159953e-02, 3.241343e-02];
+    let freq = column("nbs14/nbs14_1000point_frequency.txt", 0);
+    let opts = explicit(&[1, 10, 100]);
+    let fresh = overlapping_adev(&freq, 1.0, DataKind::Frequency, &opts).unwrap();
+    let larger: Vec<f64> = (0..5000).map(|k| 1e6 + (k as f64 * 0.37).sin()).collect();
+    let smaller = &freq[..100];
+    for warm_up in [&larger[..], smaller] {
+        let mut buffers = AllanBuffers::default();
+        let _ = overlapping_adev_reusing(
+            warm_up,
+            1.0,
+            DataKind::Phase,
+            &explicit(&[1, 2]),
+            &mut buffers,
+        )
+        .unwrap();
+        let c =
+            overlapping_adev_reusing(&freq, 1.0, DataKind::Frequency, &opts, &mut buffers).unwrap();
+        for (p, want) in c.points.iter().zip(published) {
+            assert!(
+                rel_err(p.deviation, want) <= 1e-4,
+                "m = {}: {}",
+                p.m,
+                p.deviation
+            );
+        }
+        assert_eq!(c.points, fresh.points);
+    }
+}

@@ -49,7 +49,8 @@
 //! O(1) per tau for the EDF. A single curve uses two threads: the noise identification runs
 //! while the phase is built, then the Allan sums are split in halves;
 //! [`overlapping_adev_pair`] puts one curve on each thread instead. Memory: 12 bytes per
-//! phase point plus O(taus).
+//! phase point plus O(taus); [`overlapping_adev_reusing`] lets a second curve build its
+//! phase in the first one's memory instead of a fresh allocation.
 
 mod ci;
 mod edf;
@@ -248,7 +249,28 @@ pub fn overlapping_adev(
     opts: &AllanOptions,
 ) -> Result<AllanCurve, AnalysisError> {
     validate(x, rate_hz, opts)?;
-    curve(x, rate_hz, kind, opts, true)
+    curve(x, rate_hz, kind, opts, true, &mut AllanBuffers::default())
+}
+
+/// Memory one Allan curve leaves for the next: the phase store's buffers (12 bytes per
+/// phase point). A fresh 120 MB store for 1e7 samples costs about 0.02 s of page faults and
+/// kernel zeroing before the first value is written; a reused one costs nothing.
+#[derive(Debug, Default)]
+pub struct AllanBuffers {
+    store: Option<PhaseStore>,
+}
+
+/// [`overlapping_adev`], building the phase in `buffers` when they are large enough and
+/// leaving its own there for the next curve. The curve is the same either way.
+pub fn overlapping_adev_reusing(
+    x: &[f64],
+    rate_hz: f64,
+    kind: DataKind,
+    opts: &AllanOptions,
+    buffers: &mut AllanBuffers,
+) -> Result<AllanCurve, AnalysisError> {
+    validate(x, rate_hz, opts)?;
+    curve(x, rate_hz, kind, opts, true, buffers)
 }
 
 /// The overlapping Allan deviations of two traces of the same rate (e.g. before and after
@@ -263,7 +285,7 @@ pub fn overlapping_adev_pair(
 ) -> Result<(AllanCurve, AllanCurve), AnalysisError> {
     validate(a, rate_hz, opts)?;
     validate(b, rate_hz, opts)?;
-    let one = |x: &[f64]| curve(x, rate_hz, kind, opts, false);
+    let one = |x: &[f64]| curve(x, rate_hz, kind, opts, false, &mut AllanBuffers::default());
     let (ca, cb) = std::thread::scope(|scope| {
         let handle = scope.spawn(|| one(b));
         let ca = one(a);
@@ -353,14 +375,15 @@ pub fn averaging_factors(spec: &TauSpec, n_phase: usize) -> Result<Vec<usize>, A
 }
 
 /// One curve; on two threads when `parallel` (the lag-1 noise identification runs while
-/// the phase store is built, then the Allan sums are split). The result does not depend on
-/// `parallel`.
+/// the phase store is built, then the Allan sums are split). The phase store is built in
+/// `buffers` and left there. The result depends on neither.
 fn curve(
     x: &[f64],
     rate_hz: f64,
     kind: DataKind,
     opts: &AllanOptions,
     parallel: bool,
+    buffers: &mut AllanBuffers,
 ) -> Result<AllanCurve, AnalysisError> {
     let prep = Prepared::new(x, kind)?;
     let np = match kind {
@@ -384,7 +407,7 @@ fn curve(
     let (store, mut identified) = if parallel && x.len() >= PARALLEL_MIN_SAMPLES {
         std::thread::scope(|scope| {
             let handle = scope.spawn(lag1);
-            let store = PhaseStore::build(x, kind, &prep);
+            let store = PhaseStore::build(x, kind, &prep, buffers.store.take());
             // The worker runs only this module's code; a panic there is a bug, re-raise it.
             let identified = handle
                 .join()
@@ -392,7 +415,10 @@ fn curve(
             (store, identified)
         })
     } else {
-        (PhaseStore::build(x, kind, &prep), lag1())
+        (
+            PhaseStore::build(x, kind, &prep, buffers.store.take()),
+            lag1(),
+        )
     };
     debug_assert_eq!(store.len(), np);
     let sums = sums::allan_sums(&store, &ms, parallel);
@@ -422,6 +448,7 @@ fn curve(
             upper,
         });
     }
+    buffers.store = Some(store);
     Ok(AllanCurve {
         kind,
         confidence: opts.confidence,

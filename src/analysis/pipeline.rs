@@ -344,8 +344,19 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     // single-threaded filter after it), and the curve fills those gaps. Differenced, the
     // curve is computed from the working copy before the filter. Either way at most one
     // phase store (12 bytes per sample) is alive next to the trace and the working copy.
-    let before_curve =
-        |x: &[f64]| allan::overlapping_adev(x, trace.rate_hz, DataKind::Frequency, &options.allan);
+    // The "before" curve leaves its phase store's memory to the "after" one (a fresh 120 MB
+    // store costs page faults and kernel zeroing on the critical path).
+    let before_curve = |x: &[f64]| {
+        let mut buffers = allan::AllanBuffers::default();
+        let curve = allan::overlapping_adev_reusing(
+            x,
+            trace.rate_hz,
+            DataKind::Frequency,
+            &options.allan,
+            &mut buffers,
+        )?;
+        Ok::<_, AnalysisError>((curve, buffers))
+    };
     let (identification, compensation, before, after) = std::thread::scope(|scope| {
         let before_worker =
             (!preprocessing.differenced).then(|| scope.spawn(|| before_curve(&trace.samples)));
@@ -366,16 +377,21 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         timings.compensation_s = stage_start.elapsed().as_secs_f64();
 
         let stage_start = Instant::now();
-        let before = match before {
+        let (before, mut buffers) = match before {
             // The worker runs only the Allan code; a panic there is a bug, so re-raise it.
             BeforeCurve::Running(worker) => worker
                 .join()
                 .unwrap_or_else(|p| std::panic::resume_unwind(p))?,
-            BeforeCurve::Done(curve) => curve,
+            BeforeCurve::Done(done) => done,
         };
         control.checkpoint(Stage::Allan, 0.5)?;
-        let after =
-            allan::overlapping_adev(&series, trace.rate_hz, DataKind::Frequency, &options.allan)?;
+        let after = allan::overlapping_adev_reusing(
+            &series,
+            trace.rate_hz,
+            DataKind::Frequency,
+            &options.allan,
+            &mut buffers,
+        )?;
         timings.allan_s = stage_start.elapsed().as_secs_f64();
         Ok::<_, AnalysisError>((identification, compensation, before, after))
     })?;
@@ -409,10 +425,13 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     })
 }
 
+/// The "before" Allan curve and the memory it leaves for the "after" one.
+type BeforeResult = Result<(AllanCurve, allan::AllanBuffers), AnalysisError>;
+
 /// The "before" Allan curve: still being computed on a worker thread, or already done.
 enum BeforeCurve<'scope> {
-    Running(std::thread::ScopedJoinHandle<'scope, Result<AllanCurve, AnalysisError>>),
-    Done(AllanCurve),
+    Running(std::thread::ScopedJoinHandle<'scope, BeforeResult>),
+    Done((AllanCurve, allan::AllanBuffers)),
 }
 
 /// Step 1: moments, normality and runs tests on the raw samples; returns the series to model

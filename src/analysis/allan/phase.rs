@@ -65,6 +65,18 @@ impl<T: Copy + Default> Aligned<T> {
         }
     }
 
+    /// A buffer of `len` elements in `spare`'s allocation when that is large enough (its
+    /// contents are stale: the caller overwrites every element), else a fresh zeroed one.
+    fn reuse_or_zeroed(spare: Option<Self>, len: usize) -> Self {
+        match spare {
+            Some(mut b) if b.buf.len() - b.start >= len => {
+                b.len = len;
+                b
+            }
+            _ => Self::zeroed(len),
+        }
+    }
+
     fn as_slice(&self) -> &[T] {
         &self.buf[self.start..self.start + self.len]
     }
@@ -113,19 +125,27 @@ impl Prepared {
 
 impl PhaseStore {
     /// The second pass: the phase of `x` read as `kind`, with the scaling `prep` found for
-    /// these samples.
-    pub(crate) fn build(x: &[f64], kind: DataKind, prep: &Prepared) -> Self {
+    /// these samples. The buffers of `spare` (a store that is no longer needed) are reused
+    /// when they are large enough: a fresh 120 MB store costs its page faults and the
+    /// kernel's zeroing on top of the pass itself.
+    pub(crate) fn build(
+        x: &[f64],
+        kind: DataKind,
+        prep: &Prepared,
+        spare: Option<PhaseStore>,
+    ) -> Self {
         let n_phase = match kind {
             DataKind::Frequency => x.len() + 1,
             DataKind::Phase => x.len(),
         };
         let (scale, reference, grid) = (prep.scale, prep.reference, prep.grid);
-        let mut hi_buf = Aligned::zeroed(n_phase);
-        let mut lo_buf = Aligned::zeroed(n_phase);
+        let (spare_hi, spare_lo) = spare.map(|s| (s.hi, s.lo)).unzip();
+        let mut hi_buf = Aligned::reuse_or_zeroed(spare_hi, n_phase);
+        let mut lo_buf = Aligned::reuse_or_zeroed(spare_lo, n_phase);
         let (hi, lo) = (hi_buf.as_mut_slice(), lo_buf.as_mut_slice());
         match kind {
-            // P_0 = 0 is already in place.
             DataKind::Frequency => {
+                (hi[0], lo[0]) = (0.0, 0.0);
                 running_sum(x, scale, reference, grid, &mut hi[1..], &mut lo[1..]);
             }
             DataKind::Phase => offsets(x, scale, reference, grid, hi, lo),
