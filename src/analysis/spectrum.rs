@@ -278,11 +278,12 @@ impl WelchAccumulator {
 /// segments are those of [`welch_with_overlap`] on the concatenated series. Memory O(L).
 pub(crate) struct WelchStream {
     acc: WelchAccumulator,
-    /// The most recent samples, oldest first; at most L + one block are kept.
+    /// Half overlap: the most recent samples, oldest first, at most 4L. Disjoint segments:
+    /// the samples so far of a segment that straddles blocks.
     tail: Vec<f64>,
-    /// Series index of `tail[0]`.
+    /// Series index of `tail[0]` (half overlap).
     tail_start: usize,
-    /// Series index of the next segment's first sample.
+    /// Series index of the next segment's first sample (half overlap).
     next_start: usize,
 }
 
@@ -299,6 +300,9 @@ impl WelchStream {
 
     /// Appends the next samples of the series.
     pub(crate) fn push(&mut self, block: &[f64]) -> Result<(), AnalysisError> {
+        if self.acc.overlap == Overlap::None {
+            return self.push_disjoint(block);
+        }
         let l = self.acc.len();
         let step = self.acc.step();
         let mut rest = block;
@@ -319,6 +323,28 @@ impl WelchStream {
             if keep_from > 0 && self.tail.len() == self.tail.capacity() {
                 self.tail.drain(..keep_from);
                 self.tail_start += keep_from;
+            }
+        }
+        Ok(())
+    }
+
+    /// [`push`](Self::push) for disjoint segments: a segment that lies whole in `block` is
+    /// read where it is, and only the pieces that straddle blocks are gathered in `tail`.
+    fn push_disjoint(&mut self, block: &[f64]) -> Result<(), AnalysisError> {
+        let l = self.acc.len();
+        let mut rest = block;
+        while !rest.is_empty() {
+            if self.tail.is_empty() && rest.len() >= l {
+                self.acc.add_segment(&rest[..l])?;
+                rest = &rest[l..];
+                continue;
+            }
+            let take = (l - self.tail.len()).min(rest.len());
+            self.tail.extend_from_slice(&rest[..take]);
+            rest = &rest[take..];
+            if self.tail.len() == l {
+                self.acc.add_segment(&self.tail)?;
+                self.tail.clear();
             }
         }
         Ok(())
