@@ -1,9 +1,16 @@
 //! Benchmark of the overlapping Allan deviation (octave taus with confidence intervals) on
 //! 1e7 samples: one curve, and the before/after pair on two threads. Plain `main`, timed
 //! with `Instant`; prints the best of several runs (the machine is shared).
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::hint::black_box;
 use std::time::Instant;
+
+use common::{HostWatch, process_cpu_s};
 
 use driftlab::analysis::allan::{AllanOptions, DataKind, overlapping_adev, overlapping_adev_pair};
 
@@ -27,17 +34,6 @@ fn trace(n: usize, seed: u64, drift_nm: f64) -> Vec<f64> {
             500.0 + ar + drift_nm * (2.0 * std::f64::consts::PI * 2.0 * t).sin()
         })
         .collect()
-}
-
-/// Process CPU time (user + system, all threads) from `/proc/self/stat`, in seconds; `None`
-/// where that file does not exist. Resolution one clock tick (usually 10 ms).
-fn process_cpu_s() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
-    let rest = stat.rsplit_once(')')?.1;
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
-    Some(ticks / 100.0)
 }
 
 /// Best wall time of `runs` calls and the mean process CPU time per call (the machine is
@@ -65,6 +61,7 @@ fn report(label: &str, (wall, cpu): (f64, Option<f64>)) {
 }
 
 fn main() {
+    let host = HostWatch::start();
     let n = 10_000_000;
     let before = trace(n, 1, 30.0);
     let after = trace(n, 2, 3.0);
@@ -91,4 +88,5 @@ fn main() {
         "one curve, phase data:",
         time(3, || overlapping_adev(&before, 1e5, DataKind::Phase, &opts)),
     );
+    println!("{}", host.finish());
 }

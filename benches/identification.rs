@@ -6,13 +6,18 @@
 //! system, all threads), in seconds.
 //!
 //! Run: `cargo bench --bench identification`.
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
 
+mod common;
 #[path = "../tests/identification_support/mod.rs"]
 mod identification_support;
 
 use std::hint::black_box;
 use std::time::Instant;
 
+use common::{HostWatch, load_average, process_cpu_s};
 use driftlab::analysis::ArmaModel;
 use driftlab::analysis::ar::yule_walker;
 use driftlab::analysis::arma::{HannanRissanenOptions, hannan_rissanen, long_ar_residuals};
@@ -21,28 +26,11 @@ use driftlab::analysis::likelihood::gaussian_loglik;
 use driftlab::analysis::selection::{SelectionOptions, identify, ljung_box};
 use driftlab::analysis::spectrum::{Overlap, residual_psd_summary};
 
-/// Process CPU time (user + system) in seconds, from /proc/self/stat (Linux; 0 elsewhere).
-/// On a shared, loaded machine it shows the work done better than the wall clock.
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let fields: Vec<&str> = stat
-        .rsplit(')')
-        .next()
-        .unwrap_or("")
-        .split_whitespace()
-        .collect();
-    let tick = |i: usize| {
-        fields
-            .get(i)
-            .and_then(|v| v.parse::<f64>().ok())
-            .unwrap_or(0.0)
-    };
-    (tick(11) + tick(12)) / 100.0
-}
-
-/// Best wall time of `reps` runs, and the mean CPU time per run.
+/// Best wall time of `reps` runs, and the mean process CPU time (user + system, all threads;
+/// NaN where /proc is missing) per run: on a shared, loaded machine it shows the work done
+/// better than the wall clock.
 fn best_of<T>(reps: usize, mut f: impl FnMut() -> T) -> String {
-    let cpu0 = cpu_seconds();
+    let cpu0 = process_cpu_s().unwrap_or(f64::NAN);
     let wall = (0..reps)
         .map(|_| {
             let t = Instant::now();
@@ -50,19 +38,19 @@ fn best_of<T>(reps: usize, mut f: impl FnMut() -> T) -> String {
             t.elapsed().as_secs_f64()
         })
         .fold(f64::INFINITY, f64::min);
-    let cpu = (cpu_seconds() - cpu0) / reps as f64;
+    let cpu = (process_cpu_s().unwrap_or(f64::NAN) - cpu0) / reps as f64;
     format!("wall {wall:.4} s  cpu {cpu:.3} s")
 }
 
 fn main() {
+    let host = HostWatch::start();
     let n = 10_000_000;
     let mut x = identification_support::arma(n, &[0.7358, 0.01263], &[0.1592], 66.5146, 5);
     identification_support::demean(&mut x);
     let reps = 3;
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
         "identification benchmark, N = {n}, best of {reps} (load average: {})",
-        load.trim()
+        load_average()
     );
 
     let t = best_of(reps, || autocovariance(&x, 259, true));
@@ -134,6 +122,7 @@ fn main() {
         );
     }
     preprocessing_and_identification();
+    println!("{}", host.finish());
 }
 
 /// The issue-2 acceptance stage on the paper preset: preprocessing as the pipeline does it
@@ -146,19 +135,24 @@ fn preprocessing_and_identification() {
     let params = paper_preset_with(10_000_000, 7);
     let raw = simulate_bead(&params).expect("simulate");
     let sel = SelectionOptions::default();
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    println!("paper preset, N = {}, load {}", raw.len(), load.trim());
+    println!("paper preset, N = {}, load {}", raw.len(), load_average());
     for _ in 0..3 {
-        let (c0, t0) = (cpu_seconds(), Instant::now());
+        let (c0, t0) = (process_cpu_s().unwrap_or(f64::NAN), Instant::now());
         let m = moments(&raw).unwrap();
         black_box(normality(&m, 0.05).unwrap());
         let mut demeaned = raw.clone();
         remove_mean(&mut demeaned);
         black_box(runs_test(&demeaned, 20, SegmentStatistic::Mean, 0.05).unwrap());
         black_box(runs_test(&demeaned, 20, SegmentStatistic::MeanSquare, 0.05).unwrap());
-        let (c1, t1) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        let (c1, t1) = (
+            process_cpu_s().unwrap_or(f64::NAN),
+            t0.elapsed().as_secs_f64(),
+        );
         let id = identify(&demeaned, params.rate_hz, &sel, &mut |_, _| Ok(())).unwrap();
-        let (c2, t2) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        let (c2, t2) = (
+            process_cpu_s().unwrap_or(f64::NAN),
+            t0.elapsed().as_secs_f64(),
+        );
         println!(
             "  preprocessing wall {t1:.3} s cpu {:.2} s | identify wall {:.3} s cpu {:.2} s | \
              total wall {t2:.3} s cpu {:.2} s  ({})",
@@ -171,12 +165,18 @@ fn preprocessing_and_identification() {
     }
     // The same stage with the fused two-thread preprocessing (`stationarity::prepare`).
     for _ in 0..3 {
-        let (c0, t0) = (cpu_seconds(), Instant::now());
+        let (c0, t0) = (process_cpu_s().unwrap_or(f64::NAN), Instant::now());
         let p = driftlab::analysis::stationarity::prepare(&raw, 20, 0.05).unwrap();
         black_box(normality(&p.moments, 0.05).unwrap());
-        let (c1, t1) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        let (c1, t1) = (
+            process_cpu_s().unwrap_or(f64::NAN),
+            t0.elapsed().as_secs_f64(),
+        );
         let id = identify(&p.demeaned, params.rate_hz, &sel, &mut |_, _| Ok(())).unwrap();
-        let (c2, t2) = (cpu_seconds(), t0.elapsed().as_secs_f64());
+        let (c2, t2) = (
+            process_cpu_s().unwrap_or(f64::NAN),
+            t0.elapsed().as_secs_f64(),
+        );
         println!(
             "  prepare() wall {t1:.3} s cpu {:.2} s | identify wall {:.3} s cpu {:.2} s | \
              total wall {t2:.3} s cpu {:.2} s  ({})",

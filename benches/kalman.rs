@@ -1,8 +1,15 @@
 //! Timing of the Kalman filter and the exact Gaussian log-likelihood on 1e7 samples.
 //! Plain `harness = false` main: `cargo bench --bench kalman` prints seconds per call.
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::hint::black_box;
 use std::time::Instant;
+
+use common::{HostWatch, thread_cpu_s};
 
 use driftlab::analysis::ArmaModel;
 use driftlab::analysis::kalman::{KalmanFilter, KalmanOptions, filter, smooth};
@@ -37,14 +44,8 @@ fn series(n: usize) -> Vec<f64> {
         .collect()
 }
 
-/// On-CPU time of this thread in seconds (Linux `/proc/thread-self/schedstat`, first field in
-/// ns), so figures stay meaningful on a shared machine; None elsewhere.
-fn thread_cpu_s() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
-    Some(ns * 1e-9)
-}
-
+/// Best wall time and best on-CPU time of this thread (so figures stay meaningful on a
+/// shared machine) of `reps` calls of `f`, printed on one line.
 fn time<T>(label: &str, reps: usize, mut f: impl FnMut() -> T) {
     let mut best = f64::INFINITY;
     let mut best_cpu = f64::INFINITY;
@@ -66,6 +67,7 @@ fn time<T>(label: &str, reps: usize, mut f: impl FnMut() -> T) {
 }
 
 fn main() {
+    let host = HostWatch::start();
     let y = series(N);
     let mut resid = Vec::with_capacity(N);
     let models = [
@@ -160,4 +162,5 @@ fn main() {
             gaussian_loglik(&y, m, &mut resid).expect("loglik")
         });
     }
+    println!("{}", host.finish());
 }

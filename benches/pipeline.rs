@@ -5,11 +5,17 @@
 //! simulation that made the file does not count).
 //!
 //! Run: `cargo bench --bench pipeline`. `DRIFTLAB_BENCH_SAMPLES` overrides N (default 1e7).
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::path::Path;
 use std::sync::Mutex;
 use std::time::Instant;
 
+use common::{HostWatch, process_cpu_s};
 use driftlab::analysis::pipeline::{self, Control, Options, Stage};
 use driftlab::analysis::simulate;
 use driftlab::trace::{self, Format, ReadOptions, WriteOptions};
@@ -26,22 +32,8 @@ fn peak_rss_mb() -> f64 {
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-/// User + system CPU seconds of this process so far (Linux, 100 ticks per second).
-fn cpu_s() -> f64 {
-    std::fs::read_to_string("/proc/self/stat")
-        .ok()
-        .and_then(|stat| {
-            let after_name = stat.rsplit_once(')')?.1.to_owned();
-            let fields: Vec<&str> = after_name.split_whitespace().collect();
-            let utime: f64 = fields.get(11)?.parse().ok()?;
-            let stime: f64 = fields.get(12)?.parse().ok()?;
-            Some((utime + stime) / 100.0)
-        })
-        .unwrap_or(f64::NAN)
-}
-
 fn analyse(path: &Path, samples: usize) {
-    let cpu_start = cpu_s();
+    let cpu_start = process_cpu_s().unwrap_or(f64::NAN);
     let started = Instant::now();
     let options = ReadOptions {
         format: Some(Format::F64),
@@ -50,14 +42,14 @@ fn analyse(path: &Path, samples: usize) {
     };
     let trace = trace::read_path(path, &options).expect("read");
     let read_s = started.elapsed().as_secs_f64();
-    let read_cpu = cpu_s() - cpu_start;
+    let read_cpu = process_cpu_s().unwrap_or(f64::NAN) - cpu_start;
     // Process CPU time at the first progress report of each stage (stages 1-4).
     let marks: Mutex<Vec<(Stage, f64)>> = Mutex::new(Vec::new());
     let progress = |stage: Stage, _fraction: f64| {
         if let Ok(mut m) = marks.lock()
             && m.last().is_none_or(|(s, _)| *s != stage)
         {
-            m.push((stage, cpu_s()));
+            m.push((stage, process_cpu_s().unwrap_or(f64::NAN)));
         }
     };
     let control = Control {
@@ -66,7 +58,7 @@ fn analyse(path: &Path, samples: usize) {
     };
     let output = pipeline::run(&trace, &Options::default(), &control).expect("pipeline");
     let total_s = started.elapsed().as_secs_f64();
-    let end_cpu = cpu_s();
+    let end_cpu = process_cpu_s().unwrap_or(f64::NAN);
     let marks = marks.into_inner().unwrap_or_default();
     let cpu_of = |stage: Stage| {
         let i = marks.iter().position(|(s, _)| *s == stage)?;
@@ -129,10 +121,13 @@ fn main() {
     )
     .expect("write");
     drop(data);
+    // The host is probed around the child, which does the timed work.
+    let host = HostWatch::start();
     let status = std::process::Command::new(std::env::current_exe().expect("exe"))
         .env(CHILD, &path)
         .status()
         .expect("child");
+    println!("{}", host.finish());
     let _ = std::fs::remove_dir_all(&dir);
     std::process::exit(status.code().unwrap_or(1));
 }

@@ -5,10 +5,16 @@
 //! Each figure is the minimum over several runs of the wall time and, on Linux, of the
 //! thread's CPU time (from `/proc/thread-self/schedstat`), which is the better figure on a
 //! machine shared with other jobs.
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
+use common::{HostWatch, thread_cpu_s};
 use driftlab::analysis::moments::moments;
 use driftlab::analysis::spectrum::welch;
 use driftlab::analysis::stationarity::{SegmentStatistic, prepare, remove_mean, runs_test};
@@ -39,15 +45,9 @@ fn trace() -> Vec<f64> {
         .collect()
 }
 
-/// CPU time this thread has run, if the platform tells (Linux schedstat, nanoseconds).
-fn thread_cpu() -> Option<Duration> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: u64 = text.split_whitespace().next()?.parse().ok()?;
-    Some(Duration::from_nanos(ns))
-}
-
 /// Minimum wall time and minimum thread CPU time of `REPEATS` runs of `f`.
 fn time<F: FnMut()>(mut f: F) -> (Duration, Option<Duration>) {
+    let thread_cpu = || thread_cpu_s().map(Duration::from_secs_f64);
     let mut wall = Duration::MAX;
     let mut cpu: Option<Duration> = None;
     for _ in 0..REPEATS {
@@ -74,6 +74,7 @@ fn report(name: &str, (wall, cpu): (Duration, Option<Duration>)) {
 }
 
 fn main() {
+    let host = HostWatch::start();
     let x = trace();
     let mut work = x.clone();
     println!("preprocessing on {N} samples ({REPEATS} runs each)");
@@ -129,4 +130,5 @@ fn main() {
             black_box(welch(black_box(&x), RATE_HZ, 4096).ok());
         }),
     );
+    println!("{}", host.finish());
 }

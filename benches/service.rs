@@ -13,11 +13,17 @@
 //! 4. RSS again once the server is idle after that load.
 //!
 //! Prints figures only; no assertion on time. Data: a seeded AR(1) series.
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::{HostWatch, load_average, pid_cpu_s};
 use serde_json::Value;
 
 fn ar1(n: usize, seed: u64) -> Vec<f64> {
@@ -46,27 +52,6 @@ fn rss_mb(pid: u32) -> f64 {
         .find_map(|l| l.strip_prefix("VmRSS:"))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
         .map_or(f64::NAN, |kb| kb / 1024.0)
-}
-
-/// User + system CPU seconds of process `pid` so far (Linux, 100 ticks per second).
-fn cpu_s(pid: u32) -> f64 {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|stat| {
-            let after_name = stat.rsplit_once(')')?.1.to_owned();
-            let fields: Vec<&str> = after_name.split_whitespace().collect();
-            let utime: f64 = fields.get(11)?.parse().ok()?;
-            let stime: f64 = fields.get(12)?.parse().ok()?;
-            Some((utime + stime) / 100.0)
-        })
-        .unwrap_or(f64::NAN)
-}
-
-/// The 1, 5 and 15 minute load averages, for reading the wall times.
-fn load() -> String {
-    let avg = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    let three: Vec<&str> = avg.split_whitespace().take(3).collect();
-    format!("load average {}", three.join(" "))
 }
 
 struct Server {
@@ -158,6 +143,7 @@ async fn job(c: &reqwest::Client, base: &str, trace: &str) -> Result<Value, Stri
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() {
+    let host = HostWatch::start();
     let dir = std::env::temp_dir().join(format!("driftlab-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let server = start(&dir);
@@ -168,7 +154,11 @@ async fn main() {
         "service bench ({} cores)",
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
-    println!("idle RSS at start: {:.1} MB; {}", rss_mb(pid), load());
+    println!(
+        "idle RSS at start: {:.1} MB; load average {}",
+        rss_mb(pid),
+        load_average()
+    );
 
     let c = reqwest::Client::builder()
         .no_proxy()
@@ -176,14 +166,14 @@ async fn main() {
         .expect("client");
     let big = bytes(&ar1(10_000_000, 1));
     for round in 1..=3 {
-        let cpu0 = cpu_s(pid);
+        let cpu0 = pid_cpu_s(pid).unwrap_or(f64::NAN);
         let t0 = Instant::now();
         let trace = upload(&c, &base, big.clone()).await.expect("upload");
         let t1 = Instant::now();
-        let cpu1 = cpu_s(pid);
+        let cpu1 = pid_cpu_s(pid).unwrap_or(f64::NAN);
         let done = job(&c, &base, &trace).await.expect("job");
         let t2 = Instant::now();
-        let cpu2 = cpu_s(pid);
+        let cpu2 = pid_cpu_s(pid).unwrap_or(f64::NAN);
         let id = done["id"].as_str().unwrap_or("");
         let report: Value = c
             .get(format!("{base}/v1/jobs/{id}/result"))
@@ -237,7 +227,7 @@ async fn main() {
     let small: Vec<Vec<u8>> = (0..n)
         .map(|i| bytes(&ar1(100_000, 10 + i as u64)))
         .collect();
-    let cpu0 = cpu_s(pid);
+    let cpu0 = pid_cpu_s(pid).unwrap_or(f64::NAN);
     let t0 = Instant::now();
     let tasks: Vec<_> = small
         .into_iter()
@@ -269,10 +259,15 @@ async fn main() {
         "{n} concurrent clients x (upload 1e5 f64 + job to done): {wall:.3} s wall, \
          {:.1} jobs/s, {errors} errors, server CPU {:.2} s",
         f64::from(n) / wall,
-        cpu_s(pid) - cpu0
+        pid_cpu_s(pid).unwrap_or(f64::NAN) - cpu0
     );
     tokio::time::sleep(Duration::from_secs(2)).await;
-    println!("idle RSS after the load: {:.1} MB; {}", rss_mb(pid), load());
+    println!(
+        "idle RSS after the load: {:.1} MB; load average {}",
+        rss_mb(pid),
+        load_average()
+    );
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
+    println!("{}", host.finish());
 }

@@ -4,29 +4,25 @@
 //! times are printed, with a checksum so the work cannot be optimised away. On Linux the
 //! process CPU time per run is printed too (from /proc/self/stat, USER_HZ = 100), which is
 //! the better figure on a machine shared with other jobs.
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::hint::black_box;
 use std::time::Instant;
+
+use common::{HostWatch, process_cpu_s};
 
 use driftlab::analysis::ArmaModel;
 use driftlab::analysis::simulate::{BeadParams, paper_preset, simulate_arma, simulate_bead};
 
 const RUNS: usize = 5;
 
-/// User + system CPU time of this process in seconds, where /proc is available.
-fn cpu_seconds() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
-    let rest = &stat[stat.rfind(')')? + 2..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let utime: f64 = fields.get(11)?.parse().ok()?;
-    let stime: f64 = fields.get(12)?.parse().ok()?;
-    Some((utime + stime) / 100.0)
-}
-
 fn time<F: FnMut() -> Vec<f64>>(name: &str, mut f: F) {
     let mut secs = Vec::with_capacity(RUNS);
-    let cpu_start = cpu_seconds();
+    let cpu_start = process_cpu_s();
     let mut check = 0.0;
     for _ in 0..RUNS {
         let t = Instant::now();
@@ -34,7 +30,7 @@ fn time<F: FnMut() -> Vec<f64>>(name: &str, mut f: F) {
         secs.push(t.elapsed().as_secs_f64());
         check += x.iter().step_by(1000).sum::<f64>();
     }
-    let cpu = match (cpu_start, cpu_seconds()) {
+    let cpu = match (cpu_start, process_cpu_s()) {
         (Some(a), Some(b)) => format!("cpu {:.3} s/run", (b - a) / RUNS as f64),
         _ => "cpu n/a".to_string(),
     };
@@ -47,6 +43,7 @@ fn time<F: FnMut() -> Vec<f64>>(name: &str, mut f: F) {
 }
 
 fn main() {
+    let host = HostWatch::start();
     let preset = paper_preset();
     println!("samples: {}", preset.samples);
     time("simulate_bead(paper_preset())", || {
@@ -75,4 +72,5 @@ fn main() {
     time("simulate_arma(ARMA(2,1), 1e7)", || {
         simulate_arma(&model, 10_000_000, 1, 1000).expect("valid")
     });
+    println!("{}", host.finish());
 }

@@ -17,12 +17,18 @@
 //! The server runs in a child process (this executable with `DRIFTLAB_BENCH_SERVER=1`) so
 //! that its memory and CPU time can be read from `/proc/<pid>` apart from the clients'.
 //! Both sides disable Nagle's algorithm, as `driftlab serve` and `driftlab stream` do.
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use axum::serve::ListenerExt;
+use common::{HostWatch, load_average, pid_cpu_s, process_cpu_s};
 use driftlab::analysis::ArmaModel;
 use driftlab::api::stream::set_nodelay;
 use driftlab::api::stream::{StreamConfig, StreamHub, router};
@@ -81,34 +87,6 @@ fn start_message(format: SampleFormat) -> StartMessage {
     }
 }
 
-/// CPU time (user + system) of process `pid` ("self" for this one), s.
-fn cpu_s(pid: &str) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    // Fields after the command name (which may hold spaces) start at the state, field 3.
-    let rest: Vec<&str> = stat
-        .rsplit_once(')')
-        .map_or("", |(_, r)| r)
-        .split_whitespace()
-        .collect();
-    let ticks = |i: usize| rest.get(i).and_then(|v| v.parse::<f64>().ok());
-    // utime and stime are fields 14 and 15, i.e. 11 and 12 after the state.
-    match (ticks(11), ticks(12)) {
-        (Some(u), Some(s)) => (u + s) / clock_ticks(),
-        _ => f64::NAN,
-    }
-}
-
-/// Kernel clock ticks per second (USER_HZ), 100 on Linux.
-fn clock_ticks() -> f64 {
-    100.0
-}
-
-fn load_average() -> String {
-    std::fs::read_to_string("/proc/loadavg")
-        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
-        .unwrap_or_else(|_| "?".into())
-}
-
 fn bench_core() {
     const N: usize = 10_000_000;
     let mut sig = Signal::new(1);
@@ -129,14 +107,14 @@ fn bench_core() {
         };
         let mut c = Corrector::new(&ss, &settings.kalman_options(), cs).expect("corrector");
         let (mut nm, mut out, mut bytes) = (Vec::new(), Vec::new(), Vec::new());
-        let (t0, c0) = (Instant::now(), cpu_s("self"));
+        let (t0, c0) = (Instant::now(), process_cpu_s().unwrap_or(f64::NAN));
         for f in &frames {
             codec.decode(f, &mut nm).expect("decode");
             c.process_into(&nm, &mut out).expect("process");
             codec.encode(&out, &mut bytes);
         }
         best = best.min(t0.elapsed().as_secs_f64());
-        best_cpu = best_cpu.min(cpu_s("self") - c0);
+        best_cpu = best_cpu.min(process_cpu_s().unwrap_or(f64::NAN) - c0);
         std::hint::black_box(c.allan());
     }
     println!(
@@ -193,11 +171,17 @@ async fn bench_one_stream(url: &str, server: u32) {
     let x: Vec<f64> = (0..N).map(|_| sig.next()).collect();
     let start = start_message(SampleFormat::F32le);
     for round in 0..3 {
-        let (s0, c0) = (cpu_s(&server.to_string()), cpu_s("self"));
+        let (s0, c0) = (
+            pid_cpu_s(server).unwrap_or(f64::NAN),
+            process_cpu_s().unwrap_or(f64::NAN),
+        );
         let run = stream_samples(url, None, &start, &x, 4096, Pace::Max, 64)
             .await
             .expect("stream");
-        let (s1, c1) = (cpu_s(&server.to_string()), cpu_s("self"));
+        let (s1, c1) = (
+            pid_cpu_s(server).unwrap_or(f64::NAN),
+            process_cpu_s().unwrap_or(f64::NAN),
+        );
         let mut rtt = run.round_trips_s.clone();
         rtt.sort_by(f64::total_cmp);
         println!(
@@ -276,7 +260,11 @@ async fn paced_stream(
 
 async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64, frame_samples: usize) {
     let rss_before = rss_mb(pid);
-    let (s0, c0, load0) = (cpu_s(&pid.to_string()), cpu_s("self"), load_average());
+    let (s0, c0, load0) = (
+        pid_cpu_s(pid).unwrap_or(f64::NAN),
+        process_cpu_s().unwrap_or(f64::NAN),
+        load_average(),
+    );
     let sampler = tokio::spawn(async move {
         let mut series = Vec::new();
         let t0 = Instant::now();
@@ -318,7 +306,10 @@ async fn bench_concurrent(url: &str, pid: u32, streams: usize, seconds: f64, fra
         })
         .collect();
     let mut all: Vec<f64> = timed.iter().map(|&(_, r)| r).collect();
-    let (s1, c1) = (cpu_s(&pid.to_string()), cpu_s("self"));
+    let (s1, c1) = (
+        pid_cpu_s(pid).unwrap_or(f64::NAN),
+        process_cpu_s().unwrap_or(f64::NAN),
+    );
     let series = sampler.await.expect("sampler");
     all.sort_by(f64::total_cmp);
     println!(
@@ -363,6 +354,7 @@ fn main() {
         serve_child();
         return;
     }
+    let host = HostWatch::start();
     let only = flag("--only");
     let run = |phase: &str| only.as_deref().is_none_or(|o| o == phase);
     let seconds: f64 = flag("--seconds")
@@ -377,6 +369,7 @@ fn main() {
         bench_core();
     }
     if !(run("one") || run("many")) {
+        println!("{}", host.finish());
         return;
     }
     let exe = std::env::current_exe().expect("exe");
@@ -407,4 +400,5 @@ fn main() {
     });
     drop(child.stdin.take());
     let _ = child.wait();
+    println!("{}", host.finish());
 }

@@ -7,12 +7,18 @@
 //! single-column CSV <= 2 s.
 //!
 //! Run with `cargo bench --bench trace`; set DRIFTLAB_BENCH_N to change the sample count.
+//!
+//! The last line printed is the host's speed at the start and at the end and the steal
+//! time in between (`common::HostWatch`), to tell a slow host from slow code.
+
+mod common;
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use common::{HostWatch, thread_cpu_s};
 use driftlab::trace::{ColumnSelector, Format, ReadOptions, WriteOptions, read_path, write_path};
 
 fn samples(n: usize) -> Vec<f64> {
@@ -31,25 +37,18 @@ fn samples(n: usize) -> Vec<f64> {
         .collect()
 }
 
-/// Seconds this thread has spent on a CPU (Linux `/proc/thread-self/schedstat`), if known.
-/// On a shared machine wall time includes waiting for a core; CPU time does not.
-fn cpu_seconds() -> Option<f64> {
-    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
-    Some(ns * 1e-9)
-}
-
-/// Best wall and CPU seconds over `runs` runs, and the last result.
+/// Best wall and on-CPU seconds of this thread over `runs` runs, and the last result. On a
+/// shared machine wall time includes waiting for a core; CPU time does not.
 fn best_of<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64, T) {
     let mut best = f64::INFINITY;
     let mut best_cpu = f64::INFINITY;
     let mut last = None;
     for _ in 0..runs {
-        let c = cpu_seconds();
+        let c = thread_cpu_s();
         let t = Instant::now();
         let out = f();
         best = best.min(t.elapsed().as_secs_f64());
-        if let (Some(c0), Some(c1)) = (c, cpu_seconds()) {
+        if let (Some(c0), Some(c1)) = (c, thread_cpu_s()) {
             best_cpu = best_cpu.min(c1 - c0);
         }
         last = Some(out);
@@ -62,6 +61,7 @@ fn size_mb(path: &Path) -> f64 {
 }
 
 fn main() {
+    let host = HostWatch::start();
     let n: usize = std::env::var("DRIFTLAB_BENCH_N")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -142,4 +142,5 @@ fn main() {
     report("json", &json, &ReadOptions::default());
 
     let _ = std::fs::remove_dir_all(&dir);
+    println!("{}", host.finish());
 }
