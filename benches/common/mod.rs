@@ -1,19 +1,22 @@
 //! Support shared by the benches (`mod common;` in each): CPU time of this process, of this
-//! thread or of another process, the load average, the machine's steal time, and a probe of
-//! the host's speed, so that a reader can tell a slow host from slow code.
+//! thread or of another process, the load average, the machine's steal time, and two probes
+//! of the host's speed, so that a reader can tell a slow host from slow code.
 //!
 //! The machine is a VM on a shared host whose speed varies by up to ~1.7x from hour to hour
-//! for the same binary, and the kernel's steal counter does not always show it. The probe
+//! for the same binary, and the kernel's steal counter does not always show it. One probe
 //! times a chain of dependent f64 additions: its speed depends on nothing but the core's
 //! clock and the share of it the VM gets, so it moves with the host and not with our code.
-//! [`HostWatch`] runs it at the start and at the end of a bench and prints both, with the
+//! The other reads a 128 MB buffer: the engine's passes over 80-120 MB arrays run partly
+//! from the host's shared 300 MB L3, and this rate shows how much of it is left to us (on
+//! 2026-12-15 it ranged from 9 to 17 GB/s while the add chain moved far less).
+//! [`HostWatch`] runs both at the start and at the end of a bench and prints them, with the
 //! steal time in between and the load average.
 //!
 //! Linux only (`/proc`); elsewhere the readers return `None` (or "?"). USER_HZ, the unit of
 //! `/proc/<pid>/stat` and `/proc/stat`, is taken as 100: it is 100 on every Linux
 //! architecture the project runs on, and reading it needs `sysconf`, which std does not offer.
-//! The probe takes about 0.05-0.1 s here (5e7 adds); everything else is one small file read,
-//! O(1) time and memory.
+//! The probes take about 0.05-0.1 s (5e7 adds) and 0.1 s (a 128 MB buffer, freed after)
+//! here; everything else is one small file read, O(1) time and memory.
 //!
 //! Not a bench target: Cargo only takes `benches/*.rs` and `benches/*/main.rs` as such.
 
@@ -112,9 +115,34 @@ pub fn add_chain_ns() -> f64 {
     per_add[CHUNKS / 2]
 }
 
+/// Read bandwidth in GB/s over a 128 MB buffer, the best of 3 passes (about 0.1 s with the
+/// fill). The size is that of the engine's working sets (an 80 MB trace, a 120 MB phase
+/// store) and below the host's 300 MB L3, which the VM shares with other tenants: this rate
+/// moves with how much of that cache the neighbours leave us, which the add chain cannot
+/// see, and memory-bound passes slow down with it.
+pub fn read_bandwidth_gbs() -> f64 {
+    const LEN: usize = 16 << 20;
+    let buf = vec![1.0_f64; LEN];
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let t0 = Instant::now();
+        // Eight independent sums, so the pass is bound by the reads, not by add latency.
+        let mut acc = [0.0_f64; 8];
+        for c in black_box(&buf).chunks_exact(8) {
+            for (a, v) in acc.iter_mut().zip(c) {
+                *a += v;
+            }
+        }
+        black_box(acc);
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    (LEN * 8) as f64 / best / 1e9
+}
+
 /// The host's speed at the start and end of a bench, and the steal time in between.
 pub struct HostWatch {
     start_ns: f64,
+    start_gbs: f64,
     steal0: Option<f64>,
     started: Instant,
 }
@@ -126,16 +154,19 @@ impl HostWatch {
         let started = Instant::now();
         Self {
             start_ns: add_chain_ns(),
+            start_gbs: read_bandwidth_gbs(),
             steal0,
             started,
         }
     }
 
-    /// Runs the probe again and returns the line to print, e.g. `host: dependent f64 add
-    /// 0.84 ns at start, 0.86 ns at end (about 2.38 and 2.33 GHz at 2 cycles per add); steal
-    /// 0.42 s during the bench (71 s, all CPUs); load average 0.50 1.46 1.77`.
+    /// Runs the probes again and returns the line to print, e.g. `host: dependent f64 add
+    /// 0.84 ns at start, 0.86 ns at end (about 2.38 and 2.33 GHz at 2 cycles per add); read
+    /// 128 MB at 14.1 and 13.2 GB/s; steal 0.42 s during the bench (71 s, all CPUs); load
+    /// average 0.50 1.46 1.77`.
     pub fn finish(&self) -> String {
         let end_ns = add_chain_ns();
+        let end_gbs = read_bandwidth_gbs();
         let wall = self.started.elapsed().as_secs_f64();
         let steal = match (self.steal0, steal_s()) {
             (Some(a), Some(b)) => format!("{:.2} s", b - a),
@@ -143,11 +174,13 @@ impl HostWatch {
         };
         format!(
             "host: dependent f64 add {:.2} ns at start, {end_ns:.2} ns at end (about {:.2} and \
-             {:.2} GHz at {ADD_LATENCY_CYCLES} cycles per add); steal {steal} during the bench \
-             ({wall:.0} s, all CPUs); load average {}",
+             {:.2} GHz at {ADD_LATENCY_CYCLES} cycles per add); read 128 MB at {:.1} and \
+             {end_gbs:.1} GB/s; steal {steal} during the bench ({wall:.0} s, all CPUs); load \
+             average {}",
             self.start_ns,
             ADD_LATENCY_CYCLES / self.start_ns,
             ADD_LATENCY_CYCLES / end_ns,
+            self.start_gbs,
             load_average()
         )
     }
