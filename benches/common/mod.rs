@@ -8,7 +8,7 @@
 //! clock and the share of it the VM gets, so it moves with the host and not with our code.
 //! The other reads a 128 MB buffer: the engine's passes over 80-120 MB arrays run partly
 //! from the host's shared 300 MB L3, and this rate shows how much of it is left to us (on
-//! 2026-12-15 it ranged from 9 to 17 GB/s while the add chain moved far less).
+//! 2026-12-15 a read of 800 MB ranged from 6 to 17 GB/s while the add chain moved far less).
 //! [`HostWatch`] runs both at the start and at the end of a bench and prints them, with the
 //! steal time in between and the load average.
 //!
