@@ -653,9 +653,12 @@ function renderPsd(report) {
   fig('fig-psd', { xscale: 'log', yscale: 'log', xlabel: 'frequency (Hz)', ylabel: 'PSD (nm\u00b2/Hz)', height: 320 }).setData(
     f.length && d.length ? [{ kind: 'line', x: f, y: d, color: COLORS.third, label: `residual of ${modelName(cand)}` }] : [],
   );
-  $('#psd-note').textContent = isNum(psd.flatness)
+  const welch = isNum(psd.segments) && isNum(psd.segment_len)
+    ? ` Welch: ${psd.segments} ${psd.overlap === 'half' ? 'half-overlapping' : 'disjoint'} Hann segments of ${psd.segment_len} samples.`
+    : '';
+  $('#psd-note').textContent = (isNum(psd.flatness)
     ? `Spectral flatness ${fmtNum(psd.flatness)} (1 = perfectly white).`
-    : 'A white residual has a flat spectrum.';
+    : 'A white residual has a flat spectrum.') + welch;
 }
 
 function renderCandidates(report) {
