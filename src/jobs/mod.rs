@@ -17,6 +17,7 @@
 //! compensated copy in memory while it runs (16 bytes per sample) plus what the pipeline needs.
 
 pub mod queue;
+mod trim;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
@@ -498,7 +499,10 @@ impl JobManager {
         let deadline = Instant::now() + self.config.job_timeout;
         let flags = active.clone();
         let ran = tokio::task::spawn_blocking(move || {
-            run_blocking(&files, job_id, &trace, &options, &flags, deadline)
+            let ran = run_blocking(&files, job_id, &trace, &options, &flags, deadline);
+            // The job's trace, working copy and phase store are freed by now.
+            trim::release_freed_memory();
+            ran
         })
         .await;
         match ran {
