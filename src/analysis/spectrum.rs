@@ -28,10 +28,11 @@
 //! 1/36`), so by Welch's variance formula the degrees of freedom are about
 //! `2 (2K) / (1 + 2/36) = 3.8 K`, for twice the FFTs.
 //!
-//! Complexity O(N log L) (one real FFT of length L per segment, N/L or about 2N/L segments), memory
-//! O(L): the FFT is planned once and its buffers are reused for every segment. The same
-//! average can be fed block by block (`WelchStream`, for residuals that are produced in blocks
-//! and never stored): it keeps at most 4L samples and forms exactly the segments of [`welch`].
+//! Complexity O(N log L) (one real FFT of length L per segment, N/L or about 2N/L
+//! segments), memory O(L): the FFT is planned once and its buffers are reused for every
+//! segment. The same average can be fed block by block (`WelchStream`, for residuals that are
+//! produced in blocks and never stored): it keeps at most 4L samples and forms exactly the
+//! segments of [`welch_with_overlap`].
 //! One thread; model selection runs several of these side by side.
 
 use realfft::RealFftPlanner;
