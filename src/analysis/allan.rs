@@ -404,24 +404,33 @@ fn curve(
         .map(|i| given[i].is_none() && !keep_previous(i))
         .collect();
     let lag1 = || noise_id::identify_lag1(x, &prep, kind, &ms, &wanted);
-    let (store, mut identified) = if parallel && x.len() >= PARALLEL_MIN_SAMPLES {
-        std::thread::scope(|scope| {
+    let spare = buffers.store.take();
+    let (store, sums, mut identified) = if !parallel {
+        // One thread: the near Allan sums run inside the build, on the newest points while
+        // they are in cache, instead of a second pass over the store.
+        let mut fused = sums::FusedSums::new(&ms, np);
+        let store =
+            PhaseStore::build_visiting(x, kind, &prep, spare, &mut |hi, lo| fused.advance(hi, lo));
+        let sums = fused.finish(&store);
+        (store, sums, lag1())
+    } else if x.len() >= PARALLEL_MIN_SAMPLES {
+        let (store, identified) = std::thread::scope(|scope| {
             let handle = scope.spawn(lag1);
-            let store = PhaseStore::build(x, kind, &prep, buffers.store.take());
+            let store = PhaseStore::build(x, kind, &prep, spare);
             // The worker runs only this module's code; a panic there is a bug, re-raise it.
             let identified = handle
                 .join()
                 .unwrap_or_else(|p| std::panic::resume_unwind(p));
             (store, identified)
-        })
+        });
+        let sums = sums::allan_sums(&store, &ms, true);
+        (store, sums, identified)
     } else {
-        (
-            PhaseStore::build(x, kind, &prep, buffers.store.take()),
-            lag1(),
-        )
+        let store = PhaseStore::build(x, kind, &prep, spare);
+        let sums = sums::allan_sums(&store, &ms, true);
+        (store, sums, lag1())
     };
     debug_assert_eq!(store.len(), np);
-    let sums = sums::allan_sums(&store, &ms, parallel);
     noise_id::identify_few_points(&store, &sums, &wanted, &mut identified);
     let mut points = Vec::with_capacity(n_taus);
     let mut previous_alpha = 0;

@@ -134,6 +134,20 @@ impl PhaseStore {
         prep: &Prepared,
         spare: Option<PhaseStore>,
     ) -> Self {
+        Self::build_visiting(x, kind, prep, spare, &mut |_, _| {})
+    }
+
+    /// [`PhaseStore::build`], calling `visit` with the parts built so far (the first `k`
+    /// points of `hi` and `lo`) every [`VISIT_EVERY`] points and once at the end, so that
+    /// work on the newest points can run while they are still in cache. The store is the
+    /// same whatever `visit` does.
+    pub(crate) fn build_visiting(
+        x: &[f64],
+        kind: DataKind,
+        prep: &Prepared,
+        spare: Option<PhaseStore>,
+        visit: &mut dyn FnMut(&[f64], &[f32]),
+    ) -> Self {
         let n_phase = match kind {
             DataKind::Frequency => x.len() + 1,
             DataKind::Phase => x.len(),
@@ -143,12 +157,17 @@ impl PhaseStore {
         let mut hi_buf = Aligned::reuse_or_zeroed(spare_hi, n_phase);
         let mut lo_buf = Aligned::reuse_or_zeroed(spare_lo, n_phase);
         let (hi, lo) = (hi_buf.as_mut_slice(), lo_buf.as_mut_slice());
+        let step = Step {
+            scale,
+            reference,
+            grid,
+        };
         match kind {
             DataKind::Frequency => {
                 (hi[0], lo[0]) = (0.0, 0.0);
-                running_sum(x, scale, reference, grid, &mut hi[1..], &mut lo[1..]);
+                running_sum(x, step, hi, lo, visit);
             }
-            DataKind::Phase => offsets(x, scale, reference, grid, hi, lo),
+            DataKind::Phase => offsets(x, step, hi, lo, visit),
         }
         Self {
             hi: hi_buf,
@@ -236,55 +255,76 @@ fn prefer_huge_pages<T>(buf: &mut [T]) {
 /// Samples per chunk of the running sum (its buffers stay in L1).
 const CHUNK: usize = 1024;
 
-/// `hi + lo` = the running sum of `x_j * scale - reference` (Kahan-Babuska: the rounding
-/// errors are collected in a second accumulator). Done in chunks so the elementwise work
-/// (the exact input differences, the split onto the grid) vectorises and only one add per
-/// sample stays on the loop-carried chain.
-fn running_sum(x: &[f64], scale: f64, reference: f64, grid: f64, hi: &mut [f64], lo: &mut [f32]) {
+/// Phase points between two calls of a build's visitor: four chunks, a few tens of KiB.
+const VISIT_EVERY: usize = 4 * CHUNK;
+
+/// The scaling of the samples onto the store's grid (from [`Prepared`]).
+#[derive(Debug, Clone, Copy)]
+struct Step {
+    scale: f64,
+    reference: f64,
+    grid: f64,
+}
+
+/// `hi[1..] + lo[1..]` = the running sum of `x_j * scale - reference` (Kahan-Babuska: the
+/// rounding errors are collected in a second accumulator); `hi[0]`, `lo[0]` are left as they
+/// are. Done in chunks so the elementwise work (the exact input differences, the split onto
+/// the grid) vectorises and only one add per sample stays on the loop-carried chain. The
+/// chunks only group elementwise work: the carried `(acc, err)` sees every sample in order,
+/// so neither the chunk length nor the visits change a value.
+fn running_sum(
+    x: &[f64],
+    step: Step,
+    hi: &mut [f64],
+    lo: &mut [f32],
+    visit: &mut dyn FnMut(&[f64], &[f32]),
+) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
             // requirement of a `target_feature` function; its body is safe code.
-            return unsafe { running_sum_avx2(x, scale, reference, grid, hi, lo) };
+            return unsafe { running_sum_avx2(x, step, hi, lo, visit) };
         }
     }
-    running_sum_body(x, scale, reference, grid, hi, lo);
+    running_sum_body(x, step, hi, lo, visit);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn running_sum_avx2(
     x: &[f64],
-    scale: f64,
-    reference: f64,
-    grid: f64,
+    step: Step,
     hi: &mut [f64],
     lo: &mut [f32],
+    visit: &mut dyn FnMut(&[f64], &[f32]),
 ) {
-    running_sum_body(x, scale, reference, grid, hi, lo);
+    running_sum_body(x, step, hi, lo, visit);
 }
 
 #[inline(always)]
 fn running_sum_body(
     x: &[f64],
-    scale: f64,
-    reference: f64,
-    grid: f64,
+    step: Step,
     hi: &mut [f64],
     lo: &mut [f32],
+    visit: &mut dyn FnMut(&[f64], &[f32]),
 ) {
+    let Step {
+        scale,
+        reference,
+        grid,
+    } = step;
     let mut d_hi = [0.0_f64; CHUNK];
     let mut d_lo = [0.0_f64; CHUNK];
     let mut err_buf = [0.0_f64; CHUNK];
     let (mut acc, mut err) = (0.0_f64, 0.0_f64);
-    for ((xs, hs), ls) in x
-        .chunks(CHUNK)
-        .zip(hi.chunks_mut(CHUNK))
-        .zip(lo.chunks_mut(CHUNK))
-    {
+    // Phase point `k + 1` is the sum of samples `0..=k`.
+    for (c, xs) in x.chunks(CHUNK).enumerate() {
         let n = xs.len();
+        let first = 1 + c * CHUNK;
+        let (hs, ls) = (&mut hi[first..first + n], &mut lo[first..first + n]);
         for ((v, a), b) in xs.iter().zip(&mut d_hi[..n]).zip(&mut d_lo[..n]) {
             (*a, *b) = two_sum(v * scale, -reference);
         }
@@ -302,22 +342,42 @@ fn running_sum_body(
             *e_out = err;
         }
         split_onto_grid(hs, &err_buf[..n], ls, grid);
+        let built = first + n;
+        if built % VISIT_EVERY == 1 || built == hi.len() {
+            visit(&hi[..built], &lo[..built]);
+        }
+    }
+    if x.is_empty() {
+        visit(&hi[..1], &lo[..1]);
     }
 }
 
 /// Phase data: `hi + lo` = `x * scale - reference`, exactly.
-fn offsets(x: &[f64], scale: f64, reference: f64, grid: f64, hi: &mut [f64], lo: &mut [f32]) {
+fn offsets(
+    x: &[f64],
+    step: Step,
+    hi: &mut [f64],
+    lo: &mut [f32],
+    visit: &mut dyn FnMut(&[f64], &[f32]),
+) {
+    let Step {
+        scale,
+        reference,
+        grid,
+    } = step;
     let mut err_buf = [0.0_f64; CHUNK];
-    for ((xs, hs), ls) in x
-        .chunks(CHUNK)
-        .zip(hi.chunks_mut(CHUNK))
-        .zip(lo.chunks_mut(CHUNK))
-    {
+    for (c, xs) in x.chunks(CHUNK).enumerate() {
         let n = xs.len();
+        let first = c * CHUNK;
+        let (hs, ls) = (&mut hi[first..first + n], &mut lo[first..first + n]);
         for ((v, h), e) in xs.iter().zip(hs.iter_mut()).zip(&mut err_buf[..n]) {
             (*h, *e) = two_sum(v * scale, -reference);
         }
         split_onto_grid(hs, &err_buf[..n], ls, grid);
+        let built = first + n;
+        if built % VISIT_EVERY == 0 || built == hi.len() {
+            visit(&hi[..built], &lo[..built]);
+        }
     }
 }
 

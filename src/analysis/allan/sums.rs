@@ -121,37 +121,86 @@ impl Plan {
     }
 }
 
-/// The sums for every `m` in `ms` (each must satisfy `2m < store.len()`), on two threads
-/// when `parallel`. The result does not depend on `parallel`: the work is cut into the same
-/// two halves either way, each summed in a fixed order, and the halves are added last.
-pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Vec<TauSum> {
-    let np = store.len();
-    let terms: Vec<usize> = ms.iter().map(|&m| np.saturating_sub(2 * m)).collect();
-    let plan = Plan::new(ms);
-    let near_terms: Vec<usize> = plan.near.iter().map(|&t| terms[t]).collect();
-    let n_blocks = near_terms
-        .iter()
-        .copied()
-        .max()
-        .unwrap_or(0)
-        .div_ceil(BLOCK);
-    let split = balanced_split(&near_terms, n_blocks);
-    let half = |first: bool| {
-        let mut acc = vec![Compensated::default(); ms.len()];
-        let blocks = if first { 0..split } else { split..n_blocks };
-        near_pass(store, ms, &terms, &plan.near, blocks, &mut acc);
-        for g in &plan.groups {
+/// How the terms of every factor are cut up: the plan, the term counts and the near blocks
+/// with the block that halves their work. Both orders of evaluation ([`allan_sums`],
+/// [`FusedSums`]) use it, so they sum the same blocks and windows.
+#[derive(Debug, Clone)]
+struct Layout {
+    terms: Vec<usize>,
+    plan: Plan,
+    n_blocks: usize,
+    split: usize,
+}
+
+impl Layout {
+    fn new(ms: &[usize], np: usize) -> Self {
+        let terms: Vec<usize> = ms.iter().map(|&m| np.saturating_sub(2 * m)).collect();
+        let plan = Plan::new(ms);
+        let near_terms: Vec<usize> = plan.near.iter().map(|&t| terms[t]).collect();
+        let n_blocks = near_terms
+            .iter()
+            .copied()
+            .max()
+            .unwrap_or(0)
+            .div_ceil(BLOCK);
+        let split = balanced_split(&near_terms, n_blocks);
+        Self {
+            terms,
+            plan,
+            n_blocks,
+            split,
+        }
+    }
+
+    /// The near blocks of the first (`0..split`) or the second half.
+    fn blocks(&self, first: bool) -> Range<usize> {
+        if first {
+            0..self.split
+        } else {
+            self.split..self.n_blocks
+        }
+    }
+
+    /// The chain walks of one half of every far group, in group order.
+    fn far_half(&self, store: &PhaseStore, ms: &[usize], first: bool, acc: &mut [Compensated]) {
+        for g in &self.plan.groups {
             let chains = g.stride / g.window;
             let range = if first {
                 0..chains / 2
             } else {
                 chains / 2..chains
             };
-            chain_walks(store, ms, &terms, g, range, &mut acc);
+            chain_walks(store, ms, &self.terms, g, range, acc);
         }
+    }
+
+    /// The two halves' totals added, one [`TauSum`] per factor.
+    fn combine(&self, ms: &[usize], first: &[Compensated], second: &[Compensated]) -> Vec<TauSum> {
+        ms.iter()
+            .zip(&self.terms)
+            .zip(first.iter().zip(second))
+            .map(|((&m, &t), (a, b))| TauSum {
+                m,
+                sum_sq: a.value() + b.value(),
+                terms: t,
+            })
+            .collect()
+    }
+}
+
+/// The sums for every `m` in `ms` (each must satisfy `2m < store.len()`), on two threads
+/// when `parallel`. The result does not depend on `parallel`: the work is cut into the same
+/// two halves either way, each summed in a fixed order, and the halves are added last.
+pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Vec<TauSum> {
+    let layout = Layout::new(ms, store.len());
+    let half = |first: bool| {
+        let mut acc = vec![Compensated::default(); ms.len()];
+        let (hi, lo) = (store.hi(), store.lo());
+        near_pass(hi, lo, ms, &layout, layout.blocks(first), &mut acc);
+        layout.far_half(store, ms, first, &mut acc);
         acc
     };
-    let work: usize = terms.iter().sum();
+    let work: usize = layout.terms.iter().sum();
     let (first, second) = if parallel && work >= PARALLEL_MIN_TERMS {
         std::thread::scope(|scope| {
             let handle = scope.spawn(|| half(false));
@@ -166,15 +215,71 @@ pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Ve
     } else {
         (half(true), half(false))
     };
-    ms.iter()
-        .zip(&terms)
-        .zip(first.iter().zip(&second))
-        .map(|((&m, &t), (a, b))| TauSum {
-            m,
-            sum_sq: a.value() + b.value(),
-            terms: t,
-        })
-        .collect()
+    layout.combine(ms, &first, &second)
+}
+
+/// [`allan_sums`] on one thread, with the near pass run while the phase store is being
+/// built: [`FusedSums::advance`] sums every near block whose streams the store already holds,
+/// while they are still in cache, and [`FusedSums::finish`] adds the chain walks over the
+/// complete store. Each half's accumulators receive the same block and window sums in the
+/// same order as in [`allan_sums`] (the near blocks of a half in order, then that half of
+/// every far group's chains), so the result is bitwise the same.
+#[derive(Debug, Clone)]
+pub(crate) struct FusedSums<'a> {
+    ms: &'a [usize],
+    layout: Layout,
+    /// Phase points a near block's streams reach past its first term: the block length
+    /// plus twice the largest near factor.
+    reach: usize,
+    np: usize,
+    next_block: usize,
+    first: Vec<Compensated>,
+    second: Vec<Compensated>,
+}
+
+impl<'a> FusedSums<'a> {
+    /// Sums for the factors `ms` (each with `2m < np`) of a store of `np` points.
+    pub(crate) fn new(ms: &'a [usize], np: usize) -> Self {
+        let layout = Layout::new(ms, np);
+        let widest = layout.plan.near.iter().map(|&t| ms[t]).max().unwrap_or(0);
+        Self {
+            ms,
+            layout,
+            reach: BLOCK + 2 * widest,
+            np,
+            next_block: 0,
+            first: vec![Compensated::default(); ms.len()],
+            second: vec![Compensated::default(); ms.len()],
+        }
+    }
+
+    /// Sums the near blocks, in order, whose streams lie inside `hi` and `lo`, the first
+    /// `hi.len()` points of the store being built.
+    pub(crate) fn advance(&mut self, hi: &[f64], lo: &[f32]) {
+        let built = hi.len().min(lo.len());
+        let start = self.next_block;
+        let mut end = start;
+        while end < self.layout.n_blocks && (end * BLOCK + self.reach).min(self.np) <= built {
+            end += 1;
+        }
+        if end == start {
+            return;
+        }
+        let split = self.layout.split;
+        let (ms, layout) = (self.ms, &self.layout);
+        near_pass(hi, lo, ms, layout, start..end.min(split), &mut self.first);
+        near_pass(hi, lo, ms, layout, start.max(split)..end, &mut self.second);
+        self.next_block = end;
+    }
+
+    /// The totals, once `store` (the complete store of `np` points) is built.
+    pub(crate) fn finish(mut self, store: &PhaseStore) -> Vec<TauSum> {
+        assert_eq!(store.len(), self.np, "the store has the length the sums were set up for");
+        self.advance(store.hi(), store.lo());
+        self.layout.far_half(store, self.ms, true, &mut self.first);
+        self.layout.far_half(store, self.ms, false, &mut self.second);
+        self.layout.combine(self.ms, &self.first, &self.second)
+    }
 }
 
 /// Neumaier's compensated sum of block sums: the per-tau total then carries no rounding
@@ -219,22 +324,26 @@ fn balanced_split(terms: &[usize], n_blocks: usize) -> usize {
     n_blocks
 }
 
-/// The near pass over the given blocks: each block is summed for every near factor before
-/// moving on, so the block's streams are read from memory once for all of them.
+/// The near pass over the given blocks of the phase points `hi`, `lo` (the store or the
+/// part of it built so far, long enough for the blocks): each block is summed for every
+/// near factor before moving on, so the block's streams are read from memory once for all
+/// of them.
 fn near_pass(
-    store: &PhaseStore,
+    hi: &[f64],
+    lo: &[f32],
     ms: &[usize],
-    terms: &[usize],
-    near: &[usize],
+    layout: &Layout,
     blocks: Range<usize>,
     acc: &mut [Compensated],
 ) {
+    let terms = &layout.terms;
     for b in blocks {
         let start = b * BLOCK;
-        for &t in near {
+        for &t in &layout.plan.near {
             if start < terms[t] {
                 acc[t].add(block_sum(
-                    store,
+                    hi,
+                    lo,
                     ms[t],
                     start,
                     (start + BLOCK).min(terms[t]),
@@ -278,7 +387,7 @@ fn chain_walks(
             for &t in &g.members {
                 if i0 < terms[t] {
                     let i1 = (i0 + g.window).min(terms[t]);
-                    acc[t].add(block_sum(store, ms[t], i0, i1));
+                    acc[t].add(block_sum(store.hi(), store.lo(), ms[t], i0, i1));
                 }
             }
             i0 += g.stride;
@@ -295,9 +404,9 @@ fn chain_walks(
 /// slow only on CPUs without FMA, which also lack AVX2).
 const LANES: usize = 16;
 
-/// `sum_{i=i0}^{i1-1} D_i(m)^2`, `D_i = P_{i+2m} - 2 P_{i+m} + P_i` from the two-part phase.
-pub(crate) fn block_sum(store: &PhaseStore, m: usize, i0: usize, i1: usize) -> f64 {
-    let (hi, lo) = (store.hi(), store.lo());
+/// `sum_{i=i0}^{i1-1} D_i(m)^2`, `D_i = P_{i+2m} - 2 P_{i+m} + P_i` from the two-part phase
+/// `hi`, `lo` (a store's parts or their first points).
+fn block_sum(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
     // The three streams must lie inside the store; the kernels rely on it.
     assert!(i0 <= i1 && i1 + 2 * m <= hi.len() && hi.len() == lo.len());
     #[cfg(target_arch = "x86_64")]
