@@ -38,8 +38,18 @@ fn assert_pair_matches_singles(a: &[f64], b: &[f64], kind: DataKind, taus: TauSp
     let sb = overlapping_adev(b, 1e3, kind, &opts).expect("second single curve");
     assert!(!pa.points.is_empty());
     // `AllanCurve`'s equality compares every field of every point exactly (f64 `==`).
-    assert_eq!(pa, sa, "first curve, {kind:?}, {taus:?}, {} samples", a.len());
-    assert_eq!(pb, sb, "second curve, {kind:?}, {taus:?}, {} samples", b.len());
+    assert_eq!(
+        pa,
+        sa,
+        "first curve, {kind:?}, {taus:?}, {} samples",
+        a.len()
+    );
+    assert_eq!(
+        pb,
+        sb,
+        "second curve, {kind:?}, {taus:?}, {} samples",
+        b.len()
+    );
 }
 
 fn factor_lists(n: usize) -> Vec<TauSpec> {

@@ -48,7 +48,11 @@
 //! passes over the samples for the noise identification of all taus (O(N/m) per tau);
 //! O(1) per tau for the EDF. A single curve uses two threads: the noise identification runs
 //! while the phase is built, then the Allan sums are split in halves;
-//! [`overlapping_adev_pair`] puts one curve on each thread instead. Memory: 12 bytes per
+//! [`overlapping_adev_pair`] puts one curve on each thread instead, and there a curve runs
+//! the near Allan sums (taus below 4096) and the lag-1 noise identification from inside the
+//! phase build, on the points and samples just written and read, so that neither the
+//! blocked pass over the phase nor the identification's pass over the samples goes to
+//! memory again (same blocks, chunks and order: the same curve to the last bit). Memory: 12 bytes per
 //! phase point plus O(taus); [`overlapping_adev_reusing`] lets a second curve build its
 //! phase in the first one's memory instead of a fresh allocation.
 
@@ -409,10 +413,15 @@ fn curve(
         // One thread: the near Allan sums run inside the build, on the newest points while
         // they are in cache, instead of a second pass over the store.
         let mut fused = sums::FusedSums::new(&ms, np);
-        let store =
-            PhaseStore::build_visiting(x, kind, &prep, spare, &mut |hi, lo| fused.advance(hi, lo));
+        let mut lag = noise_id::Lag1Stream::new(x.len(), &prep, kind, &ms, &wanted);
+        // Phase point `k` of frequency data needs the samples `..k - 1`.
+        let lead = usize::from(kind == DataKind::Frequency);
+        let store = PhaseStore::build_visiting(x, kind, &prep, spare, &mut |hi, lo| {
+            fused.advance(hi, lo);
+            lag.feed(x, hi.len() - lead);
+        });
         let sums = fused.finish(&store);
-        (store, sums, lag1())
+        (store, sums, lag.finish(x))
     } else if x.len() >= PARALLEL_MIN_SAMPLES {
         let (store, identified) = std::thread::scope(|scope| {
             let handle = scope.spawn(lag1);

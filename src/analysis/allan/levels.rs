@@ -4,11 +4,13 @@
 //! `v_k = sum_{j<m} x_{km+j}`, `k < floor(N/m)`; for phase data it is the decimated phase
 //! `v_k = x_{km}`, `k < ceil(N/m)` (Riley & Greenhall 2004; allantools' `autocorr_noise_id`).
 //! Samples enter as `x * scale - reference` (the phase store's exact power-of-two scale and
-//! a centring offset, the scaled mean, so neither huge values nor offsets reach the sums). Each requested factor is derived from the largest requested factor
+//! a centring offset, the scaled mean, so neither huge values nor offsets reach the sums).
+//! Each requested factor is derived from the largest requested factor
 //! dividing it (or from the samples): an octave list is a chain 1 -> 2 -> 4 -> ..., a decade
 //! list a tree 1 -> 2 -> {4, 10 -> {20 -> {40, 100 -> ...}}}. The samples are streamed in
 //! chunks; every level turns its parent's chunk into its own and hands it to a visitor, so
-//! all levels are served by one sequential read of the input.
+//! all levels are served by one sequential read of the input. The chunks can also be fed
+//! one at a time (`Cascade::feed`), as another pass over the samples reaches them.
 //!
 //! Cost: one pass over the `N` samples plus `O(N / parent factor)` per level (O(N) in all for
 //! octave and decade lists); memory one chunk per level.
@@ -51,6 +53,8 @@ pub(crate) trait Visitor {
 pub(crate) struct Cascade {
     kind: DataKind,
     levels: Vec<Level>,
+    /// The current root chunk, `x * scale - reference`.
+    root: Vec<f64>,
 }
 
 impl Cascade {
@@ -75,7 +79,11 @@ impl Cascade {
                 chunk: Vec::with_capacity(CHUNK / parent_m.max(1) + 1),
             });
         }
-        Self { kind, levels }
+        Self {
+            kind,
+            levels,
+            root: Vec::with_capacity(CHUNK),
+        }
     }
 
     /// Averaging factor of level `i`.
@@ -103,37 +111,57 @@ impl Cascade {
         reference: f64,
         visitor: &mut V,
     ) {
+        self.reset();
+        for (c, xs) in x.chunks(CHUNK).enumerate() {
+            self.feed(c, xs, scale, reference, visitor);
+        }
+    }
+
+    /// Starts a new stream (every level empty).
+    pub(crate) fn reset(&mut self) {
         for l in &mut self.levels {
             l.produced = 0;
             l.carry = 0.0;
             l.carry_n = 0;
         }
-        let mut root = Vec::with_capacity(CHUNK);
-        for (c, xs) in x.chunks(CHUNK).enumerate() {
-            root.clear();
-            root.extend(xs.iter().map(|&v| v * scale - reference));
-            let root_start = c * CHUNK;
-            for i in 0..self.levels.len() {
-                let (done, rest) = self.levels.split_at_mut(i);
-                let level = &mut rest[0];
-                let (input, input_start) = match level.parent {
-                    Some(p) => (&done[p].chunk[..], done[p].produced - done[p].chunk.len()),
-                    None => (&root[..], root_start),
-                };
-                level.chunk.clear();
-                match (self.kind, level.ratio) {
-                    (_, 1) => level.chunk.extend_from_slice(input),
-                    (DataKind::Frequency, _) => sum_groups(level, input),
-                    (DataKind::Phase, _) => decimate(level, input, input_start),
-                }
-                // Never more than the series' length (the last partial group is dropped).
-                let room = level.len - level.produced;
-                level.chunk.truncate(room);
-                let first = level.produced;
-                level.produced += level.chunk.len();
-                if !level.chunk.is_empty() {
-                    visitor.visit(i, first, &level.chunk);
-                }
+    }
+
+    /// Root chunk `c`, the samples `xs = x[c CHUNK..]` (`CHUNK` of them, fewer only for the
+    /// last chunk), after chunks `0..c`: the step of [`Cascade::run`] for one chunk, so that
+    /// a caller can feed the samples as they become available.
+    #[inline(always)]
+    pub(crate) fn feed<V: Visitor>(
+        &mut self,
+        c: usize,
+        xs: &[f64],
+        scale: f64,
+        reference: f64,
+        visitor: &mut V,
+    ) {
+        let Self { kind, levels, root } = self;
+        root.clear();
+        root.extend(xs.iter().map(|&v| v * scale - reference));
+        let root_start = c * CHUNK;
+        for i in 0..levels.len() {
+            let (done, rest) = levels.split_at_mut(i);
+            let level = &mut rest[0];
+            let (input, input_start) = match level.parent {
+                Some(p) => (&done[p].chunk[..], done[p].produced - done[p].chunk.len()),
+                None => (&root[..], root_start),
+            };
+            level.chunk.clear();
+            match (*kind, level.ratio) {
+                (_, 1) => level.chunk.extend_from_slice(input),
+                (DataKind::Frequency, _) => sum_groups(level, input),
+                (DataKind::Phase, _) => decimate(level, input, input_start),
+            }
+            // Never more than the series' length (the last partial group is dropped).
+            let room = level.len - level.produced;
+            level.chunk.truncate(room);
+            let first = level.produced;
+            level.produced += level.chunk.len();
+            if !level.chunk.is_empty() {
+                visitor.visit(i, first, &level.chunk);
             }
         }
     }

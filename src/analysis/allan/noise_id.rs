@@ -30,8 +30,11 @@
 //! nine lag-1 sums of a series and of its two differences are formed in one fused pass
 //! over each chunk (`DiffChain`, AVX2 intrinsics; before, nine separate passes plus two
 //! difference buffers per chunk). The
-//! lag-1 part needs only the samples and their scaling, not the phase store, so a curve runs
-//! it on a second thread while the store is built. For
+//! lag-1 part needs only the samples and their scaling, not the phase store, so a curve on
+//! two threads runs it on the second one while the store is built, and a curve on one
+//! thread feeds it the samples from inside the build (`Lag1Stream`), while they are still
+//! in cache, instead of reading them again; the chunks and their order are the same, so is
+//! the result. For
 //! frequency data one pass suffices: the differenced series do not see a linear trend (their
 //! means absorb it) and the residual's moments follow from the raw ones; a factor whose
 //! residual is too small for that algebra, and phase data (quadratic trend), take two passes
@@ -71,27 +74,150 @@ pub(crate) fn identify_lag1(
     ms: &[usize],
     wanted: &[bool],
 ) -> Vec<Option<i32>> {
-    let np = match kind {
-        DataKind::Frequency => x.len() + 1,
-        DataKind::Phase => x.len(),
-    };
-    let mut out = vec![None; ms.len()];
-    // Lag-1 method for every wanted factor with enough points, all in streaming passes.
-    let acf: Vec<usize> = (0..ms.len())
-        .filter(|&i| wanted[i] && acf_points(np, kind, ms[i]) >= MIN_POINTS_ACF)
-        .collect();
-    let acf_ms: Vec<usize> = acf.iter().map(|&i| ms[i]).collect();
-    for (&i, p) in acf
-        .iter()
-        .zip(lag1_exponents(x, prep.scale, prep.mean, kind, &acf_ms))
-    {
-        let alpha = match kind {
-            DataKind::Phase => p + 2,
-            DataKind::Frequency => p,
+    let mut stream = Lag1Stream::new(x.len(), prep, kind, ms, wanted);
+    stream.feed(x, x.len());
+    stream.finish(x)
+}
+
+/// [`identify_lag1`] with the samples fed as they become available (e.g. while a phase store
+/// is built from them, so that they are read from cache), in the same chunks and order as
+/// one streaming pass: the result is bitwise [`identify_lag1`]'s. For frequency data the
+/// one-pass moments are formed by [`Lag1Stream::feed`]; the factors that need the two-pass
+/// computation, and all factors of phase data, are done in [`Lag1Stream::finish`] from the
+/// samples in memory.
+pub(crate) struct Lag1Stream {
+    kind: DataKind,
+    scale: f64,
+    centre: f64,
+    /// Indices of the factors that get the lag-1 method, and those factors.
+    acf: Vec<usize>,
+    acf_ms: Vec<usize>,
+    n_factors: usize,
+    /// Frequency data: the cascade of `acf_ms` and its one-pass moments.
+    single: Option<(Cascade, FreqPass)>,
+    /// Samples fed so far (a multiple of [`levels::CHUNK`] until the last).
+    fed: usize,
+}
+
+impl Lag1Stream {
+    /// A stream for `n` samples read as `kind`, scaled by `prep`, at the factors `ms`
+    /// (increasing) where `wanted` is set (see [`identify_lag1`]).
+    pub(crate) fn new(
+        n: usize,
+        prep: &Prepared,
+        kind: DataKind,
+        ms: &[usize],
+        wanted: &[bool],
+    ) -> Self {
+        let np = match kind {
+            DataKind::Frequency => n + 1,
+            DataKind::Phase => n,
         };
-        out[i] = Some(alpha.clamp(-2, 2));
+        // Lag-1 method for every wanted factor with enough points.
+        let acf: Vec<usize> = (0..ms.len())
+            .filter(|&i| wanted[i] && acf_points(np, kind, ms[i]) >= MIN_POINTS_ACF)
+            .collect();
+        let acf_ms: Vec<usize> = acf.iter().map(|&i| ms[i]).collect();
+        let single = (kind == DataKind::Frequency && !acf_ms.is_empty()).then(|| {
+            let cascade = Cascade::new(&acf_ms, n, kind);
+            let pass = FreqPass {
+                levels: vec![FreqMoments::default(); cascade.count()],
+                index: (0..levels::CHUNK as i32).map(f64::from).collect(),
+            };
+            (cascade, pass)
+        });
+        Self {
+            kind,
+            scale: prep.scale,
+            centre: prep.mean,
+            acf,
+            acf_ms,
+            n_factors: ms.len(),
+            single,
+            fed: 0,
+        }
     }
-    out
+
+    /// Feeds the samples of `x[..available]` not fed yet, in whole chunks (the last,
+    /// shorter one once `available == x.len()`). `x` is the whole record, the same in every
+    /// call.
+    pub(crate) fn feed(&mut self, x: &[f64], available: usize) {
+        if self.single.is_none() {
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
+                // requirement of a `target_feature` function; its body is safe code.
+                return unsafe { self.feed_avx2(x, available) };
+            }
+        }
+        self.feed_body(x, available);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn feed_avx2(&mut self, x: &[f64], available: usize) {
+        self.feed_body(x, available);
+    }
+
+    /// Every helper is `inline(always)` so that the AVX2 instance above is compiled with
+    /// AVX2 throughout.
+    #[inline(always)]
+    fn feed_body(&mut self, x: &[f64], available: usize) {
+        let Some((cascade, pass)) = &mut self.single else {
+            return;
+        };
+        let available = available.min(x.len());
+        while self.fed < x.len() {
+            let end = (self.fed + levels::CHUNK).min(x.len());
+            if end > available {
+                break;
+            }
+            if self.fed == 0 {
+                cascade.reset();
+            }
+            let c = self.fed / levels::CHUNK;
+            cascade.feed(c, &x[self.fed..end], self.scale, self.centre, pass);
+            self.fed = end;
+        }
+    }
+
+    /// The exponents (see [`identify_lag1`]); `x` is the whole record, fed completely for
+    /// frequency data.
+    pub(crate) fn finish(mut self, x: &[f64]) -> Vec<Option<i32>> {
+        self.feed(x, x.len());
+        let (scale, centre, kind) = (self.scale, self.centre, self.kind);
+        let exponents = match self.single.take() {
+            Some((_, pass)) => {
+                let single: Vec<Option<i32>> =
+                    pass.levels.iter().map(FreqMoments::exponent).collect();
+                let redo: Vec<usize> = (0..self.acf_ms.len())
+                    .filter(|&i| single[i].is_none())
+                    .map(|i| self.acf_ms[i])
+                    .collect();
+                let mut redone = two_pass_exponents(x, scale, centre, kind, &redo).into_iter();
+                single
+                    .into_iter()
+                    .map(|p| p.or_else(|| redone.next()).unwrap_or(0))
+                    .collect()
+            }
+            None if self.acf_ms.is_empty() => Vec::new(),
+            None => two_pass_exponents(x, scale, centre, kind, &self.acf_ms),
+        };
+        let mut out = vec![None; self.n_factors];
+        for (&i, p) in self.acf.iter().zip(exponents) {
+            let alpha = match kind {
+                DataKind::Phase => p + 2,
+                DataKind::Frequency => p,
+            };
+            out[i] = Some(alpha.clamp(-2, 2));
+        }
+        out
+    }
 }
 
 /// Completes `identified` (from [`identify_lag1`]) at the wanted factors it left open, the
@@ -159,70 +285,32 @@ fn rn_alpha(ratio: f64, m: f64) -> i32 {
 }
 
 /// `p = -round(2 delta) - 2 d` of the lag-1 algorithm for each factor in `ms`, the samples
-/// entering as `x * scale - centre`: one pass fits the trends, a second accumulates the
-/// lag-1 sums of the residuals and of their first and second differences.
-fn lag1_exponents(x: &[f64], scale: f64, centre: f64, kind: DataKind, ms: &[usize]) -> Vec<i32> {
+/// entering as `x * scale - centre`, by [`two_pass`].
+fn two_pass_exponents(
+    x: &[f64],
+    scale: f64,
+    centre: f64,
+    kind: DataKind,
+    ms: &[usize],
+) -> Vec<i32> {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
             // requirement of a `target_feature` function; its body is safe code.
-            return unsafe { lag1_exponents_avx2(x, scale, centre, kind, ms) };
+            return unsafe { two_pass_avx2(x, scale, centre, kind, ms) };
         }
     }
-    lag1_exponents_body(x, scale, centre, kind, ms)
+    two_pass(x, scale, centre, kind, ms)
 }
 
+/// Every helper of [`two_pass`] is `inline(always)`, so this instance is compiled with AVX2
+/// throughout.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn lag1_exponents_avx2(
-    x: &[f64],
-    scale: f64,
-    centre: f64,
-    kind: DataKind,
-    ms: &[usize],
-) -> Vec<i32> {
-    lag1_exponents_body(x, scale, centre, kind, ms)
-}
-
-/// Frequency data in one pass (`FreqPass`), falling back to the two passes for levels whose
-/// residual moments are ill-conditioned; phase data in two passes. Every helper is
-/// `inline(always)` so that the AVX2 instance above is compiled with AVX2 throughout. The
-/// cascade's values are centred on the sample mean (`centre`), so no level carries an
-/// offset into the raw moments.
-#[inline(always)]
-fn lag1_exponents_body(
-    x: &[f64],
-    scale: f64,
-    centre: f64,
-    kind: DataKind,
-    ms: &[usize],
-) -> Vec<i32> {
-    if ms.is_empty() {
-        return Vec::new();
-    }
-    match kind {
-        DataKind::Frequency => {
-            let mut cascade = Cascade::new(ms, x.len(), kind);
-            let mut pass = FreqPass {
-                levels: vec![FreqMoments::default(); cascade.count()],
-                index: (0..levels::CHUNK as i32).map(f64::from).collect(),
-            };
-            cascade.run(x, scale, centre, &mut pass);
-            let single: Vec<Option<i32>> = pass.levels.iter().map(FreqMoments::exponent).collect();
-            let redo: Vec<usize> = (0..ms.len())
-                .filter(|&i| single[i].is_none())
-                .map(|i| ms[i])
-                .collect();
-            let mut redone = two_pass(x, scale, centre, kind, &redo).into_iter();
-            single
-                .into_iter()
-                .map(|p| p.or_else(|| redone.next()).unwrap_or(0))
-                .collect()
-        }
-        DataKind::Phase => two_pass(x, scale, centre, kind, ms),
-    }
+fn two_pass_avx2(x: &[f64], scale: f64, centre: f64, kind: DataKind, ms: &[usize]) -> Vec<i32> {
+    two_pass(x, scale, centre, kind, ms)
 }
 
 /// Trend fits in a first pass, lag-1 moments of the residuals and of their first two

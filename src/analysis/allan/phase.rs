@@ -18,8 +18,12 @@
 //! 5e-16 of the data range for N = 1e7, independent of offset and drift.
 //!
 //! Cost: two passes over the input (range and mean, [`Prepared`], then the running sum,
-//! [`PhaseStore::build`], chunked so that all but one add per sample vectorises), O(N);
-//! memory 12 bytes per phase point (an f64 and an f32; the page zeroing of a fresh 120 MB
+//! [`PhaseStore::build`], chunked so that all but one add per sample vectorises; the
+//! carried double-double sees every sample in order, so the chunking changes no value), O(N).
+//! [`PhaseStore::build_visiting`] hands the part built so far to a callback every few
+//! thousand points, so that other passes (the near Allan sums, the lag-1 noise
+//! identification) can run on the newest points and samples while they are in cache.
+//! Memory: 12 bytes per phase point (an f64 and an f32; the page zeroing of a fresh 120 MB
 //! store for 1e7 samples is a sizeable part of building it), on Linux advised onto
 //! transparent huge pages, and both parts start on a 64-byte cache line so that the Allan
 //! kernels' vector loads at multiples of 8 points never straddle two lines.

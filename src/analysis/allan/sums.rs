@@ -20,6 +20,13 @@
 //!   block pass streamed each far factor's regions from memory separately, about one pass
 //!   over the 120 MB store per far factor.
 //!
+//! On one thread ([`FusedSums`]) the near blocks are summed while the phase store is being
+//! built, each as soon as the store holds its streams (`BLOCK + 2 m` points past its first
+//! term for the widest near factor), so they are read from cache and the separate pass
+//! over the store for the near factors disappears; the chain walks follow on the finished
+//! store. Each accumulator receives the same block sums in the same order as in the
+//! separate pass, so the result is bitwise the same.
+//!
 //! Every block or window sum is added to its factor's total by Neumaier's compensated
 //! summation, so the rounding error is ~`BLOCK/16 eps` relative (the per-lane sums within
 //! one block) whatever the number of blocks or their order. The per-tau state is only
@@ -32,8 +39,9 @@
 //! sixteen remainders of a group in one register), AVX2 + FMA (four registers of four
 //! lanes), and portable code (`mul_add`), all with the same sixteen lanes in the same order
 //! and the same roundings, so the result does not depend on the CPU. Memory traffic: one
-//! pass over the store for the near factors and one per far group (three passes for an
-//! octave list); memory O(number of taus). The near blocks are split in two halves by work
+//! pass over the store for the near factors (none on one thread, where they run inside the
+//! build) and one per far group (three passes, or two, for an octave list); memory
+//! O(number of taus). The near blocks are split in two halves by work
 //! and each group's chains in two halves, so one curve can use two threads; each half is
 //! summed in the same fixed order either way, so the result does not depend on `parallel`.
 
@@ -274,10 +282,15 @@ impl<'a> FusedSums<'a> {
 
     /// The totals, once `store` (the complete store of `np` points) is built.
     pub(crate) fn finish(mut self, store: &PhaseStore) -> Vec<TauSum> {
-        assert_eq!(store.len(), self.np, "the store has the length the sums were set up for");
+        assert_eq!(
+            store.len(),
+            self.np,
+            "the store has the length the sums were set up for"
+        );
         self.advance(store.hi(), store.lo());
         self.layout.far_half(store, self.ms, true, &mut self.first);
-        self.layout.far_half(store, self.ms, false, &mut self.second);
+        self.layout
+            .far_half(store, self.ms, false, &mut self.second);
         self.layout.combine(self.ms, &self.first, &self.second)
     }
 }
