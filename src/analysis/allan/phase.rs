@@ -379,7 +379,7 @@ fn offsets(
         }
         split_onto_grid(hs, &err_buf[..n], ls, grid);
         let built = first + n;
-        if built % VISIT_EVERY == 0 || built == hi.len() {
+        if built.is_multiple_of(VISIT_EVERY) || built == hi.len() {
             visit(&hi[..built], &lo[..built]);
         }
     }
