@@ -52,9 +52,9 @@
 //! the near Allan sums (taus below 4096) and the lag-1 noise identification from inside the
 //! phase build, on the points and samples just written and read, so that neither the
 //! blocked pass over the phase nor the identification's pass over the samples goes to
-//! memory again (same blocks, chunks and order: the same curve to the last bit). Memory: 12 bytes per
-//! phase point plus O(taus); [`overlapping_adev_reusing`] lets a second curve build its
-//! phase in the first one's memory instead of a fresh allocation.
+//! memory again (same blocks, chunks and order: the same curve to the last bit). Memory:
+//! 12 bytes per phase point plus O(taus); [`overlapping_adev_reusing`] lets a second curve
+//! build its phase in the first one's memory instead of a fresh allocation.
 
 mod ci;
 mod edf;
