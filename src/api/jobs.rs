@@ -131,10 +131,43 @@ pub struct JobListQuery {
 pub fn options_json(options: Option<Value>) -> Result<String, ApiError> {
     let options: Options = match options {
         None | Some(Value::Null) => Options::default(),
-        Some(v) => serde_json::from_value(v)
-            .map_err(|e| ApiError::unprocessable("invalid-options", format!("options: {e}")))?,
+        Some(mut v) => {
+            whole_numbers_as_integers(&mut v);
+            serde_json::from_value(v)
+                .map_err(|e| ApiError::unprocessable("invalid-options", format!("options: {e}")))?
+        }
     };
     serde_json::to_string(&options).map_err(|e| ApiError::internal("serialising options", e))
+}
+
+/// Rewrites every number written with a fraction or exponent whose value is a whole number
+/// (`2056.0`, `1e3`) as that integer. JSON Schema counts such a number as an `integer`, so
+/// a client may send one for any count, lag or averaging factor, but serde only takes a
+/// number written as an integer for an integer field. Floating-point fields take the
+/// integer form unchanged, and a number with a fraction is left for serde to refuse.
+fn whole_numbers_as_integers(v: &mut Value) {
+    match v {
+        Value::Number(n) if n.is_f64() => {
+            // Every f64 at or beyond 2^53 in magnitude is a whole number; the casts below
+            // are exact within the ranges checked.
+            let f = n.as_f64().unwrap_or(f64::NAN);
+            let integer = if f.fract() != 0.0 {
+                None
+            } else if (0.0..18_446_744_073_709_551_616.0).contains(&f) {
+                Some(serde_json::Number::from(f as u64))
+            } else if (-9_223_372_036_854_775_808.0..0.0).contains(&f) {
+                Some(serde_json::Number::from(f as i64))
+            } else {
+                None
+            };
+            if let Some(i) = integer {
+                *n = i;
+            }
+        }
+        Value::Array(items) => items.iter_mut().for_each(whole_numbers_as_integers),
+        Value::Object(fields) => fields.values_mut().for_each(whole_numbers_as_integers),
+        _ => {}
+    }
 }
 
 /// The problem for a refused submission.
@@ -417,6 +450,45 @@ async fn purge_job(state: &AppState, id: &str) -> Result<Response, ApiError> {
                 tracing::warn!(job = %uuid, error = %e, "cannot remove the compensated trace");
             }
             Ok(StatusCode::NO_CONTENT.into_response())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn accepted(v: Value) -> Options {
+        serde_json::from_str(&options_json(Some(v)).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn whole_numbers_written_as_floats_fill_integer_options() {
+        let o = accepted(serde_json::json!({
+            "allan": {"alpha_per_m": [[2056.0, -1.0]], "taus": [1.0, 1e3]},
+            "identification": {"ljung_box_lags": [10.0, 2e1], "acf_max_lag": 5e1},
+            "compensation": {"q_scale": 10}
+        }));
+        assert_eq!(o.allan.alpha_per_m, Some(vec![(2056, -1)]));
+        assert_eq!(
+            o.allan.taus,
+            crate::analysis::allan::TauSpec::Explicit(vec![1, 1000])
+        );
+        assert_eq!(o.identification.ljung_box_lags, vec![10, 20]);
+        assert_eq!(o.identification.acf_max_lag, 50);
+        assert_eq!(o.compensation.q_scale, 10.0);
+    }
+
+    #[test]
+    fn fractions_and_out_of_range_numbers_stay_errors() {
+        for bad in [
+            serde_json::json!({"identification": {"acf_max_lag": 50.5}}),
+            serde_json::json!({"identification": {"acf_max_lag": -3.0}}),
+            serde_json::json!({"identification": {"acf_max_lag": 1e30}}),
+        ] {
+            let err = options_json(Some(bad.clone())).unwrap_err();
+            assert_eq!(err.status, StatusCode::UNPROCESSABLE_ENTITY, "{bad}");
+            assert_eq!(err.kind, "invalid-options");
         }
     }
 }
