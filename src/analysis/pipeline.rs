@@ -346,15 +346,18 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     // phase store (12 bytes per sample) is alive next to the trace and the working copy.
     // The "before" curve leaves its phase store's memory to the "after" one (a fresh 120 MB
     // store costs page faults and kernel zeroing on the critical path).
-    let before_curve = |x: &[f64]| {
-        let mut buffers = allan::AllanBuffers::default();
-        let curve = allan::overlapping_adev_reusing(
+    let curve_in = |x: &[f64], buffers: &mut allan::AllanBuffers| {
+        allan::overlapping_adev_reusing(
             x,
             trace.rate_hz,
             DataKind::Frequency,
             &options.allan,
-            &mut buffers,
-        )?;
+            buffers,
+        )
+    };
+    let before_curve = |x: &[f64]| {
+        let mut buffers = allan::AllanBuffers::default();
+        let curve = curve_in(x, &mut buffers)?;
         Ok::<_, AnalysisError>((curve, buffers))
     };
     let (identification, compensation, before, after) = std::thread::scope(|scope| {
@@ -385,13 +388,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             BeforeCurve::Done(done) => done,
         };
         control.checkpoint(Stage::Allan, 0.5)?;
-        let after = allan::overlapping_adev_reusing(
-            &series,
-            trace.rate_hz,
-            DataKind::Frequency,
-            &options.allan,
-            &mut buffers,
-        )?;
+        let after = curve_in(&series, &mut buffers)?;
         timings.allan_s = stage_start.elapsed().as_secs_f64();
         Ok::<_, AnalysisError>((identification, compensation, before, after))
     })?;
