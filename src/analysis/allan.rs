@@ -39,9 +39,11 @@
 //!   `(1 - c)/2` for the upper bound.
 //!
 //! # Accuracy and cost
-//! The phase is kept in a compensated two-part form (`allan/phase.rs`): on 1e7 samples with
-//! a 1e6 offset and a slow drift the deviations match an exact integer computation to
-//! ~1e-15 relative, where a plain f64 prefix sum is off by ~5e-9. Time: two passes over the
+//! The phase is exact integer arithmetic on the samples rounded to 2^-F of their scaled range
+//! (`allan/phase.rs`; F = 40 for 1e7 samples, a rounding of at most 9e-13 of the range): on
+//! 1e7 samples with a 1e6 offset and a slow drift the deviations match an exact computation
+//! on the unrounded samples to 6e-14 relative, where a plain f64 prefix sum is off by ~5e-9
+//! (`tests/allan_precision.rs`). Time: two passes over the
 //! samples to build the phase; the Allan sums, O(N) per tau, in one blocked pass over the
 //! phase for the taus below 4096 samples and one chain walk per group of larger taus
 //! (`allan/sums.rs`; three passes over the phase for an octave list); one or two streaming
@@ -53,7 +55,7 @@
 //! phase build, on the points and samples just written and read, so that neither the
 //! blocked pass over the phase nor the identification's pass over the samples goes to
 //! memory again (same blocks, chunks and order: the same curve to the last bit). Memory:
-//! 12 bytes per phase point plus O(taus); [`overlapping_adev_reusing`] lets a second curve
+//! 8 bytes per phase point plus O(taus); [`overlapping_adev_reusing`] lets a second curve
 //! build its phase in the first one's memory instead of a fresh allocation.
 
 mod ci;
@@ -256,8 +258,8 @@ pub fn overlapping_adev(
     curve(x, rate_hz, kind, opts, true, &mut AllanBuffers::default())
 }
 
-/// Memory one Allan curve leaves for the next: the phase store's buffers (12 bytes per
-/// phase point). A fresh 120 MB store for 1e7 samples costs about 0.02 s of page faults and
+/// Memory one Allan curve leaves for the next: the phase store's buffer (8 bytes per phase
+/// point). A fresh 80 MB store for 1e7 samples costs about 0.015 s of page faults and
 /// kernel zeroing before the first value is written; a reused one costs nothing.
 #[derive(Debug, Default)]
 pub struct AllanBuffers {
@@ -416,9 +418,9 @@ fn curve(
         let mut lag = noise_id::Lag1Stream::new(x.len(), &prep, kind, &ms, &wanted);
         // Phase point `k` of frequency data needs the samples `..k - 1`.
         let lead = usize::from(kind == DataKind::Frequency);
-        let store = PhaseStore::build_visiting(x, kind, &prep, spare, &mut |hi, lo| {
-            fused.advance(hi, lo);
-            lag.feed(x, hi.len() - lead);
+        let store = PhaseStore::build_visiting(x, kind, &prep, spare, &mut |points| {
+            fused.advance(points);
+            lag.feed(x, points.len() - lead);
         });
         let sums = fused.finish(&store);
         (store, sums, lag.finish(x))
@@ -445,11 +447,11 @@ fn curve(
     let mut previous_alpha = 0;
     for (index, s) in sums.iter().enumerate() {
         let mf = s.m as f64;
-        // Deviation in the store's scaled units of x per sample step, then back to x units.
+        // Deviation in the store's integer units per sample step, then back to x units.
         let dev_scaled = (s.sum_sq / (2.0 * s.terms as f64)).sqrt() / mf;
         let deviation = match kind {
-            DataKind::Frequency => dev_scaled / store.scale,
-            DataKind::Phase => dev_scaled * rate_hz / store.scale,
+            DataKind::Frequency => store.to_sample_units(dev_scaled),
+            DataKind::Phase => store.to_sample_units(dev_scaled) * rate_hz,
         };
         let alpha = given[index].or(identified[index]).unwrap_or(previous_alpha);
         previous_alpha = alpha;

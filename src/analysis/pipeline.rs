@@ -11,12 +11,12 @@
 //! 3. compensation: the Kalman filter overwrites the working copy with the compensated trace
 //!    block by block, accumulating the variances as it goes (no further buffer). From the
 //!    start of identification to here the Allan "before" curve of the raw samples runs on a
-//!    thread of its own (its phase store, 12 bytes per sample, +12N), filling the gaps that
+//!    thread of its own (its phase store, 8 bytes per sample, +8N), filling the gaps that
 //!    identification and the single-threaded filter leave on two cores; for a differenced
 //!    series that curve is computed before the filter instead, from the working copy;
-//! 4. Allan deviation after compensation (+12N, the "before" store is gone by then).
+//! 4. Allan deviation after compensation (+8N, the "before" store is gone by then).
 //!
-//! Peak: the trace, the working copy and one phase store, 28N bytes, unless identification
+//! Peak: the trace, the working copy and one phase store, 24N bytes, unless identification
 //! needs more.
 //!
 //! Defaults are the paper's settings: 20 runs-test segments at 5 %, lags to 50, the five

@@ -1,46 +1,53 @@
-//! The phase of a trace in a compensated two-part form, the input of every Allan sum.
+//! The phase of a trace as exact integers, the input of every Allan sum.
 //!
 //! For frequency data `y_0..y_{N-1}` (a tweezer position trace) the phase is the running sum
-//! `P_k = sum_{j<k} (y_j - ref)`, `k = 0..=N` (in sample units; the caller divides by `m`);
-//! for phase data `x_0..x_{N-1}` it is `P_k = x_k - ref`. Then the overlapping Allan sums
-//! need `D_i(m) = P_{i+2m} - 2 P_{i+m} + P_i`, which for frequency data is `m` times the
-//! difference of adjacent `m`-averages, `m (ybar_{i+m} - ybar_i)`.
+//! `P_k = sum_{j<k} q_j`, `k = 0..=N`, of the quantised samples `q_j` (in sample units; the
+//! caller divides by `m`); for phase data `x_0..x_{N-1}` it is `P_k = q_k`. The overlapping
+//! Allan sums then need `D_i(m) = P_{i+2m} - 2 P_{i+m} + P_i`, which for frequency data is
+//! `m` times the difference of adjacent `m`-averages, `m (ybar_{i+m} - ybar_i)`.
 //!
-//! Why two parts: on 1e7 samples with a large offset and a slow drift, `|P|` is many orders
-//! of magnitude above `D`, and a plain f64 prefix sum loses most of the digits of `D` to
-//! cancellation. Here the data are first scaled by an exact power of two (so the range is
-//! O(1)), `ref` (the mid-range) is removed with an exact two-sum, and the running sum is kept
-//! in double-double. Each `P_k` is then stored as `hi_k + lo_k` where `hi_k` is rounded to a
-//! power-of-two grid `q` chosen so that `4 max|P| < 2^52 q`: every sum or difference of up to
-//! four `hi` values is then an exact f64 operation (all are integer multiples of `q` below
-//! `2^53 q`), and `D` is `hi`-part (exact) plus `lo`-part (`|lo| <= q/2`, stored as f32, so
-//! its error is ~`2^-24 q`). The absolute error of `D` is thus ~`N range 2^-74`, about
-//! 5e-16 of the data range for N = 1e7, independent of offset and drift.
+//! Quantisation: the samples are scaled by an exact power of two `s` (so their range is in
+//! [1/2, 1)), the scaled mid-range `r` is removed and the result is rounded to a multiple of
+//! `2^-F`: `q_j = round((y_j s - r) 2^F)`, `|q_j| <= 2^(F-1)`. `F` is the largest exponent
+//! (at most [`MAX_FRACTION_BITS`]) for which `Np 2^(F-1) < 2^63`, `Np` the number of phase
+//! points, so that every `D_i` and every phase difference the noise identification takes is
+//! an exact `i64` (the running sum itself may wrap; differences of wrapped values are still
+//! exact). `F = 40` for 1e7 samples: the quantum is 2^-40 of the scaled unit, at most
+//! 2^-39 (1.8e-12) of the data's range. From there on there is no rounding at all until
+//! `D_i` is converted to f64 (relative 2^-53) and squared into the sums.
+//!
+//! What the quantisation costs: each sample moves by at most half a quantum, 9e-13 of the
+//! range for 1e7 samples (a 24-bit converter resolves 6e-8 of its range). The errors are
+//! those of rounding, independent of the signal, so the relative error of an Allan variance
+//! is about `2^-F / (sqrt(6) sigma_s)` divided by the square root of the number of
+//! independent terms, `sigma_s` the noise in scaled units: ~1e-14 for a trace whose noise is
+//! a hundredth of its range. The alternative, a plain f64 running sum, loses most digits of
+//! `D` to cancellation against `|P|` (on 1e7 samples with a large offset and a slow drift it
+//! is off by ~5e-9; `tests/allan_precision.rs` shows both).
 //!
 //! Cost: two passes over the input (range and mean, [`Prepared`], then the running sum,
-//! [`PhaseStore::build`], chunked so that all but one add per sample vectorises; the
-//! carried double-double sees every sample in order, so the chunking changes no value), O(N).
-//! [`PhaseStore::build_visiting`] hands the part built so far to a callback every few
-//! thousand points, so that other passes (the near Allan sums, the lag-1 noise
+//! [`PhaseStore::build`], chunked so that the scaling and rounding vectorise and only one
+//! integer add per sample is serial; integer sums are exact, so the chunking changes no
+//! value), O(N). [`PhaseStore::build_visiting`] hands the part built so far to a callback
+//! every few thousand points, so that other passes (the near Allan sums, the lag-1 noise
 //! identification) can run on the newest points and samples while they are in cache.
-//! Memory: 12 bytes per phase point (an f64 and an f32; the page zeroing of a fresh 120 MB
-//! store for 1e7 samples is a sizeable part of building it), on Linux advised onto
-//! transparent huge pages, and both parts start on a 64-byte cache line so that the Allan
-//! kernels' vector loads at multiples of 8 points never straddle two lines.
+//! Memory: 8 bytes per phase point (the page zeroing of a fresh 80 MB store for 1e7
+//! samples is a sizeable part of building it), on Linux advised onto transparent huge
+//! pages, starting on a 64-byte cache line so that the Allan kernels' vector loads at
+//! multiples of 8 points never straddle two lines.
 
 use crate::analysis::AnalysisError;
 
 use super::DataKind;
 
-/// Compensated phase: `hi_k + lo_k` is `P_k` of the samples scaled by `scale` (module doc).
+/// The phase `P_k` of the quantised samples as exact integers (module doc).
 #[derive(Debug, Clone)]
 pub(crate) struct PhaseStore {
-    /// Grid-rounded leading parts (exact multiples of a power of two).
-    hi: Aligned<f64>,
-    /// Remainders, `|lo| <= grid/2`.
-    lo: Aligned<f32>,
-    /// The exact power of two the data were multiplied by before summing.
-    pub(crate) scale: f64,
+    points: Aligned<i64>,
+    /// The exact power of two `s` the data were multiplied by before rounding.
+    scale: f64,
+    /// `2^F`, the integers per scaled unit.
+    to_integer: f64,
 }
 
 /// A zero-initialised buffer whose first element sits on a 64-byte boundary (a cache line),
@@ -90,18 +97,22 @@ impl<T: Copy + Default> Aligned<T> {
     }
 }
 
+/// Largest number of fractional bits of the quantised samples: `2^F` times a scaled sample
+/// must stay below `2^51` for the rounding in [`round_to_i64`].
+pub(crate) const MAX_FRACTION_BITS: i32 = 50;
+
 /// What the first pass over the samples finds: everything the phase and the noise
 /// identification need before the running sum is formed.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Prepared {
     /// The exact power of two the data are multiplied by.
     pub(crate) scale: f64,
-    /// The scaled mid-range, subtracted before summing.
+    /// The scaled mid-range, subtracted before rounding.
     reference: f64,
     /// The mean of the scaled samples (a centring offset for other sums over them).
     pub(crate) mean: f64,
-    /// The power-of-two grid of the `hi` parts.
-    grid: f64,
+    /// `F`, the fractional bits kept of each scaled sample.
+    bits: i32,
 }
 
 impl Prepared {
@@ -112,89 +123,96 @@ impl Prepared {
         let scale = power_of_two_scale(range);
         // Mid-range in scaled units: |x * scale - reference| <= 1/2 (up to one rounding).
         let reference = 0.5 * (lo_val * scale + hi_val * scale);
-        // Bound on |P|: N half-ranges for a running sum, one half-range for phase. The
-        // factor 2 covers the rounding of `reference`.
-        let p_bound = match kind {
-            DataKind::Frequency => x.len() as f64,
-            DataKind::Phase => 1.0,
+        let n_phase = match kind {
+            DataKind::Frequency => x.len() + 1,
+            DataKind::Phase => x.len(),
         };
         Ok(Self {
             scale,
             reference,
             mean: sum * scale / x.len() as f64,
-            grid: grid_for(p_bound),
+            bits: fraction_bits(n_phase),
         })
     }
 }
 
+/// The largest `F <= MAX_FRACTION_BITS` with `n_phase 2^(F-1) < 2^63`: any difference of
+/// two phase points, and any `D_i`, is then at most `n_phase` samples of magnitude
+/// `<= 2^(F-1)` and fits an `i64` (module doc).
+fn fraction_bits(n_phase: usize) -> i32 {
+    let n = (n_phase as u128).max(1);
+    let mut bits = MAX_FRACTION_BITS;
+    while bits > 1 && n << (bits - 1) >= 1u128 << 63 {
+        bits -= 1;
+    }
+    bits
+}
+
 impl PhaseStore {
     /// The second pass: the phase of `x` read as `kind`, with the scaling `prep` found for
-    /// these samples. The buffers of `spare` (a store that is no longer needed) are reused
-    /// when they are large enough: a fresh 120 MB store costs its page faults and the
-    /// kernel's zeroing on top of the pass itself.
+    /// these samples. The buffer of `spare` (a store that is no longer needed) is reused
+    /// when it is large enough: a fresh 80 MB store costs its page faults and the kernel's
+    /// zeroing on top of the pass itself.
     pub(crate) fn build(
         x: &[f64],
         kind: DataKind,
         prep: &Prepared,
         spare: Option<PhaseStore>,
     ) -> Self {
-        Self::build_visiting(x, kind, prep, spare, &mut |_, _| {})
+        Self::build_visiting(x, kind, prep, spare, &mut |_| {})
     }
 
-    /// [`PhaseStore::build`], calling `visit` with the parts built so far (the first `k`
-    /// points of `hi` and `lo`) every [`VISIT_EVERY`] points and once at the end, so that
-    /// work on the newest points can run while they are still in cache. The store is the
-    /// same whatever `visit` does.
+    /// [`PhaseStore::build`], calling `visit` with the points built so far (the first `k`)
+    /// every [`VISIT_EVERY`] points and once at the end, so that work on the newest points
+    /// can run while they are still in cache. The store is the same whatever `visit` does.
     pub(crate) fn build_visiting(
         x: &[f64],
         kind: DataKind,
         prep: &Prepared,
         spare: Option<PhaseStore>,
-        visit: &mut dyn FnMut(&[f64], &[f32]),
+        visit: &mut dyn FnMut(&[i64]),
     ) -> Self {
         let n_phase = match kind {
             DataKind::Frequency => x.len() + 1,
             DataKind::Phase => x.len(),
         };
-        let (scale, reference, grid) = (prep.scale, prep.reference, prep.grid);
-        let (spare_hi, spare_lo) = spare.map(|s| (s.hi, s.lo)).unzip();
-        let mut hi_buf = Aligned::reuse_or_zeroed(spare_hi, n_phase);
-        let mut lo_buf = Aligned::reuse_or_zeroed(spare_lo, n_phase);
-        let (hi, lo) = (hi_buf.as_mut_slice(), lo_buf.as_mut_slice());
+        let mut buf = Aligned::reuse_or_zeroed(spare.map(|s| s.points), n_phase);
+        let points = buf.as_mut_slice();
         let step = Step {
-            scale,
-            reference,
-            grid,
+            scale: prep.scale,
+            reference: prep.reference,
+            to_integer: 2.0_f64.powi(prep.bits),
         };
         match kind {
             DataKind::Frequency => {
-                (hi[0], lo[0]) = (0.0, 0.0);
-                running_sum(x, step, hi, lo, visit);
+                points[0] = 0;
+                running_sum(x, step, points, visit);
             }
-            DataKind::Phase => offsets(x, step, hi, lo, visit),
+            DataKind::Phase => offsets(x, step, points, visit),
         }
         Self {
-            hi: hi_buf,
-            lo: lo_buf,
-            scale,
+            points: buf,
+            scale: prep.scale,
+            to_integer: step.to_integer,
         }
+    }
+
+    /// `v` (a value of the phase's integer units, such as a square root of an Allan sum)
+    /// in the samples' units: divided by `2^F`, then by the scale, so that neither a huge
+    /// nor a tiny scale leaves the f64 range on the way.
+    pub(crate) fn to_sample_units(&self, v: f64) -> f64 {
+        v / self.to_integer / self.scale
     }
 
     /// Number of phase points.
     pub(crate) fn len(&self) -> usize {
-        self.hi.len
+        self.points.len
     }
 
-    /// The grid parts `hi_k`, starting on a cache line.
+    /// The phase points, starting on a cache line.
     #[inline]
-    pub(crate) fn hi(&self) -> &[f64] {
-        self.hi.as_slice()
-    }
-
-    /// The remainders `lo_k`, starting on a cache line.
-    #[inline]
-    pub(crate) fn lo(&self) -> &[f32] {
-        self.lo.as_slice()
+    pub(crate) fn points(&self) -> &[i64] {
+        self.points.as_slice()
     }
 
     /// Hints the CPU to fetch phase points `start..start + len` (clipped to the store) into
@@ -204,33 +222,29 @@ impl PhaseStore {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let (hi, lo) = (self.hi(), self.lo());
-            let end = (start + len).min(hi.len());
-            // One hint per 64-byte line of each part (both start on a line).
+            let p = self.points();
+            let end = (start + len).min(p.len());
+            // One hint per 64-byte line (the store starts on a line).
             for i in (start..end).step_by(8) {
-                // SAFETY: `i < hi.len()`, so the pointer is inside the buffer; a prefetch
+                // SAFETY: `i < p.len()`, so the pointer is inside the buffer; a prefetch
                 // reads nothing the program sees and cannot fault.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(hi.as_ptr().add(i).cast()) };
-            }
-            for i in (start..end).step_by(16) {
-                // SAFETY: as above, `i < lo.len() == hi.len()`.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(lo.as_ptr().add(i).cast()) };
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(p.as_ptr().add(i).cast()) };
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
         let _ = (start, len);
     }
 
-    /// `P_b - P_a` in scaled units (exact `hi` difference plus `lo` difference).
+    /// `P_b - P_a`, exact (module doc), as f64.
     #[inline]
     pub(crate) fn diff(&self, a: usize, b: usize) -> f64 {
-        let (hi, lo) = (self.hi(), self.lo());
-        (hi[b] - hi[a]) + (f64::from(lo[b]) - f64::from(lo[a]))
+        let p = self.points();
+        p[b].wrapping_sub(p[a]) as f64
     }
 }
 
 /// Asks the kernel to back a large, not yet touched buffer with transparent huge pages
-/// (Linux `madvise(MADV_HUGEPAGE)`): a 1e7-sample store is 120 MB, and faulting it in 4 KiB
+/// (Linux `madvise(MADV_HUGEPAGE)`): a 1e7-sample store is 80 MB, and faulting it in 4 KiB
 /// pages costs more than building it. Only advice: the contents are unchanged, failure is
 /// harmless and ignored; elsewhere this is a no-op.
 fn prefer_huge_pages<T>(buf: &mut [T]) {
@@ -256,145 +270,70 @@ fn prefer_huge_pages<T>(buf: &mut [T]) {
     let _ = buf;
 }
 
-/// Samples per chunk of the running sum (its buffers stay in L1).
+/// Samples per chunk of the running sum (its buffer stays in L1).
 const CHUNK: usize = 1024;
 
-/// Phase points between two calls of a build's visitor: four chunks, a few tens of KiB.
+/// Phase points between two calls of a build's visitor: four chunks, 32 KiB.
 const VISIT_EVERY: usize = 4 * CHUNK;
 
-/// The scaling of the samples onto the store's grid (from [`Prepared`]).
+/// The scaling of the samples onto the integers (from [`Prepared`]).
 #[derive(Debug, Clone, Copy)]
 struct Step {
     scale: f64,
     reference: f64,
-    grid: f64,
+    /// `2^F`.
+    to_integer: f64,
 }
 
-/// `hi[1..] + lo[1..]` = the running sum of `x_j * scale - reference` (Kahan-Babuska: the
-/// rounding errors are collected in a second accumulator); `hi[0]`, `lo[0]` are left as they
-/// are. Done in chunks so the elementwise work (the exact input differences, the split onto
-/// the grid) vectorises and only one add per sample stays on the loop-carried chain. The
-/// chunks only group elementwise work: the carried `(acc, err)` sees every sample in order,
-/// so neither the chunk length nor the visits change a value.
-fn running_sum(
-    x: &[f64],
-    step: Step,
-    hi: &mut [f64],
-    lo: &mut [f32],
-    visit: &mut dyn FnMut(&[f64], &[f32]),
-) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
-            // requirement of a `target_feature` function; its body is safe code.
-            return unsafe { running_sum_avx2(x, step, hi, lo, visit) };
-        }
+impl Step {
+    /// `round((v * scale - reference) 2^F)`: both products are exact (powers of two), the
+    /// difference is within half an ulp of exact and below `2^51` in magnitude.
+    #[inline(always)]
+    fn quantise(self, v: f64) -> i64 {
+        round_to_i64((v * self.scale - self.reference) * self.to_integer)
     }
-    running_sum_body(x, step, hi, lo, visit);
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn running_sum_avx2(
-    x: &[f64],
-    step: Step,
-    hi: &mut [f64],
-    lo: &mut [f32],
-    visit: &mut dyn FnMut(&[f64], &[f32]),
-) {
-    running_sum_body(x, step, hi, lo, visit);
-}
-
-#[inline(always)]
-fn running_sum_body(
-    x: &[f64],
-    step: Step,
-    hi: &mut [f64],
-    lo: &mut [f32],
-    visit: &mut dyn FnMut(&[f64], &[f32]),
-) {
-    let Step {
-        scale,
-        reference,
-        grid,
-    } = step;
-    let mut d_hi = [0.0_f64; CHUNK];
-    let mut d_lo = [0.0_f64; CHUNK];
-    let mut err_buf = [0.0_f64; CHUNK];
-    let (mut acc, mut err) = (0.0_f64, 0.0_f64);
+/// `points[1..]` = the running sum of the quantised `x`; `points[0]` is left as it is. In
+/// chunks, so that the quantisation vectorises and only the integer add per sample is on
+/// the loop-carried chain; integer addition is exact, so no value depends on the chunking.
+fn running_sum(x: &[f64], step: Step, points: &mut [i64], visit: &mut dyn FnMut(&[i64])) {
+    let mut q = [0_i64; CHUNK];
+    let mut acc = 0_i64;
     // Phase point `k + 1` is the sum of samples `0..=k`.
     for (c, xs) in x.chunks(CHUNK).enumerate() {
         let n = xs.len();
+        for (v, out) in xs.iter().zip(&mut q[..n]) {
+            *out = step.quantise(*v);
+        }
         let first = 1 + c * CHUNK;
-        let (hs, ls) = (&mut hi[first..first + n], &mut lo[first..first + n]);
-        for ((v, a), b) in xs.iter().zip(&mut d_hi[..n]).zip(&mut d_lo[..n]) {
-            (*a, *b) = two_sum(v * scale, -reference);
+        for (&d, p) in q[..n].iter().zip(&mut points[first..first + n]) {
+            // Wraps only where the module doc allows it: differences stay exact.
+            acc = acc.wrapping_add(d);
+            *p = acc;
         }
-        // The serial part: acc += d_hi exactly as (acc, e), err += e + d_lo.
-        for (((&a, &b), h), e_out) in d_hi[..n]
-            .iter()
-            .zip(&d_lo[..n])
-            .zip(hs.iter_mut())
-            .zip(&mut err_buf[..n])
-        {
-            let (s, e) = two_sum(acc, a);
-            acc = s;
-            err += e + b;
-            *h = acc;
-            *e_out = err;
-        }
-        split_onto_grid(hs, &err_buf[..n], ls, grid);
         let built = first + n;
-        if built % VISIT_EVERY == 1 || built == hi.len() {
-            visit(&hi[..built], &lo[..built]);
+        if built % VISIT_EVERY == 1 || built == points.len() {
+            visit(&points[..built]);
         }
     }
     if x.is_empty() {
-        visit(&hi[..1], &lo[..1]);
+        visit(&points[..1]);
     }
 }
 
-/// Phase data: `hi + lo` = `x * scale - reference`, exactly.
-fn offsets(
-    x: &[f64],
-    step: Step,
-    hi: &mut [f64],
-    lo: &mut [f32],
-    visit: &mut dyn FnMut(&[f64], &[f32]),
-) {
-    let Step {
-        scale,
-        reference,
-        grid,
-    } = step;
-    let mut err_buf = [0.0_f64; CHUNK];
+/// Phase data: `points` = the quantised `x`.
+fn offsets(x: &[f64], step: Step, points: &mut [i64], visit: &mut dyn FnMut(&[i64])) {
     for (c, xs) in x.chunks(CHUNK).enumerate() {
-        let n = xs.len();
         let first = c * CHUNK;
-        let (hs, ls) = (&mut hi[first..first + n], &mut lo[first..first + n]);
-        for ((v, h), e) in xs.iter().zip(hs.iter_mut()).zip(&mut err_buf[..n]) {
-            (*h, *e) = two_sum(v * scale, -reference);
+        let n = xs.len();
+        for (v, p) in xs.iter().zip(&mut points[first..first + n]) {
+            *p = step.quantise(*v);
         }
-        split_onto_grid(hs, &err_buf[..n], ls, grid);
         let built = first + n;
-        if built.is_multiple_of(VISIT_EVERY) || built == hi.len() {
-            visit(&hi[..built], &lo[..built]);
+        if built.is_multiple_of(VISIT_EVERY) || built == points.len() {
+            visit(&points[..built]);
         }
-    }
-}
-
-/// Replaces each double-double `hs[k] + errs[k]` by its nearest grid point in `hs` and the
-/// rest in `ls`. `acc - h` is exact (both are multiples of ulp(acc) and close).
-#[inline(always)]
-fn split_onto_grid(hs: &mut [f64], errs: &[f64], ls: &mut [f32], grid: f64) {
-    let inv_grid = 1.0 / grid;
-    for ((h, &err), l) in hs.iter_mut().zip(errs).zip(ls.iter_mut()) {
-        let acc = *h;
-        let g = round_to_integer((acc + err) * inv_grid) * grid;
-        *h = g;
-        *l = ((acc - g) + err) as f32;
     }
 }
 
@@ -455,26 +394,65 @@ fn power_of_two_scale(range: f64) -> f64 {
     2.0_f64.powi(-e)
 }
 
-/// The power-of-two grid for values bounded by `bound` (see the module doc).
-fn grid_for(bound: f64) -> f64 {
-    // 4 * (bound + 1) < 2^52 * grid, with one more factor 2 of margin.
-    let need = 8.0 * (bound + 1.0) / 2.0_f64.powi(52);
-    2.0_f64.powi(need.log2().ceil() as i32)
-}
-
-/// Knuth's two-sum: `a + b = s + e` exactly.
-#[inline]
-fn two_sum(a: f64, b: f64) -> (f64, f64) {
-    let s = a + b;
-    let bb = s - a;
-    let e = (a - (s - bb)) + (b - bb);
-    (s, e)
-}
-
-/// Round to the nearest integer (ties to even) for `|t| < 2^51`, without a libm call: adding
-/// and removing 1.5 * 2^52 leaves no fractional bits.
-#[inline]
-fn round_to_integer(t: f64) -> f64 {
+/// `t` rounded to the nearest integer (ties to even) for `|t| < 2^51`, without a libm
+/// call: adding 1.5 * 2^52 leaves no fractional bits, and the sum's bit pattern minus that
+/// of 1.5 * 2^52 is the integer (both lie in the same binade, where the pattern is linear).
+#[inline(always)]
+fn round_to_i64(t: f64) -> i64 {
     const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
-    (t + MAGIC) - MAGIC
+    ((t + MAGIC).to_bits() as i64).wrapping_sub(MAGIC.to_bits() as i64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rounding_is_to_the_nearest_integer_ties_to_even() {
+        for (t, want) in [
+            (0.0, 0),
+            (0.4, 0),
+            (0.5, 0),
+            (1.5, 2),
+            (2.5, 2),
+            (-0.5, 0),
+            (-1.5, -2),
+            (-2.6, -3),
+            (1e15 + 0.75, 1_000_000_000_000_001),
+            (-(2.0_f64.powi(50)), -(1_i64 << 50)),
+        ] {
+            assert_eq!(round_to_i64(t), want, "{t}");
+        }
+    }
+
+    #[test]
+    fn fraction_bits_keep_every_difference_inside_i64() {
+        assert_eq!(fraction_bits(10_000_001), 40);
+        assert_eq!(fraction_bits(2), MAX_FRACTION_BITS);
+        for n in [1usize << 20, (1 << 24) + 1, 1 << 40] {
+            let f = fraction_bits(n);
+            assert!((n as u128) << (f - 1) < 1u128 << 63);
+            assert!(
+                (n as u128) << f >= 1u128 << 63,
+                "{n}: {f} is not the largest"
+            );
+        }
+    }
+
+    #[test]
+    fn a_running_sum_of_quantised_samples_is_exact() {
+        // Samples on the quantum grid of their own scaling round to themselves, so the
+        // phase must be their exact running sum.
+        let x: Vec<f64> = (0..5000)
+            .map(|k| ((k * 7919) % 1001) as f64 - 500.0)
+            .collect();
+        let prep = Prepared::new(&x, DataKind::Frequency).unwrap();
+        let store = PhaseStore::build(&x, DataKind::Frequency, &prep, None);
+        let mut exact = 0.0;
+        for (k, v) in x.iter().enumerate() {
+            exact += v - 0.5 * (-500.0 + 500.0);
+            let point = store.to_sample_units(store.points()[k + 1] as f64);
+            assert_eq!(point, exact, "point {}", k + 1);
+        }
+    }
 }

@@ -18,7 +18,7 @@
 //!   per group and serves all three roles of all members from L2 (the next window is
 //!   prefetched, as no hardware prefetcher follows the stride). Before this, the in-order
 //!   block pass streamed each far factor's regions from memory separately, about one pass
-//!   over the 120 MB store per far factor.
+//!   over the 80 MB store per far factor.
 //!
 //! On one thread ([`FusedSums`]) the near blocks are summed while the phase store is being
 //! built, each as soon as the store holds its streams (`BLOCK + 2 m` points past its first
@@ -32,18 +32,19 @@
 //! one block) whatever the number of blocks or their order. The per-tau state is only
 //! `(m, sum, terms)`.
 //!
-//! Cost: O(Np) per tau, about 2.2e8 terms for 22 octave taus on 1e7 samples. Per term: two
-//! exact f64 operations on the grid parts (one fused multiply-add, exact because the product
-//! by 2 is), two f32 ones on the remainders, a conversion, an add and a fused multiply-add
-//! into the square sum. Kernels: AVX-512 (two accumulator registers of eight lanes, the
-//! sixteen remainders of a group in one register), AVX2 + FMA (four registers of four
-//! lanes), and portable code (`mul_add`), all with the same sixteen lanes in the same order
-//! and the same roundings, so the result does not depend on the CPU. Memory traffic: one
-//! pass over the store for the near factors (none on one thread, where they run inside the
-//! build) and one per far group (three passes, or two, for an octave list); memory
-//! O(number of taus). The near blocks are split in two halves by work
-//! and each group's chains in two halves, so one curve can use two threads; each half is
-//! summed in the same fixed order either way, so the result does not depend on `parallel`.
+//! Cost: O(Np) per tau, about 2.2e8 terms for 22 octave taus on 1e7 samples. Per term:
+//! three integer operations on the exact phase (`D` wraps nowhere: `phase.rs` bounds it), a
+//! conversion to f64 and a fused multiply-add into the square sum. Kernels: AVX-512 (two
+//! accumulator registers of eight lanes), AVX2 + FMA (four registers of four lanes, with an
+//! exact two-halves conversion, as AVX2 has none from 64-bit integers), and portable code
+//! (`mul_add`), all with the same sixteen lanes in the same order and the same roundings
+//! (the conversion rounds to nearest, ties to even, in all three), so the result does not
+//! depend on the CPU. Memory traffic: one pass over the store for the near factors (none
+//! on one thread, where they run inside the build) and one per far group (three passes, or
+//! two, for an octave list); memory O(number of taus). The near blocks are split in two
+//! halves by work and each group's chains in two halves, so one curve can use two threads;
+//! each half is summed in the same fixed order either way, so the result does not depend
+//! on `parallel`.
 
 use std::ops::Range;
 
@@ -57,13 +58,13 @@ const BLOCK: usize = 4096;
 /// near pass each of them would stream its own regions from memory.
 const FAR_MIN: usize = 4096;
 
-/// Window lengths (terms) of a chain: from 4 KiB of grid parts (plus 2 KiB of remainders)
-/// down to 512 bytes, below which a window is too short to stream well.
+/// Window lengths (terms) of a chain: from 4 KiB of phase points down to 512 bytes, below
+/// which a window is too short to stream well.
 const WINDOW_MAX: usize = 512;
 const WINDOW_MIN: usize = 64;
 
 /// Longest a window stays in use along a chain, in chain steps: `CHAIN_SPAN + 1` windows of
-/// `WINDOW_MAX` terms are 0.8 MB, well inside one core's L2 (2 MB here).
+/// `WINDOW_MAX` terms are 0.5 MB, well inside one core's L2 (2 MB here).
 const CHAIN_SPAN: usize = 128;
 
 /// Below this many terms (all taus together) a second thread costs more than it saves.
@@ -203,8 +204,7 @@ pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Ve
     let layout = Layout::new(ms, store.len());
     let half = |first: bool| {
         let mut acc = vec![Compensated::default(); ms.len()];
-        let (hi, lo) = (store.hi(), store.lo());
-        near_pass(hi, lo, ms, &layout, layout.blocks(first), &mut acc);
+        near_pass(store.points(), ms, &layout, layout.blocks(first), &mut acc);
         layout.far_half(store, ms, first, &mut acc);
         acc
     };
@@ -261,10 +261,10 @@ impl<'a> FusedSums<'a> {
         }
     }
 
-    /// Sums the near blocks, in order, whose streams lie inside `hi` and `lo`, the first
-    /// `hi.len()` points of the store being built.
-    pub(crate) fn advance(&mut self, hi: &[f64], lo: &[f32]) {
-        let built = hi.len().min(lo.len());
+    /// Sums the near blocks, in order, whose streams lie inside `built`, the first points
+    /// of the store being built.
+    pub(crate) fn advance(&mut self, points: &[i64]) {
+        let built = points.len();
         let start = self.next_block;
         let mut end = start;
         while end < self.layout.n_blocks && (end * BLOCK + self.reach).min(self.np) <= built {
@@ -275,8 +275,8 @@ impl<'a> FusedSums<'a> {
         }
         let split = self.layout.split;
         let (ms, layout) = (self.ms, &self.layout);
-        near_pass(hi, lo, ms, layout, start..end.min(split), &mut self.first);
-        near_pass(hi, lo, ms, layout, start.max(split)..end, &mut self.second);
+        near_pass(points, ms, layout, start..end.min(split), &mut self.first);
+        near_pass(points, ms, layout, start.max(split)..end, &mut self.second);
         self.next_block = end;
     }
 
@@ -287,7 +287,7 @@ impl<'a> FusedSums<'a> {
             self.np,
             "the store has the length the sums were set up for"
         );
-        self.advance(store.hi(), store.lo());
+        self.advance(store.points());
         self.layout.far_half(store, self.ms, true, &mut self.first);
         self.layout
             .far_half(store, self.ms, false, &mut self.second);
@@ -337,13 +337,11 @@ fn balanced_split(terms: &[usize], n_blocks: usize) -> usize {
     n_blocks
 }
 
-/// The near pass over the given blocks of the phase points `hi`, `lo` (the store or the
-/// part of it built so far, long enough for the blocks): each block is summed for every
-/// near factor before moving on, so the block's streams are read from memory once for all
-/// of them.
+/// The near pass over the given blocks of the phase `points` (the store or the part of it
+/// built so far, long enough for the blocks): each block is summed for every near factor
+/// before moving on, so the block's streams are read from memory once for all of them.
 fn near_pass(
-    hi: &[f64],
-    lo: &[f32],
+    points: &[i64],
     ms: &[usize],
     layout: &Layout,
     blocks: Range<usize>,
@@ -355,8 +353,7 @@ fn near_pass(
         for &t in &layout.plan.near {
             if start < terms[t] {
                 acc[t].add(block_sum(
-                    hi,
-                    lo,
+                    points,
                     ms[t],
                     start,
                     (start + BLOCK).min(terms[t]),
@@ -400,7 +397,7 @@ fn chain_walks(
             for &t in &g.members {
                 if i0 < terms[t] {
                     let i1 = (i0 + g.window).min(terms[t]);
-                    acc[t].add(block_sum(store.hi(), store.lo(), ms[t], i0, i1));
+                    acc[t].add(block_sum(store.points(), ms[t], i0, i1));
                 }
             }
             i0 += g.stride;
@@ -417,62 +414,57 @@ fn chain_walks(
 /// slow only on CPUs without FMA, which also lack AVX2).
 const LANES: usize = 16;
 
-/// `sum_{i=i0}^{i1-1} D_i(m)^2`, `D_i = P_{i+2m} - 2 P_{i+m} + P_i` from the two-part phase
-/// `hi`, `lo` (a store's parts or their first points).
-fn block_sum(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
+/// `sum_{i=i0}^{i1-1} D_i(m)^2`, `D_i = P_{i+2m} - 2 P_{i+m} + P_i`, from the phase `p` (a
+/// store's points or its first points).
+fn block_sum(p: &[i64], m: usize, i0: usize, i1: usize) -> f64 {
     // The three streams must lie inside the store; the kernels rely on it.
-    assert!(i0 <= i1 && i1 + 2 * m <= hi.len() && hi.len() == lo.len());
+    assert!(i0 <= i1 && i1 + 2 * m <= p.len());
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512dq")
             && std::arch::is_x86_feature_detected!("fma")
         {
-            // SAFETY: the CPU supports AVX-512F and FMA (checked just above), and the
-            // assertion above keeps every load of the kernel inside `hi` and `lo`.
-            return unsafe { block_sum_avx512(hi, lo, m, i0, i1) };
+            // SAFETY: the CPU supports AVX-512F/DQ and FMA (checked just above), and the
+            // assertion above keeps every load of the kernel inside `p`.
+            return unsafe { block_sum_avx512(p, m, i0, i1) };
         }
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU supports AVX2 and FMA (checked just above), and the assertion
-            // above keeps every load of the kernel inside `hi` and `lo`.
-            return unsafe { block_sum_avx2(hi, lo, m, i0, i1) };
+            // above keeps every load of the kernel inside `p`.
+            return unsafe { block_sum_avx2(p, m, i0, i1) };
         }
     }
-    block_sum_body(hi, lo, m, i0, i1)
+    block_sum_body(p, m, i0, i1)
 }
 
 /// The kernel in AVX2 intrinsics, in exactly the lane order of [`block_sum_body`] (the
 /// compiler does not keep four accumulator registers apart when it vectorises that loop).
 ///
 /// # Safety
-/// The CPU must support AVX2 and FMA, and `i1 + 2m <= hi.len() == lo.len()`, `i0 <= i1`.
+/// The CPU must support AVX2 and FMA, and `i1 + 2m <= p.len()`, `i0 <= i1`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
+unsafe fn block_sum_avx2(p: &[i64], m: usize, i0: usize, i1: usize) -> f64 {
     use std::arch::x86_64::*;
     let n = i1 - i0;
     let full = n / LANES * LANES;
     let mut lanes = [0.0_f64; LANES];
-    // SAFETY: every pointer below stays in `i0..i1 + 2m` of `hi` and `lo` (the caller's
-    // contract): `k + 16 <= full <= n`, so the last load ends at `i0 + 2m + n = i1 + 2m`.
+    // SAFETY: every pointer below stays in `i0..i1 + 2m` of `p` (the caller's contract):
+    // `k + 16 <= full <= n`, so the last load ends at `i0 + 2m + n = i1 + 2m`.
     unsafe {
-        let (h, l) = (hi.as_ptr().add(i0), lo.as_ptr().add(i0));
-        let two = _mm256_set1_pd(2.0);
-        let two_s = _mm_set1_ps(2.0);
+        let h = p.as_ptr().add(i0);
         let mut acc = [_mm256_setzero_pd(); LANES / 4];
         let mut k = 0;
         while k < full {
             for (g, a) in acc.iter_mut().enumerate() {
                 let o = k + 4 * g;
-                let h0 = _mm256_loadu_pd(h.add(o));
-                let h1 = _mm256_loadu_pd(h.add(o + m));
-                let h2 = _mm256_loadu_pd(h.add(o + 2 * m));
-                let l0 = _mm_loadu_ps(l.add(o));
-                let l1 = _mm_loadu_ps(l.add(o + m));
-                let l2 = _mm_loadu_ps(l.add(o + 2 * m));
-                let dh = _mm256_add_pd(_mm256_sub_pd(h2, _mm256_mul_pd(two, h1)), h0);
-                let dl = _mm_add_ps(_mm_sub_ps(l2, _mm_mul_ps(two_s, l1)), l0);
-                let d = _mm256_add_pd(dh, _mm256_cvtps_pd(dl));
+                let p0 = _mm256_loadu_si256(h.add(o).cast());
+                let p1 = _mm256_loadu_si256(h.add(o + m).cast());
+                let p2 = _mm256_loadu_si256(h.add(o + 2 * m).cast());
+                let d = _mm256_add_epi64(_mm256_sub_epi64(p2, _mm256_add_epi64(p1, p1)), p0);
+                let d = i64_to_f64_avx2(d);
                 *a = _mm256_fmadd_pd(d, d, *a);
             }
             k += LANES;
@@ -481,19 +473,43 @@ unsafe fn block_sum_avx2(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize)
             _mm256_storeu_pd(lanes.as_mut_ptr().add(4 * g), *a);
         }
     }
-    finish(hi, lo, m, i0, full, n, &lanes)
+    finish(p, m, i0, full, n, &lanes)
+}
+
+/// Four `i64` to f64, rounded to nearest (ties to even) as `as f64` and AVX-512's
+/// conversion round. With `v = h 2^32 + l` (`h` the signed upper half, `l` the unsigned
+/// lower one), both halves convert exactly by the exponent trick (`2^52 + u` has `u` as its
+/// low mantissa bits), `h 2^32` is exact, and the fused multiply-add rounds the exact sum
+/// once.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn i64_to_f64_avx2(v: std::arch::x86_64::__m256i) -> std::arch::x86_64::__m256d {
+    use std::arch::x86_64::*;
+    const EXP_52: i64 = 0x4330_0000_0000_0000; // the bits of 2^52
+    let low_mask = _mm256_set1_epi64x(0xFFFF_FFFF);
+    let exp = _mm256_set1_epi64x(EXP_52);
+    let two52 = _mm256_set1_pd(4_503_599_627_370_496.0);
+    // The lower half as an unsigned 32-bit value: 2^52 + l, minus 2^52.
+    let l = _mm256_or_si256(_mm256_and_si256(v, low_mask), exp);
+    let l = _mm256_sub_pd(_mm256_castsi256_pd(l), two52);
+    // The upper half offset by 2^31 to make it unsigned: 2^52 + h + 2^31, minus both.
+    let h = _mm256_xor_si256(_mm256_srli_epi64::<32>(v), _mm256_set1_epi64x(0x8000_0000));
+    let h = _mm256_or_si256(h, exp);
+    let h = _mm256_sub_pd(
+        _mm256_castsi256_pd(h),
+        _mm256_set1_pd(4_503_599_627_370_496.0 + 2_147_483_648.0),
+    );
+    _mm256_fmadd_pd(h, _mm256_set1_pd(4_294_967_296.0), l)
 }
 
 /// The kernel in AVX-512 intrinsics, in exactly the lane order of [`block_sum_body`]: lanes
-/// 0..8 and 8..16 are the two accumulator registers. `h2 - 2 h1` (and `l2 - 2 l1`) is one
-/// fused multiply-add, which rounds exactly as the separate multiply and subtract of the
-/// other kernels (the product by 2 is exact), so the result is bitwise theirs.
+/// 0..8 and 8..16 are the two accumulator registers.
 ///
 /// # Safety
-/// The CPU must support AVX-512F and FMA, and `i1 + 2m <= hi.len() == lo.len()`, `i0 <= i1`.
+/// The CPU must support AVX-512F/DQ and FMA, and `i1 + 2m <= p.len()`, `i0 <= i1`.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-unsafe fn block_sum_avx512(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
+#[target_feature(enable = "avx512f,avx512dq,fma")]
+unsafe fn block_sum_avx512(p: &[i64], m: usize, i0: usize, i1: usize) -> f64 {
     use std::arch::x86_64::*;
     let n = i1 - i0;
     let full = n / LANES * LANES;
@@ -501,28 +517,17 @@ unsafe fn block_sum_avx512(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usiz
     // SAFETY: as in `block_sum_avx2`: `k + 16 <= full <= n`, so the last load ends at
     // `i0 + 2m + n = i1 + 2m`.
     unsafe {
-        let (h, l) = (hi.as_ptr().add(i0), lo.as_ptr().add(i0));
-        let two = _mm512_set1_pd(2.0);
-        let two_s = _mm512_set1_ps(2.0);
+        let h = p.as_ptr().add(i0);
         let mut acc = [_mm512_setzero_pd(); LANES / 8];
         let mut k = 0;
         while k < full {
-            // The sixteen remainders of the group in one register, widened in two halves.
-            let l0 = _mm512_loadu_ps(l.add(k));
-            let l1 = _mm512_loadu_ps(l.add(k + m));
-            let l2 = _mm512_loadu_ps(l.add(k + 2 * m));
-            let dl = _mm512_add_ps(_mm512_fnmadd_ps(two_s, l1, l2), l0);
-            let halves = [
-                _mm512_castps512_ps256(dl),
-                _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(dl))),
-            ];
-            for ((g, a), dl) in acc.iter_mut().enumerate().zip(halves) {
+            for (g, a) in acc.iter_mut().enumerate() {
                 let o = k + 8 * g;
-                let h0 = _mm512_loadu_pd(h.add(o));
-                let h1 = _mm512_loadu_pd(h.add(o + m));
-                let h2 = _mm512_loadu_pd(h.add(o + 2 * m));
-                let dh = _mm512_add_pd(_mm512_fnmadd_pd(two, h1, h2), h0);
-                let d = _mm512_add_pd(dh, _mm512_cvtps_pd(dl));
+                let p0 = _mm512_loadu_si512(h.add(o).cast());
+                let p1 = _mm512_loadu_si512(h.add(o + m).cast());
+                let p2 = _mm512_loadu_si512(h.add(o + 2 * m).cast());
+                let d = _mm512_add_epi64(_mm512_sub_epi64(p2, _mm512_add_epi64(p1, p1)), p0);
+                let d = _mm512_cvtepi64_pd(d);
                 *a = _mm512_fmadd_pd(d, d, *a);
             }
             k += LANES;
@@ -531,64 +536,40 @@ unsafe fn block_sum_avx512(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usiz
             _mm512_storeu_pd(lanes.as_mut_ptr().add(8 * g), *a);
         }
     }
-    finish(hi, lo, m, i0, full, n, &lanes)
+    finish(p, m, i0, full, n, &lanes)
 }
 
 /// The portable kernel: [`LANES`] accumulators over fixed-size views (no bounds checks in
 /// the loop).
 #[inline(always)]
-fn block_sum_body(hi: &[f64], lo: &[f32], m: usize, i0: usize, i1: usize) -> f64 {
+fn block_sum_body(p: &[i64], m: usize, i0: usize, i1: usize) -> f64 {
     let n = i1 - i0;
-    let h = [
-        &hi[i0..i0 + n],
-        &hi[i0 + m..i0 + m + n],
-        &hi[i0 + 2 * m..i0 + 2 * m + n],
-    ];
-    let l = [
-        &lo[i0..i0 + n],
-        &lo[i0 + m..i0 + m + n],
-        &lo[i0 + 2 * m..i0 + 2 * m + n],
+    let s = [
+        &p[i0..i0 + n],
+        &p[i0 + m..i0 + m + n],
+        &p[i0 + 2 * m..i0 + 2 * m + n],
     ];
     let mut acc = [0.0_f64; LANES];
     let full = n / LANES * LANES;
     let mut k = 0;
     while k < full {
-        let view =
-            |s: &[f64]| -> [f64; LANES] { s[k..k + LANES].try_into().unwrap_or([0.0; LANES]) };
-        let view32 =
-            |s: &[f32]| -> [f32; LANES] { s[k..k + LANES].try_into().unwrap_or([0.0; LANES]) };
-        let (a0, a1, a2) = (view(h[0]), view(h[1]), view(h[2]));
-        let (b0, b1, b2) = (view32(l[0]), view32(l[1]), view32(l[2]));
+        let view = |s: &[i64]| -> [i64; LANES] { s[k..k + LANES].try_into().unwrap_or([0; LANES]) };
+        let (a0, a1, a2) = (view(s[0]), view(s[1]), view(s[2]));
         for j in 0..LANES {
-            let d = term(a0[j], a1[j], a2[j], b0[j], b1[j], b2[j]);
+            let d = term(a0[j], a1[j], a2[j]);
             acc[j] = d.mul_add(d, acc[j]);
         }
         k += LANES;
     }
-    finish(hi, lo, m, i0, full, n, &acc)
+    finish(p, m, i0, full, n, &acc)
 }
 
 /// The lanes added left to right, plus the terms `full..n` of the block.
 #[inline(always)]
-fn finish(
-    hi: &[f64],
-    lo: &[f32],
-    m: usize,
-    i0: usize,
-    full: usize,
-    n: usize,
-    lanes: &[f64; LANES],
-) -> f64 {
+fn finish(p: &[i64], m: usize, i0: usize, full: usize, n: usize, lanes: &[f64; LANES]) -> f64 {
     let mut tail = 0.0;
     for i in i0 + full..i0 + n {
-        let d = term(
-            hi[i],
-            hi[i + m],
-            hi[i + 2 * m],
-            lo[i],
-            lo[i + m],
-            lo[i + 2 * m],
-        );
+        let d = term(p[i], p[i + m], p[i + 2 * m]);
         tail = d.mul_add(d, tail);
     }
     lanes.iter().sum::<f64>() + tail
@@ -605,17 +586,8 @@ pub(crate) fn modified_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)>
         return None;
     }
     let n_terms = np - 3 * m + 1;
-    let (hi, lo) = (store.hi(), store.lo());
-    let d = |i: usize| {
-        term(
-            hi[i],
-            hi[i + m],
-            hi[i + 2 * m],
-            lo[i],
-            lo[i + m],
-            lo[i + 2 * m],
-        )
-    };
+    let p = store.points();
+    let d = |i: usize| term(p[i], p[i + m], p[i + 2 * m]);
     let mut inner: f64 = (0..m).map(d).sum();
     let mut total = inner * inner;
     for j in 1..n_terms {
@@ -625,13 +597,95 @@ pub(crate) fn modified_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)>
     Some((total, n_terms))
 }
 
-/// `D = (h2 - 2 h1 + h0) + (l2 - 2 l1 + l0)`. The `hi` part is exact: the values are
-/// multiples of the grid below `2^51` grid steps, so every intermediate (`2 h1`, `h2 - 2 h1`,
-/// the sum) is a representable multiple too. The `lo` part is formed in f32: its rounding
-/// (~`2^-24` of the grid) is of the order of the f32 storage error already present.
+/// `D = p2 - 2 p1 + p0` as f64: exact in wrapping `i64` arithmetic (the true value fits,
+/// `phase.rs`), then rounded to nearest once.
 #[inline(always)]
-fn term(h0: f64, h1: f64, h2: f64, l0: f32, l1: f32, l2: f32) -> f64 {
-    let dh = (h2 - 2.0 * h1) + h0;
-    let dl = (l2 - 2.0 * l1) + l0;
-    dh + f64::from(dl)
+fn term(p0: i64, p1: i64, p2: i64) -> f64 {
+    p2.wrapping_sub(p1.wrapping_add(p1)).wrapping_add(p0) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A phase of `n` points whose differences reach far beyond 2^53 (so the conversion to
+    /// f64 rounds) while every `D` stays well inside `i64`.
+    fn wide_phase(n: usize) -> Vec<i64> {
+        let mut state = 0x2545_F491_4F6C_DD1D_u64;
+        let mut acc = 0_i64;
+        (0..n)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                acc = acc.wrapping_add((state >> 12) as i64 - (1 << 51));
+                acc
+            })
+            .collect()
+    }
+
+    #[test]
+    fn every_kernel_gives_the_portable_result_to_the_bit() {
+        let p = wide_phase(5000);
+        for (m, i0, i1) in [(1, 0, 4998), (3, 5, 700), (64, 17, 4000), (1000, 1, 2999)] {
+            let portable = block_sum_body(&p, m, i0, i1);
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: features checked just above; `i1 + 2m <= p.len()`.
+                    let v = unsafe { block_sum_avx2(&p, m, i0, i1) };
+                    assert_eq!(v.to_bits(), portable.to_bits(), "AVX2, m = {m}");
+                }
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512dq")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: as above.
+                    let v = unsafe { block_sum_avx512(&p, m, i0, i1) };
+                    assert_eq!(v.to_bits(), portable.to_bits(), "AVX-512, m = {m}");
+                }
+            }
+            assert!(portable.is_finite() && portable > 0.0);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_conversion_rounds_as_the_cast() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return;
+        }
+        use std::arch::x86_64::*;
+        let edge = [
+            0,
+            1,
+            -1,
+            (1 << 53) + 1,
+            (1 << 53) + 3,
+            -(1 << 53) - 1,
+            i64::MAX,
+            i64::MIN,
+            i64::MIN + 1,
+            0x7FFF_FFFF_0000_0001,
+            -0x0000_0001_8000_0001,
+            0x0000_0000_FFFF_FFFF,
+        ];
+        let values = edge.iter().copied().chain(wide_phase(4000));
+        let values: Vec<i64> = values.collect();
+        for chunk in values.chunks_exact(4) {
+            let mut out = [0.0_f64; 4];
+            // SAFETY: features checked above; loads and stores of four elements.
+            unsafe {
+                let v = _mm256_loadu_si256(chunk.as_ptr().cast());
+                _mm256_storeu_pd(out.as_mut_ptr(), i64_to_f64_avx2(v));
+            }
+            for (v, f) in chunk.iter().zip(out) {
+                assert_eq!(f.to_bits(), (*v as f64).to_bits(), "{v}");
+            }
+        }
+    }
 }
