@@ -6,7 +6,7 @@
 //! for the same binary, and the kernel's steal counter does not always show it. One probe
 //! times a chain of dependent f64 additions: its speed depends on nothing but the core's
 //! clock and the share of it the VM gets, so it moves with the host and not with our code.
-//! The other reads a 128 MB buffer: the engine's passes over 80-120 MB arrays run partly
+//! The other reads a 128 MB buffer: the engine's passes over 80 MB arrays run partly
 //! from the host's shared 300 MB L3, and this rate shows how much of it is left to us (on
 //! 2026-12-15 a read of 800 MB ranged from 6 to 17 GB/s while the add chain moved far less).
 //! [`HostWatch`] runs both at the start and at the end of a bench and prints them, with the
@@ -116,7 +116,7 @@ pub fn add_chain_ns() -> f64 {
 }
 
 /// Read bandwidth in GB/s over a 128 MB buffer, the best of 3 passes (about 0.1 s with the
-/// fill). The size is that of the engine's working sets (an 80 MB trace, a 120 MB phase
+/// fill). The size is that of the engine's working sets (an 80 MB trace, an 80 MB phase
 /// store) and below the host's 300 MB L3, which the VM shares with other tenants: this rate
 /// moves with how much of that cache the neighbours leave us, which the add chain cannot
 /// see, and memory-bound passes slow down with it.

@@ -343,8 +343,8 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     // part of the time (its collecting thread, the tail of the last candidate, the
     // single-threaded filter after it), and the curve fills those gaps. Differenced, the
     // curve is computed from the working copy before the filter. Either way at most one
-    // phase store (12 bytes per sample) is alive next to the trace and the working copy.
-    // The "before" curve leaves its phase store's memory to the "after" one (a fresh 120 MB
+    // phase store (8 bytes per sample) is alive next to the trace and the working copy.
+    // The "before" curve leaves its phase store's memory to the "after" one (a fresh 80 MB
     // store costs page faults and kernel zeroing on the critical path).
     let curve_in = |x: &[f64], buffers: &mut allan::AllanBuffers| {
         allan::overlapping_adev_reusing(
