@@ -6,6 +6,10 @@
 //! compensated (Neumaier) sum of squares round. The overlapping ADEV must match to 1e-10
 //! relative at every octave tau. A plain f64 prefix sum is also computed to show that the
 //! trace defeats it (so the test can tell compensated from uncompensated code).
+//!
+//! Phase data get the same kind of check on a clock-like record: a steep ramp (a frequency
+//! offset) with white phase noise twelve orders of magnitude below the ramp's range, where
+//! any rounding of the samples much coarser than their own resolution would show.
 
 mod allan_support;
 
@@ -131,5 +135,48 @@ fn pair_equals_two_single_curves() {
     assert_eq!(
         cb,
         overlapping_adev(&b, 1e5, DataKind::Frequency, &opts).unwrap()
+    );
+}
+
+/// Phase `x_k = 1/2 + 1e-6 + k / (4N) + 1e-13 n_k` (seconds) at 1 Hz: every sample lies in
+/// [1/2, 1), so it is an integer multiple of 2^-53 and `D_i` is exact in i128.
+#[test]
+fn phase_data_on_a_steep_ramp_keep_the_samples_resolution() {
+    const N_PHASE: usize = 100_000;
+    let mut rng = Rng::new(77);
+    let x: Vec<f64> = (0..N_PHASE)
+        .map(|k| 0.5 + 1e-6 + k as f64 / (4.0 * N_PHASE as f64) + 1e-13 * rng.normal())
+        .collect();
+    let c = overlapping_adev(&x, 1.0, DataKind::Phase, &AllanOptions::default()).unwrap();
+    let scale = 2.0_f64.powi(53);
+    let ints: Vec<i128> = x
+        .iter()
+        .map(|&v| {
+            assert!((0.5..1.0).contains(&v));
+            let q = v * scale;
+            assert_eq!(q.fract(), 0.0);
+            q as i128
+        })
+        .collect();
+    let mut worst = 0.0_f64;
+    for p in &c.points {
+        let m = p.m;
+        let terms = N_PHASE - 2 * m;
+        let sum_sq = neumaier((0..terms).map(|i| {
+            let d = (ints[i + 2 * m] - 2 * ints[i + m] + ints[i]) as f64;
+            d * d
+        }));
+        let exact = (sum_sq / (2.0 * terms as f64)).sqrt() / (m as f64 * scale);
+        let e = rel_err(p.deviation, exact);
+        worst = worst.max(e);
+        assert!(
+            e <= 1e-12,
+            "m = {m}: {} vs exact {exact} ({e:.1e})",
+            p.deviation
+        );
+    }
+    eprintln!(
+        "phase ramp, {} octave taus: worst relative error {worst:.1e}",
+        c.points.len()
     );
 }

@@ -40,7 +40,8 @@
 //!
 //! # Accuracy and cost
 //! The phase is exact integer arithmetic on the samples rounded to 2^-F of their scaled range
-//! (`allan/phase.rs`; F = 40 for 1e7 samples, a rounding of at most 9e-13 of the range): on
+//! (`allan/phase.rs`; for frequency data F = 40 at 1e7 samples, a rounding of at most 9e-13
+//! of the range; for phase data F = 52, the f64 samples' own resolution): on
 //! 1e7 samples with a 1e6 offset and a slow drift the deviations match an exact computation
 //! on the unrounded samples to 6e-14 relative, where a plain f64 prefix sum is off by ~5e-9
 //! (`tests/allan_precision.rs`). Time: two passes over the

@@ -8,16 +8,20 @@
 //!
 //! Quantisation: the samples are scaled by an exact power of two `s` (so their range is in
 //! [1/2, 1)), the scaled mid-range `r` is removed and the result is rounded to a multiple of
-//! `2^-F`: `q_j = round((y_j s - r) 2^F)`, `|q_j| <= 2^(F-1)`. `F` is the largest exponent
-//! (at most [`MAX_FRACTION_BITS`]) for which `Np 2^(F-1) < 2^63`, `Np` the number of phase
-//! points, so that every `D_i` and every phase difference the noise identification takes is
-//! an exact `i64` (the running sum itself may wrap; differences of wrapped values are still
-//! exact). `F = 40` for 1e7 samples: the quantum is 2^-40 of the scaled unit, at most
-//! 2^-39 (1.8e-12) of the data's range. From there on there is no rounding at all until
-//! `D_i` is converted to f64 (relative 2^-53) and squared into the sums.
+//! `2^-F`: `q_j = round((y_j s - r) 2^F)`, `|q_j| <= 2^(F-1)`. For frequency data `F` is the
+//! largest exponent (at most [`MAX_FRACTION_BITS`] = 52) for which `Np 2^(F-1) < 2^63`, `Np`
+//! the number of phase points, so that every `D_i` and every phase difference the noise
+//! identification takes is an exact `i64` (the running sum itself may wrap; differences of
+//! wrapped values are still exact). `F = 40` for 1e7 samples: the quantum is 2^-40 of the
+//! scaled unit, at most 2^-39 (1.8e-12) of the data's range. Phase data are not summed
+//! (`|D_i| <= 4 max |q|`), so they keep `F = 52`: a quantum of 2^-52 of the scaled unit, the
+//! resolution of the f64 samples themselves, which matters for clock data whose phase is a
+//! steep ramp with tiny second differences. From there on there is no rounding at all
+//! until `D_i` is converted to f64 (relative 2^-53) and squared into the sums.
 //!
-//! What the quantisation costs: each sample moves by at most half a quantum, 9e-13 of the
-//! range for 1e7 samples (a 24-bit converter resolves 6e-8 of its range). The errors are
+//! What the quantisation costs for frequency data: each sample moves by at most half a
+//! quantum, 9e-13 of the range for 1e7 samples (a 24-bit converter resolves 6e-8 of its
+//! range). The errors are
 //! those of rounding, independent of the signal, so the relative error of an Allan variance
 //! is about `2^-F / (sqrt(6) sigma_s)` divided by the square root of the number of
 //! independent terms, `sigma_s` the noise in scaled units: ~1e-14 for a trace whose noise is
@@ -98,8 +102,8 @@ impl<T: Copy + Default> Aligned<T> {
 }
 
 /// Largest number of fractional bits of the quantised samples: `2^F` times a scaled sample
-/// must stay below `2^51` for the rounding in [`round_to_i64`].
-pub(crate) const MAX_FRACTION_BITS: i32 = 50;
+/// (`|v| <= 1/2`) must stay within `2^51` for the rounding in [`round_to_i64`].
+pub(crate) const MAX_FRACTION_BITS: i32 = 52;
 
 /// What the first pass over the samples finds: everything the phase and the noise
 /// identification need before the running sum is formed.
@@ -123,15 +127,17 @@ impl Prepared {
         let scale = power_of_two_scale(range);
         // Mid-range in scaled units: |x * scale - reference| <= 1/2 (up to one rounding).
         let reference = 0.5 * (lo_val * scale + hi_val * scale);
-        let n_phase = match kind {
-            DataKind::Frequency => x.len() + 1,
-            DataKind::Phase => x.len(),
+        let bits = match kind {
+            DataKind::Frequency => fraction_bits(x.len() + 1),
+            // No running sum: `|D| <= 4 * 2^(F-1)` and every phase difference fit an i64
+            // for any length.
+            DataKind::Phase => MAX_FRACTION_BITS,
         };
         Ok(Self {
             scale,
             reference,
             mean: sum * scale / x.len() as f64,
-            bits: fraction_bits(n_phase),
+            bits,
         })
     }
 }
@@ -394,9 +400,10 @@ fn power_of_two_scale(range: f64) -> f64 {
     2.0_f64.powi(-e)
 }
 
-/// `t` rounded to the nearest integer (ties to even) for `|t| < 2^51`, without a libm
+/// `t` rounded to the nearest integer (ties to even) for `|t| <= 2^51`, without a libm
 /// call: adding 1.5 * 2^52 leaves no fractional bits, and the sum's bit pattern minus that
-/// of 1.5 * 2^52 is the integer (both lie in the same binade, where the pattern is linear).
+/// of 1.5 * 2^52 is the integer (the sum lies in [2^52, 2^53], where the pattern is
+/// linear in the value; 2^53 itself continues the line).
 #[inline(always)]
 fn round_to_i64(t: f64) -> i64 {
     const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
@@ -420,6 +427,9 @@ mod tests {
             (-2.6, -3),
             (1e15 + 0.75, 1_000_000_000_000_001),
             (-(2.0_f64.powi(50)), -(1_i64 << 50)),
+            (2.0_f64.powi(51), 1_i64 << 51),
+            (-(2.0_f64.powi(51)), -(1_i64 << 51)),
+            (2.0_f64.powi(51) - 1.5, (1_i64 << 51) - 2),
         ] {
             assert_eq!(round_to_i64(t), want, "{t}");
         }
