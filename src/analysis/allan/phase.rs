@@ -21,11 +21,11 @@
 //!
 //! What the quantisation costs for frequency data: each sample moves by at most half a
 //! quantum, 9e-13 of the range for 1e7 samples (a 24-bit converter resolves 6e-8 of its
-//! range). The errors are
-//! those of rounding, independent of the signal, so the relative error of an Allan variance
-//! is about `2^-F / (sqrt(6) sigma_s)` divided by the square root of the number of
-//! independent terms, `sigma_s` the noise in scaled units: ~1e-14 for a trace whose noise is
-//! a hundredth of its range. The alternative, a plain f64 running sum, loses most digits of
+//! range). The errors are those of rounding, independent of the signal, so the relative
+//! error of an Allan variance is about `2^-F / (sqrt(6) sigma_s)` divided by the square root
+//! of the number of independent terms, `sigma_s` the noise in scaled units: ~1e-14 at one
+//! sample's tau for 1e7 samples whose noise is a hundredth of their range, up to ~1e-11 at
+//! the longest taus, where only a few independent terms remain. The alternative, a plain f64 running sum, loses most digits of
 //! `D` to cancellation against `|P|` (on 1e7 samples with a large offset and a slow drift it
 //! is off by ~5e-9; `tests/allan_precision.rs` shows both).
 //!
