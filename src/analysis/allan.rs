@@ -123,6 +123,17 @@ enum NamedTaus {
     All,
 }
 
+impl DataKind {
+    /// Phase points of `n` samples read as this kind: `n + 1` for frequency data (the
+    /// running sum starts at 0), `n` for phase data.
+    pub(crate) fn phase_points(self, n: usize) -> usize {
+        match self {
+            Self::Frequency => n + 1,
+            Self::Phase => n,
+        }
+    }
+}
+
 impl From<TauSpecRepr> for TauSpec {
     fn from(r: TauSpecRepr) -> Self {
         match r {
@@ -393,10 +404,7 @@ fn curve(
     buffers: &mut AllanBuffers,
 ) -> Result<AllanCurve, AnalysisError> {
     let prep = Prepared::new(x, kind)?;
-    let np = match kind {
-        DataKind::Frequency => x.len() + 1,
-        DataKind::Phase => x.len(),
-    };
+    let np = kind.phase_points(x.len());
     let ms = averaging_factors(&opts.taus, np)?;
     let n_taus = ms.len();
     // Stable32 does not identify the noise at the last tau when only a handful of averages

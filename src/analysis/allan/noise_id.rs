@@ -109,10 +109,7 @@ impl Lag1Stream {
         ms: &[usize],
         wanted: &[bool],
     ) -> Self {
-        let np = match kind {
-            DataKind::Frequency => n + 1,
-            DataKind::Phase => n,
-        };
+        let np = kind.phase_points(n);
         // Lag-1 method for every wanted factor with enough points.
         let acf: Vec<usize> = (0..ms.len())
             .filter(|&i| wanted[i] && acf_points(np, kind, ms[i]) >= MIN_POINTS_ACF)

@@ -128,7 +128,7 @@ impl Prepared {
         // Mid-range in scaled units: |x * scale - reference| <= 1/2 (up to one rounding).
         let reference = 0.5 * (lo_val * scale + hi_val * scale);
         let bits = match kind {
-            DataKind::Frequency => fraction_bits(x.len() + 1),
+            DataKind::Frequency => fraction_bits(kind.phase_points(x.len())),
             // No running sum: `|D| <= 4 * 2^(F-1)` and every phase difference fit an i64
             // for any length.
             DataKind::Phase => MAX_FRACTION_BITS,
@@ -178,10 +178,7 @@ impl PhaseStore {
         spare: Option<PhaseStore>,
         visit: &mut dyn FnMut(&[i64]),
     ) -> Self {
-        let n_phase = match kind {
-            DataKind::Frequency => x.len() + 1,
-            DataKind::Phase => x.len(),
-        };
+        let n_phase = kind.phase_points(x.len());
         let mut buf = Aligned::reuse_or_zeroed(spare.map(|s| s.points), n_phase);
         let points = buf.as_mut_slice();
         let step = Step {
@@ -451,8 +448,8 @@ mod tests {
 
     #[test]
     fn a_running_sum_of_quantised_samples_is_exact() {
-        // Samples on the quantum grid of their own scaling round to themselves, so the
-        // phase must be their exact running sum.
+        // Integers from -500 to 500: the mid-range is 0 and every scaled sample lies on the
+        // quantum grid, so the phase must be the samples' exact running sum.
         let x: Vec<f64> = (0..5000)
             .map(|k| ((k * 7919) % 1001) as f64 - 500.0)
             .collect();
@@ -460,7 +457,7 @@ mod tests {
         let store = PhaseStore::build(&x, DataKind::Frequency, &prep, None);
         let mut exact = 0.0;
         for (k, v) in x.iter().enumerate() {
-            exact += v - 0.5 * (-500.0 + 500.0);
+            exact += v;
             let point = store.to_sample_units(store.points()[k + 1] as f64);
             assert_eq!(point, exact, "point {}", k + 1);
         }

@@ -261,7 +261,7 @@ impl<'a> FusedSums<'a> {
         }
     }
 
-    /// Sums the near blocks, in order, whose streams lie inside `built`, the first points
+    /// Sums the near blocks, in order, whose streams lie inside `points`, the first points
     /// of the store being built.
     pub(crate) fn advance(&mut self, points: &[i64]) {
         let built = points.len();
@@ -624,11 +624,29 @@ mod tests {
             .collect()
     }
 
+    /// `sum D_i^2` with each `D_i` formed in i128 (no wrapping possible) and the squares
+    /// added in order: the reference the lane-wise kernels are held to.
+    fn straight_sum(p: &[i64], m: usize, i0: usize, i1: usize) -> f64 {
+        (i0..i1)
+            .map(|i| {
+                let d = i128::from(p[i + 2 * m]) - 2 * i128::from(p[i + m]) + i128::from(p[i]);
+                (d as f64) * (d as f64)
+            })
+            .sum()
+    }
+
     #[test]
     fn every_kernel_gives_the_portable_result_to_the_bit() {
         let p = wide_phase(5000);
         for (m, i0, i1) in [(1, 0, 4998), (3, 5, 700), (64, 17, 4000), (1000, 1, 2999)] {
             let portable = block_sum_body(&p, m, i0, i1);
+            // Only the order of the additions differs from the straight sum (all terms
+            // positive, a few thousand of them).
+            let reference = straight_sum(&p, m, i0, i1);
+            assert!(
+                ((portable - reference) / reference).abs() < 1e-12,
+                "m = {m}: {portable} vs {reference}"
+            );
             #[cfg(target_arch = "x86_64")]
             {
                 if std::arch::is_x86_feature_detected!("avx2")
@@ -647,7 +665,6 @@ mod tests {
                     assert_eq!(v.to_bits(), portable.to_bits(), "AVX-512, m = {m}");
                 }
             }
-            assert!(portable.is_finite() && portable > 0.0);
         }
     }
 
