@@ -132,42 +132,13 @@ pub fn options_json(options: Option<Value>) -> Result<String, ApiError> {
     let options: Options = match options {
         None | Some(Value::Null) => Options::default(),
         Some(mut v) => {
-            whole_numbers_as_integers(&mut v);
+            // JSON Schema's integers include `2056.0`; serde's do not.
+            super::whole_numbers::rewrite_as_integers(&mut v);
             serde_json::from_value(v)
                 .map_err(|e| ApiError::unprocessable("invalid-options", format!("options: {e}")))?
         }
     };
     serde_json::to_string(&options).map_err(|e| ApiError::internal("serialising options", e))
-}
-
-/// Rewrites every number written with a fraction or exponent whose value is a whole number
-/// (`2056.0`, `1e3`) as that integer. JSON Schema counts such a number as an `integer`, so
-/// a client may send one for any count, lag or averaging factor, but serde only takes a
-/// number written as an integer for an integer field. Floating-point fields take the
-/// integer form unchanged, and a number with a fraction is left for serde to refuse.
-fn whole_numbers_as_integers(v: &mut Value) {
-    match v {
-        Value::Number(n) if n.is_f64() => {
-            // Every f64 at or beyond 2^53 in magnitude is a whole number; the casts below
-            // are exact within the ranges checked.
-            let f = n.as_f64().unwrap_or(f64::NAN);
-            let integer = if f.fract() != 0.0 {
-                None
-            } else if (0.0..18_446_744_073_709_551_616.0).contains(&f) {
-                Some(serde_json::Number::from(f as u64))
-            } else if (-9_223_372_036_854_775_808.0..0.0).contains(&f) {
-                Some(serde_json::Number::from(f as i64))
-            } else {
-                None
-            };
-            if let Some(i) = integer {
-                *n = i;
-            }
-        }
-        Value::Array(items) => items.iter_mut().for_each(whole_numbers_as_integers),
-        Value::Object(fields) => fields.values_mut().for_each(whole_numbers_as_integers),
-        _ => {}
-    }
 }
 
 /// The problem for a refused submission.

@@ -14,7 +14,8 @@
 //!   and shutdown, in [`stream::StreamHub`]);
 //! - [`web`]: the browser dashboard at `/`, served from the binary; [`preview`]: min/max-
 //!   decimated traces for its plots; [`simulate`]: `/v1/simulate`, a server-side synthetic
-//!   trace for its demo and live view.
+//!   trace for its demo and live view; `whole_numbers`: integer fields take `2056.0`, as
+//!   JSON Schema's `integer` does.
 //!
 //! Every route carries a utoipa annotation; [`openapi`] is the spec the code implies and
 //! `openapi/openapi.json` its committed copy (a test fails when they differ).
@@ -34,6 +35,7 @@ pub mod trace_io;
 pub mod traces;
 pub mod upload;
 pub mod web;
+mod whole_numbers;
 
 use std::sync::Arc;
 use std::time::Duration;

@@ -78,13 +78,9 @@ fn whole_number<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u64>, D
     let Some(n) = Option::<serde_json::Number>::deserialize(d)? else {
         return Ok(None);
     };
-    let value = match (n.as_u64(), n.as_f64()) {
-        (Some(u), _) => Some(u),
-        (None, Some(f)) if f.fract() == 0.0 && (0.0..9.223_372_036_854_775e18).contains(&f) => {
-            Some(f as u64)
-        }
-        _ => None,
-    };
+    let value = super::whole_numbers::as_integer(&n)
+        .unwrap_or_else(|| n.clone())
+        .as_u64();
     match value {
         Some(u) if u <= i64::MAX as u64 => Ok(Some(u)),
         _ => Err(D::Error::custom(format!(
