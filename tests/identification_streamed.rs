@@ -3,7 +3,8 @@
 //! those of the stored-residual functions, which the reference tests check against
 //! statsmodels and scipy: the same log-likelihood (same Kalman blocks, so bit for bit), the
 //! same Welch summary (same residual values and segments), and the Ljung-Box Q to rounding
-//! (the streamed lag sums are moved to the mean after the pass instead of before it).
+//! (the streamed lag sums are moved to the mean after the pass instead of before it; the AR
+//! candidates' lag sums come from the series' own lag sums instead of their residuals).
 
 mod identification_support;
 

@@ -9,6 +9,7 @@
 
 pub mod allan;
 pub mod ar;
+pub(crate) mod ar_residual_sums;
 pub mod arma;
 pub mod correlation;
 pub mod error;

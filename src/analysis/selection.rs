@@ -46,6 +46,7 @@ use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
 use super::ar::{burg_from_sums, is_invertible, is_stationary, yule_walker};
+use super::ar_residual_sums::ArResidualSums;
 use super::arma::{
     HannanRissanenOptions, MAX_AR_ORDER, MAX_MA_ORDER, default_initial_ar_order,
     hannan_rissanen_streamed,
@@ -456,10 +457,16 @@ pub fn identify(
             .initial_ar_order
             .unwrap_or_else(|| default_initial_ar_order(n, c.p, c.q))
     };
+    // The AR candidates' residual lag sums come from the series' own, to lag p + h.
+    let residual_lags = ljung_box_max_lag(&opts.ljung_box_lags, n);
     let max_needed = opts
         .candidates
         .iter()
-        .map(|c| if c.q > 0 { long_order(c) } else { c.p })
+        .map(|c| match (c.p, c.q) {
+            (_, q) if q > 0 => long_order(c),
+            (0, _) => 0,
+            (p, _) => p + residual_lags,
+        })
         .max()
         .unwrap_or(0)
         .max(opts.acf_max_lag)
@@ -491,6 +498,8 @@ pub fn identify(
     }
     let work = Work {
         x,
+        mean,
+        sums: &sums,
         rate_hz,
         opts,
         arma_jobs: &arma_jobs,
@@ -642,6 +651,9 @@ struct Queue {
 /// The shared state of one identification: inputs, the job queue and the cancel flag.
 struct Work<'a> {
     x: &'a [f64],
+    /// The series' mean and its lag sums about it, `S_0..S_max_needed`.
+    mean: f64,
+    sums: &'a [f64],
     rate_hz: f64,
     opts: &'a SelectionOptions,
     arma_jobs: &'a [ArmaJob],
@@ -695,6 +707,7 @@ impl Work<'_> {
                 let c = self.opts.candidates[index];
                 match score(
                     self.x,
+                    (self.mean, self.sums),
                     self.rate_hz,
                     self.opts,
                     c,
@@ -870,10 +883,14 @@ fn failed(c: CandidateSpec, reason: String) -> CandidateResult {
 
 /// Likelihood, criteria, Ljung-Box and residual PSD of one fitted candidate, in one pass:
 /// each block of one-step prediction errors from the Kalman filter feeds the Ljung-Box lag
-/// sums and the Welch segments while it is in cache, so no residual series is stored. The
-/// outer error is cancellation.
+/// sums and the Welch segments while it is in cache, so no residual series is stored. A pure
+/// AR candidate's Ljung-Box lag sums come instead from the series' lag sums `data`
+/// (mean, `S_0..`) and its first p prediction errors ([`ArResidualSums`]) when that is
+/// accurate. The outer error is cancellation.
+#[allow(clippy::too_many_arguments)]
 fn score(
     x: &[f64],
+    data: (f64, &[f64]),
     rate_hz: f64,
     opts: &SelectionOptions,
     c: CandidateSpec,
@@ -906,7 +923,15 @@ fn score(
         out.error = Some("the AR part is not stationary; the exact likelihood is undefined".into());
         return Ok(out);
     }
-    let mut lag_sums = LagSumStream::new(ljung_box_max_lag(&opts.ljung_box_lags, n));
+    let max_lag = ljung_box_max_lag(&opts.ljung_box_lags, n);
+    let from_data = match model.theta.is_empty() {
+        true => ArResidualSums::new(x, data.0, data.1, &model.phi, max_lag),
+        false => None,
+    };
+    let mut lag_sums = from_data.is_none().then(|| LagSumStream::new(max_lag));
+    // The filter's first p prediction errors, which the lag sums from the data need.
+    let head_len = model.phi.len();
+    let mut head = Vec::with_capacity(head_len);
     let l = opts.psd_segment_len;
     // As `welch` requires: a usable segment length and at least one segment.
     let mut psd = (l >= MIN_SEGMENT_LEN && n >= l).then(|| WelchStream::new(l, opts.psd_overlap));
@@ -914,7 +939,14 @@ fn score(
         if cancel.load(Ordering::Relaxed) {
             return Err(AnalysisError::Cancelled);
         }
-        lag_sums.push(v);
+        match &mut lag_sums {
+            Some(sums) => sums.push(v),
+            None if head.len() < head_len => {
+                let take = (head_len - head.len()).min(v.len());
+                head.extend_from_slice(&v[..take]);
+            }
+            None => {}
+        }
         if let Some(w) = &mut psd
             && w.push(v).is_err()
         {
@@ -938,7 +970,11 @@ fn score(
     out.loglik = llf;
     out.aic = -2.0 * llf + 2.0 * k;
     out.bic = -2.0 * llf + k * (n as f64).ln();
-    let sums = lag_sums.finish().ok().map(|(_, s)| s);
+    let sums = match (lag_sums, from_data) {
+        (Some(stream), _) => stream.finish().ok().map(|(_, s)| s),
+        (None, Some(ar)) => ar.finish(&head),
+        (None, None) => None,
+    };
     out.ljung_box = ljung_box_from_sums(sums.as_deref(), n, &opts.ljung_box_lags, c.p + c.q);
     out.residual_psd = psd
         .filter(|w| w.segments() > 0)
