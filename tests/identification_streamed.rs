@@ -10,7 +10,7 @@ mod identification_support;
 
 use driftlab::analysis::ArmaModel;
 use driftlab::analysis::likelihood::gaussian_loglik;
-use driftlab::analysis::selection::{SelectionOptions, identify, ljung_box};
+use driftlab::analysis::selection::{CandidateSpec, SelectionOptions, identify, ljung_box};
 use driftlab::analysis::spectrum::residual_psd_summary;
 
 #[test]
@@ -55,6 +55,42 @@ fn fused_scores_equal_the_stored_residual_scores() {
         assert_eq!(c.residual_psd.as_ref(), Some(&psd), "{} PSD", c.name);
     }
     assert_eq!(id.selected, "ARMA(2,1)");
+}
+
+#[test]
+fn an_ar_fit_to_a_random_walk_streams_its_residuals_and_agrees() {
+    // phi near 1 on a drifting series: the lag sums from the data would amplify rounding
+    // too much, so the residuals' own lag sums are streamed; Q must still be the stored
+    // residuals' Q to rounding.
+    let n = (1 << 20) + 77;
+    let mut x = identification_support::arma(n, &[0.999_99], &[], 1.0, 5);
+    identification_support::demean(&mut x);
+    let opts = SelectionOptions {
+        candidates: vec![CandidateSpec { p: 1, q: 0 }, CandidateSpec { p: 2, q: 0 }],
+        ..SelectionOptions::default()
+    };
+    let id = identify(&x, 1e5, &opts, &mut |_, _| Ok(())).unwrap();
+    let mut resid = Vec::new();
+    for c in &id.candidates {
+        assert!(c.error.is_none(), "{}: {:?}", c.name, c.error);
+        let model = ArmaModel {
+            phi: c.phi.clone(),
+            theta: Vec::new(),
+            sigma2: c.sigma2_nm2,
+        };
+        gaussian_loglik(&x, &model, &mut resid).unwrap();
+        let lb = ljung_box(&resid, &opts.ljung_box_lags, c.p);
+        for (got, want) in c.ljung_box.iter().zip(&lb) {
+            assert!(
+                (got.q - want.q).abs() <= 1e-9 * want.q,
+                "{} Q({}): {} vs {}",
+                c.name,
+                want.lag,
+                got.q,
+                want.q
+            );
+        }
+    }
 }
 
 #[test]
