@@ -10,7 +10,9 @@
 //!    (utime + stime from /proc) is printed beside the wall time, since the machine is shared;
 //! 3. 200 concurrent clients, each uploading its own 1e5-sample trace, submitting a job and
 //!    polling it to completion: wall time, errors (must be 0);
-//! 4. RSS again once the server is idle after that load.
+//! 4. RSS again once the server is idle after that load; then the same load once more, with
+//!    other traces, and RSS again: memory the server keeps (allocator caches) stays level
+//!    from one burst to the next, a leak would grow.
 //!
 //! Prints figures only; no assertion on time. Data: a seeded AR(1) series.
 //!
@@ -224,49 +226,51 @@ async fn main() {
     drop(big);
 
     let n = 200;
-    let small: Vec<Vec<u8>> = (0..n)
-        .map(|i| bytes(&ar1(100_000, 10 + i as u64)))
-        .collect();
-    let cpu0 = pid_cpu_s(pid).unwrap_or(f64::NAN);
-    let t0 = Instant::now();
-    let tasks: Vec<_> = small
-        .into_iter()
-        .map(|body| {
-            let c = c.clone();
-            let base = base.clone();
-            tokio::spawn(async move {
-                let trace = upload(&c, &base, body).await?;
-                job(&c, &base, &trace).await
+    for burst in 1..=2u64 {
+        let small: Vec<Vec<u8>> = (0..n)
+            .map(|i| bytes(&ar1(100_000, burst * 1000 + i as u64)))
+            .collect();
+        let cpu0 = pid_cpu_s(pid).unwrap_or(f64::NAN);
+        let t0 = Instant::now();
+        let tasks: Vec<_> = small
+            .into_iter()
+            .map(|body| {
+                let c = c.clone();
+                let base = base.clone();
+                tokio::spawn(async move {
+                    let trace = upload(&c, &base, body).await?;
+                    job(&c, &base, &trace).await
+                })
             })
-        })
-        .collect();
-    let mut errors = 0;
-    for t in tasks {
-        match t.await {
-            Ok(Ok(_)) => {}
-            Ok(Err(e)) => {
-                errors += 1;
-                eprintln!("error: {e}");
-            }
-            Err(e) => {
-                errors += 1;
-                eprintln!("task: {e}");
+            .collect();
+        let mut errors = 0;
+        for t in tasks {
+            match t.await {
+                Ok(Ok(_)) => {}
+                Ok(Err(e)) => {
+                    errors += 1;
+                    eprintln!("error: {e}");
+                }
+                Err(e) => {
+                    errors += 1;
+                    eprintln!("task: {e}");
+                }
             }
         }
+        let wall = t0.elapsed().as_secs_f64();
+        println!(
+            "burst {burst}: {n} concurrent clients x (upload 1e5 f64 + job to done): {wall:.3} s \
+             wall, {:.1} jobs/s, {errors} errors, server CPU {:.2} s",
+            f64::from(n) / wall,
+            pid_cpu_s(pid).unwrap_or(f64::NAN) - cpu0
+        );
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        println!(
+            "idle RSS after burst {burst}: {:.1} MB; load average {}",
+            rss_mb(pid),
+            load_average()
+        );
     }
-    let wall = t0.elapsed().as_secs_f64();
-    println!(
-        "{n} concurrent clients x (upload 1e5 f64 + job to done): {wall:.3} s wall, \
-         {:.1} jobs/s, {errors} errors, server CPU {:.2} s",
-        f64::from(n) / wall,
-        pid_cpu_s(pid).unwrap_or(f64::NAN) - cpu0
-    );
-    tokio::time::sleep(Duration::from_secs(2)).await;
-    println!(
-        "idle RSS after the load: {:.1} MB; load average {}",
-        rss_mb(pid),
-        load_average()
-    );
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
     println!("{}", host.finish());

@@ -55,7 +55,7 @@ impl<'a> ArResidualSums<'a> {
             return None;
         }
         let a: Vec<f64> = std::iter::once(1.0).chain(phi.iter().map(|f| -f)).collect();
-        let raw = RawLagSums::new(x, mean, data_sums);
+        let raw = RawLagSums::new(x, mean, &data_sums[..=p + h]);
         let fir_sums: Vec<f64> = (0..=h)
             .map(|k| {
                 let mut s = 0.0;

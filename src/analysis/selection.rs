@@ -924,9 +924,10 @@ fn score(
         return Ok(out);
     }
     let max_lag = ljung_box_max_lag(&opts.ljung_box_lags, n);
-    let from_data = match model.theta.is_empty() {
-        true => ArResidualSums::new(x, data.0, data.1, &model.phi, max_lag),
-        false => None,
+    let from_data = if model.theta.is_empty() {
+        ArResidualSums::new(x, data.0, data.1, &model.phi, max_lag)
+    } else {
+        None
     };
     let mut lag_sums = from_data.is_none().then(|| LagSumStream::new(max_lag));
     // The filter's first p prediction errors, which the lag sums from the data need.
