@@ -119,6 +119,42 @@ pub(crate) fn hannan_rissanen_streamed(
     workers: usize,
     cancel: Option<&std::sync::atomic::AtomicBool>,
 ) -> Result<Vec<Result<HannanRissanenFit, AnalysisError>>, AnalysisError> {
+    Ok(streamed_step2_fits(x, specs, long_phi, workers, cancel)?
+        .into_iter()
+        .map(|step2| step2?.finish(x, unbiased))
+        .collect())
+}
+
+/// A candidate's Hannan-Rissanen fit after the shared step-2 pass: its normal equations,
+/// ready for [`Step2Fit::finish`] (the solve and the step-3 pass, one candidate at a time,
+/// so that candidates of one long AR can finish on different threads).
+pub(crate) struct Step2Fit {
+    p: usize,
+    q: usize,
+    l: usize,
+    equations: NormalEquations,
+}
+
+impl Step2Fit {
+    /// Solves step 2 and, when `unbiased` and allowed, runs step 3 (one pass over `x`).
+    pub(crate) fn finish(
+        &self,
+        x: &[f64],
+        unbiased: bool,
+    ) -> Result<HannanRissanenFit, AnalysisError> {
+        finish_fit(x, self.p, self.q, self.l, &self.equations, unbiased)
+    }
+}
+
+/// The shared pass of [`hannan_rissanen_streamed`]: every candidate's step-2 normal
+/// equations from one streamed long-AR residual pass, or why the candidate cannot be fitted.
+pub(crate) fn streamed_step2_fits(
+    x: &[f64],
+    specs: &[(usize, usize)],
+    long_phi: &[f64],
+    workers: usize,
+    cancel: Option<&std::sync::atomic::AtomicBool>,
+) -> Result<Vec<Result<Step2Fit, AnalysisError>>, AnalysisError> {
     let l = long_phi.len();
     let n = x.len();
     let checks: Vec<Result<(), AnalysisError>> = specs
@@ -151,8 +187,8 @@ pub(crate) fn hannan_rissanen_streamed(
         .zip(checks)
         .map(|(&(p, q), check)| {
             check?;
-            let ne2 = step2.next().ok_or_else(|| singular(p, q, "step 2"))?;
-            finish_fit(x, p, q, l, &ne2, unbiased)
+            let equations = step2.next().ok_or_else(|| singular(p, q, "step 2"))?;
+            Ok(Step2Fit { p, q, l, equations })
         })
         .collect())
 }

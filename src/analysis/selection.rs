@@ -48,8 +48,8 @@ use statrs::distribution::{ChiSquared, ContinuousCDF};
 use super::ar::{burg_from_sums, is_invertible, is_stationary, yule_walker};
 use super::ar_residual_sums::ArResidualSums;
 use super::arma::{
-    HannanRissanenOptions, MAX_AR_ORDER, MAX_MA_ORDER, default_initial_ar_order,
-    hannan_rissanen_streamed,
+    HannanRissanenOptions, MAX_AR_ORDER, MAX_MA_ORDER, Step2Fit, default_initial_ar_order,
+    streamed_step2_fits,
 };
 use super::correlation::{
     Correlogram, LagSumStream, correlogram_from_autocovariance, demeaned_lag_sums_checked,
@@ -476,9 +476,10 @@ pub fn identify(
     let acf_lag = opts.acf_max_lag.min(max_needed);
     let correlogram = correlogram_from_autocovariance(&acov, n, acf_lag);
 
-    // Work for the two cores: the Hannan-Rissanen fit of each long-AR group (which then
-    // queues its ARMA candidates) and the scoring of every candidate. Each job streams the
-    // series once and needs O(L) memory; the caller's thread collects the results.
+    // Work for the two cores: the Hannan-Rissanen step-2 pass of each long-AR group (which
+    // then queues a step-3 job per ARMA candidate, which queues its score) and the scoring
+    // of every candidate. Each job streams the series once and needs O(L) memory; the
+    // caller's thread collects the results.
     let total = opts.candidates.len();
     let mut results: Vec<Option<CandidateResult>> = vec![None; total];
     let arma_jobs = arma_jobs(opts, &acov, n, &long_order);
@@ -623,8 +624,11 @@ fn arma_jobs(
 
 /// A unit of work of [`identify`].
 enum Job {
-    /// The Hannan-Rissanen fits of `arma_jobs[i]`; queues a score job per candidate.
+    /// The shared Hannan-Rissanen step-2 pass of `arma_jobs[i]`; queues a finish job per
+    /// candidate.
     Fit(usize),
+    /// Step 3 (the bias correction) of one ARMA candidate; queues its score job.
+    Finish { index: usize, fit: Box<Step2Fit> },
     /// Likelihood, criteria, Ljung-Box and PSD of one fitted candidate.
     Score {
         index: usize,
@@ -644,7 +648,7 @@ enum Msg {
 
 struct Queue {
     jobs: VecDeque<Job>,
-    /// Fit jobs running, which may still queue score jobs.
+    /// Fit and finish jobs running, which may still queue jobs.
     fitting: usize,
 }
 
@@ -673,7 +677,7 @@ impl Work<'_> {
                 return None;
             }
             if let Some(job) = q.jobs.pop_front() {
-                if matches!(job, Job::Fit(_)) {
+                if matches!(job, Job::Fit(_) | Job::Finish { .. }) {
                     q.fitting += 1;
                 }
                 return Some(job);
@@ -720,45 +724,59 @@ impl Work<'_> {
                 }
             }
             Job::Fit(j) => {
-                let fits = fit_arma(self.x, &self.arma_jobs[j], self.opts, &self.cancel);
-                let mut msgs = Vec::new();
-                let mut new_jobs = Vec::new();
-                match fits {
-                    Ok(fits) => {
-                        for (i, fit) in fits {
-                            new_jobs.push(match fit {
-                                Ok((model, method)) => Job::Score {
-                                    index: i,
-                                    model,
-                                    method,
+                let (new_jobs, msgs) = match fit_step2(self.x, &self.arma_jobs[j], &self.cancel) {
+                    Ok(fits) => (
+                        fits.into_iter()
+                            .map(|(index, fit)| match fit {
+                                Ok(fit) => Job::Finish {
+                                    index,
+                                    fit: Box::new(fit),
                                 },
-                                Err(reason) => Job::Failed(i, reason),
-                            });
-                        }
-                    }
-                    Err(e) => msgs.push(Msg::Fatal(e)),
-                }
-                if let Ok(mut q) = self.state.lock() {
-                    q.fitting -= 1;
-                    // Fits come first in the queue, so these run as soon as a thread is free.
-                    q.jobs.extend(new_jobs);
-                }
-                self.ready.notify_all();
+                                Err(reason) => Job::Failed(index, reason),
+                            })
+                            .collect(),
+                        Vec::new(),
+                    ),
+                    Err(e) => (Vec::new(), vec![Msg::Fatal(e)]),
+                };
+                self.queue(new_jobs);
                 msgs
+            }
+            Job::Finish { index, fit } => {
+                let job = match finish_fit(self.x, &fit, self.opts.hannan_rissanen.unbiased) {
+                    Ok((model, method)) => Job::Score {
+                        index,
+                        model,
+                        method,
+                    },
+                    Err(reason) => Job::Failed(index, reason),
+                };
+                self.queue(vec![job]);
+                Vec::new()
             }
         }
     }
+
+    /// Queues the jobs a fit or finish job produced and marks that job done. They go to the
+    /// back: a thread that is free takes the remaining AR scores first, so the two threads
+    /// finish the ARMA candidates side by side.
+    fn queue(&self, new_jobs: Vec<Job>) {
+        if let Ok(mut q) = self.state.lock() {
+            q.fitting -= 1;
+            q.jobs.extend(new_jobs);
+        }
+        self.ready.notify_all();
+    }
 }
 
-/// Hannan-Rissanen fits of the ARMA candidates of one long-AR group, one streamed pass, on
-/// one thread. Returns (candidate index, fit or reason); the outer error is cancellation.
+/// The shared Hannan-Rissanen step-2 pass of one long-AR group, on one thread. Returns
+/// (candidate index, step-2 fit or reason); the outer error is cancellation.
 #[allow(clippy::type_complexity)]
-fn fit_arma(
+fn fit_step2(
     x: &[f64],
     job: &ArmaJob,
-    opts: &SelectionOptions,
     cancel: &AtomicBool,
-) -> Result<Vec<(usize, Result<(ArmaModel, String), String>)>, AnalysisError> {
+) -> Result<Vec<(usize, Result<Step2Fit, String>)>, AnalysisError> {
     let long_phi = match &job.long_phi {
         Ok(phi) => phi,
         Err(e) => {
@@ -770,36 +788,27 @@ fn fit_arma(
         }
     };
     let specs: Vec<(usize, usize)> = job.members.iter().map(|&(_, p, q)| (p, q)).collect();
-    let fits = hannan_rissanen_streamed(
-        x,
-        &specs,
-        long_phi,
-        opts.hannan_rissanen.unbiased,
-        1,
-        Some(cancel),
-    )?;
+    let fits = streamed_step2_fits(x, &specs, long_phi, 1, Some(cancel))?;
     Ok(job
         .members
         .iter()
         .zip(fits)
-        .map(|(&(i, _, _), fit)| {
-            (
-                i,
-                fit.map(|f| {
-                    let how = if f.bias_corrected {
-                        "bias-corrected"
-                    } else {
-                        "no bias correction"
-                    };
-                    (
-                        f.model,
-                        format!("hannan-rissanen (long AR {}, {how})", f.initial_ar_order),
-                    )
-                })
-                .map_err(|e| e.to_string()),
-            )
-        })
+        .map(|(&(i, _, _), fit)| (i, fit.map_err(|e| e.to_string())))
         .collect())
+}
+
+/// Step 3 of one ARMA candidate: the model and how it was estimated, or why not.
+fn finish_fit(x: &[f64], fit: &Step2Fit, unbiased: bool) -> Result<(ArmaModel, String), String> {
+    let f = fit.finish(x, unbiased).map_err(|e| e.to_string())?;
+    let how = if f.bias_corrected {
+        "bias-corrected"
+    } else {
+        "no bias correction"
+    };
+    Ok((
+        f.model,
+        format!("hannan-rissanen (long AR {}, {how})", f.initial_ar_order),
+    ))
 }
 
 fn validate_options(rate_hz: f64, opts: &SelectionOptions) -> Result<(), AnalysisError> {
