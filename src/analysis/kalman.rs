@@ -25,7 +25,12 @@
 //! stops and each sample costs one small matrix-vector product:
 //! `s(k+1|k) = A s(k|k-1) + b y(k)` with `A = T (I - K C)`, `b = T K`, and
 //! `filtered = predicted + (C K) v`. The loops for m <= 8 use fixed-size arrays
-//! (`[f64; M]`, unrolled by the compiler); larger dimensions use a slice loop.
+//! (`[f64; M]`, unrolled by the compiler); larger dimensions use a slice loop. For m = 2 in
+//! the Harvey and the paper's forms (the paper's candidates but AR(1) and AR(3)) on a CPU
+//! with fused multiply-add, the steady state runs as one second-order recursion on the
+//! prediction (`TwoState`), about 2.0 instead of 2.7-3.8 ns per sample from cache.
+//! Its state between calls includes the last sample's prediction and value, so chunked
+//! input still gives the batch output bit for bit.
 //!
 //! Missing samples: a non-finite y(k) is treated as missing (no update: filtered = predicted,
 //! innovation NaN, no log-likelihood term), which takes the filter off its steady state until
@@ -342,6 +347,144 @@ fn steady_loop<const M: usize, const WF: bool, const WV: bool, R: Recurrence<M>>
     done
 }
 
+/// The steady state of a two-dimensional state with `C = e_1` and `A[1][1] = 0` (the
+/// Observer and Companion structures at m = 2: ARMA(1,1), ARMA(2,1), AR(2) in the Harvey
+/// form and every model in the paper's form), as one recursion on the predicted
+/// observation `s_0`:
+/// `s_1(k+1) = b_1 y(k) + A_10 s_0(k)` and `s_0(k+1) = b_0 y(k) + A_01 s_1(k) + A_00 s_0(k)`
+/// give `s_0(k+1) = A_00 s_0(k) + w(k)` with
+/// `w(k) = A_01 A_10 s_0(k-1) + (b_0 y(k) + A_01 b_1 y(k-1))`.
+///
+/// Why: the loop is bound by the chain from one `s_0` to the next. Through the two-state
+/// form that chain is a multiply and an add per sample plus, every second sample, the path
+/// through `s_1`; here it is one fused multiply-add per sample, as `w(k)` depends only on
+/// `s_0(k-1)` and the inputs. Measured (`cargo bench --bench kalman`, 4096-sample blocks
+/// from cache, ARMA(2,1)): 0.020 s instead of 0.033-0.038 s (paper form) and 0.027-0.029 s
+/// (Harvey form) per 1e7 samples. The products
+/// `A_01 A_10` and `A_01 b_1` are rounded once, so the values differ from the two-state
+/// loop's in the last bits only.
+#[derive(Debug, Clone, Copy)]
+struct TwoState {
+    a00: f64,
+    a01: f64,
+    a10: f64,
+    b0: f64,
+    b1: f64,
+    /// `A_01 A_10` and `A_01 b_1`.
+    a01_a10: f64,
+    a01_b1: f64,
+    ck: f64,
+}
+
+impl TwoState {
+    fn new(st: &SteadyState) -> Option<Self> {
+        let two = st.a.len() == 4 && st.a[3] == 0.0 && st.structure != Structure::Dense;
+        two.then(|| Self {
+            a00: st.a[0],
+            a01: st.a[1],
+            a10: st.a[2],
+            b0: st.b[0],
+            b1: st.b[1],
+            a01_a10: st.a[1] * st.a[2],
+            a01_b1: st.a[1] * st.b[1],
+            ck: st.ck,
+        })
+    }
+}
+
+/// Whether [`KalmanFilter::steady_two`] can run: `f64::mul_add` is then one instruction.
+fn fma_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        true
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    {
+        false
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "fma")]
+fn steady_loop_two_fma<const WF: bool, const WV: bool>(
+    two: &TwoState,
+    s: &mut [f64; 2],
+    carry: &mut Option<(f64, f64)>,
+    ssq: &mut f64,
+    y: &[f64],
+    out_f: &mut [f64],
+    out_v: &mut [f64],
+) -> usize {
+    steady_loop_two::<WF, WV>(two, s, carry, ssq, y, out_f, out_v)
+}
+
+/// [`steady_loop`] for a [`TwoState`] recursion: writes the filtered values (if `WF`) and
+/// innovations (if `WV`), adds the squared innovations to `ssq`, stops before a non-finite
+/// sample and returns how many samples it filtered; `s` is the state before the first
+/// sample and after the last. `carry`, the last `(s_0, y)` of the previous call of the same
+/// stretch, makes `w` of the first sample the one a single call would have formed, so
+/// chunked input gives the batch output bit for bit.
+#[inline(always)]
+fn steady_loop_two<const WF: bool, const WV: bool>(
+    two: &TwoState,
+    s: &mut [f64; 2],
+    carry: &mut Option<(f64, f64)>,
+    ssq: &mut f64,
+    y: &[f64],
+    out_f: &mut [f64],
+    out_v: &mut [f64],
+) -> usize {
+    let n = y.len();
+    if n == 0 || !y[0].is_finite() {
+        return 0;
+    }
+    let out_f = if WF { &mut out_f[..n] } else { out_f };
+    let out_v = if WV { &mut out_v[..n] } else { out_v };
+    let mut sum = *ssq;
+    let mut s0 = s[0];
+    let mut w = match *carry {
+        Some((s0_prev, y_prev)) => two
+            .a01_a10
+            .mul_add(s0_prev, two.b0.mul_add(y[0], two.a01_b1 * y_prev)),
+        // The stretch's first sample: from the state's own s_1.
+        None => two.a01.mul_add(s[1], two.b0 * y[0]),
+    };
+    let (mut last_y, mut last_s0) = (0.0, 0.0);
+    let mut done = 0;
+    for k in 0..n {
+        let yk = y[k];
+        if !yk.is_finite() {
+            break;
+        }
+        let v = yk - s0;
+        if WF {
+            out_f[k] = two.ck.mul_add(v, s0);
+        }
+        if WV {
+            out_v[k] = v;
+        }
+        sum = v.mul_add(v, sum);
+        let next = two.a00.mul_add(s0, w);
+        // A non-finite y(k+1) only reaches w(k+1), which is not used: the loop stops there.
+        let y_next = if k + 1 < n { y[k + 1] } else { 0.0 };
+        w = two
+            .a01_a10
+            .mul_add(s0, two.b0.mul_add(y_next, two.a01_b1 * yk));
+        (last_y, last_s0) = (yk, s0);
+        s0 = next;
+        done = k + 1;
+    }
+    s[0] = s0;
+    s[1] = two.b1.mul_add(last_y, two.a10 * last_s0);
+    *carry = Some((last_s0, last_y));
+    *ssq = sum;
+    done
+}
+
 /// A streaming Kalman filter over a time-invariant [`StateSpace`].
 #[derive(Debug, Clone)]
 pub struct KalmanFilter {
@@ -374,6 +517,9 @@ pub struct KalmanFilter {
     /// Sum of v^2 and count over the current steady-state stretch (F constant there).
     steady_ssq: f64,
     steady_n: usize,
+    /// `(s_0, y)` of the last sample of a [`TwoState`] stretch, from which the next chunk
+    /// continues it exactly as one call would; `None` outside such a stretch.
+    two_carry: Option<(f64, f64)>,
     degenerate_at: Option<usize>,
     missing: usize,
     /// What the smoother needs from the forward pass; None unless smoothing.
@@ -433,6 +579,7 @@ impl KalmanFilter {
             loglik_sum: 0.0,
             steady_ssq: 0.0,
             steady_n: 0,
+            two_carry: None,
             degenerate_at: None,
             missing: 0,
             log: None,
@@ -595,6 +742,9 @@ impl KalmanFilter {
     ) -> usize {
         match self.m {
             1 => self.steady_fixed::<1, WF, WV>(y, f, v),
+            2 if self.steady.as_ref().and_then(TwoState::new).is_some() && fma_available() => {
+                self.steady_two::<WF, WV>(y, f, v)
+            }
             2 => self.steady_fixed::<2, WF, WV>(y, f, v),
             3 => self.steady_fixed::<3, WF, WV>(y, f, v),
             4 => self.steady_fixed::<4, WF, WV>(y, f, v),
@@ -604,6 +754,30 @@ impl KalmanFilter {
             8 => self.steady_fixed::<8, WF, WV>(y, f, v),
             _ => self.steady_dyn::<WF, WV>(y, f, v),
         }
+    }
+
+    /// The steady-state loop of a two-dimensional [`TwoState`] recursion with fused
+    /// multiply-adds (the caller has checked [`fma_available`]).
+    fn steady_two<const WF: bool, const WV: bool>(
+        &mut self,
+        y: &[f64],
+        out_f: &mut [f64],
+        out_v: &mut [f64],
+    ) -> usize {
+        let Some(two) = self.steady.as_ref().and_then(TwoState::new) else {
+            return 0;
+        };
+        let mut s = [self.s[0], self.s[1]];
+        let (ssq, carry) = (&mut self.steady_ssq, &mut self.two_carry);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `steady_dispatch` calls this only when the CPU has FMA, the function's
+        // only requirement.
+        let n = unsafe { steady_loop_two_fma::<WF, WV>(&two, &mut s, carry, ssq, y, out_f, out_v) };
+        #[cfg(not(target_arch = "x86_64"))]
+        let n = steady_loop_two::<WF, WV>(&two, &mut s, carry, ssq, y, out_f, out_v);
+        self.s.copy_from_slice(&s);
+        self.steady_n += n;
+        n
     }
 
     /// The steady-state loop for a fixed dimension M, specialised to the structure.
@@ -802,6 +976,7 @@ impl KalmanFilter {
         });
         self.steady_ssq = 0.0;
         self.steady_n = 0;
+        self.two_carry = None;
     }
 
     fn leave_steady(&mut self) {
@@ -812,6 +987,7 @@ impl KalmanFilter {
         self.steady_ssq = 0.0;
         self.steady_n = 0;
         self.steady = None;
+        self.two_carry = None;
         self.monitor.reset();
     }
 }

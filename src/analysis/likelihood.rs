@@ -17,7 +17,7 @@
 //! is the FIR `v_t = x_t - sum_i phi_i x_{t-i}` with the constant variance F. So the filter
 //! runs on the first block of 4096 samples only (where its gain converges), and the rest
 //! is that FIR, vectorised and free of the state recursion's latency, its squares summed
-//! with the filter's steady F: about 0.4 ns instead of 3.5 ns per sample. The numbers agree
+//! with the filter's steady F: about 0.4 ns instead of 2-3.5 ns per sample. The numbers agree
 //! with the filter's to rounding (the same model, the same F); a non-finite sample is
 //! counted as the filter counts it.
 //! Cost: O(N m) time after a transient of typically tens of samples; memory: the residual
