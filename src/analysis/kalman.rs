@@ -360,9 +360,8 @@ fn steady_loop<const M: usize, const WF: bool, const WV: bool, R: Recurrence<M>>
 /// through `s_1`; here it is one fused multiply-add per sample, as `w(k)` depends only on
 /// `s_0(k-1)` and the inputs. Measured (`cargo bench --bench kalman`, 4096-sample blocks
 /// from cache, ARMA(2,1)): 0.020 s instead of 0.033-0.038 s (paper form) and 0.027-0.029 s
-/// (Harvey form) per 1e7 samples. The products
-/// `A_01 A_10` and `A_01 b_1` are rounded once, so the values differ from the two-state
-/// loop's in the last bits only.
+/// (Harvey form) per 1e7 samples. The products `A_01 A_10` and `A_01 b_1` are rounded
+/// once, so the values differ from the two-state loop's in the last bits only.
 #[derive(Debug, Clone, Copy)]
 struct TwoState {
     a00: f64,
