@@ -150,7 +150,12 @@ async fn simulate_refuses_bad_requests_with_problems() {
     let cases = [
         (
             json!({"preset": "paper", "samples": 0}),
-            &["samples", "between 1 and"][..],
+            &["samples", "between 16 and"][..],
+        ),
+        // Fewer than an upload may have: such a trace could not be analysed.
+        (
+            json!({"preset": "paper", "samples": 15}),
+            &["samples", "between 16 and", "got 15"][..],
         ),
         (
             json!({"preset": "paper", "samples": 20_000_000}),

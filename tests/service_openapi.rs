@@ -78,6 +78,34 @@ fn every_route_is_documented_with_its_errors() {
     );
 }
 
+/// Uploads must have 16 samples or more; downloads promise no minimum, since a compensated
+/// trace of a differenced series has one sample fewer than its input (schemathesis found a
+/// stored 2-sample trace violating the upload schema it was then described by).
+#[test]
+fn json_downloads_have_no_upload_minimum() {
+    let spec: Value = serde_json::from_str(&driftlab::api::openapi_json()).expect("json");
+    let schemas = &spec["components"]["schemas"];
+    let json_ref = |op: &Value| {
+        op["content"]["application/json"]["schema"]["$ref"]
+            .as_str()
+            .expect("a $ref")
+            .trim_start_matches("#/components/schemas/")
+            .to_string()
+    };
+    let upload = json_ref(&spec["paths"]["/v1/traces"]["post"]["requestBody"]);
+    assert_eq!(schemas[&upload]["properties"]["samples"]["minItems"], 16);
+    for path in ["/v1/traces/{id}/samples", "/v1/jobs/{id}/corrected"] {
+        let download = json_ref(&spec["paths"][path]["get"]["responses"]["200"]);
+        let samples = &schemas[&download]["properties"]["samples"];
+        assert!(samples.is_object(), "{path}: {download}");
+        assert!(samples.get("minItems").is_none(), "{path}: {samples}");
+    }
+    // And what a stored trace can be made with has the upload's minimum.
+    let simulate = &spec["paths"]["/v1/simulate"]["post"]["requestBody"];
+    let request = json_ref(simulate);
+    assert_eq!(schemas[&request]["properties"]["samples"]["minimum"], 16);
+}
+
 #[test]
 fn the_report_and_the_options_have_their_real_schemas() {
     let spec: Value = serde_json::from_str(&driftlab::api::openapi_json()).expect("json");

@@ -14,7 +14,7 @@ use uuid::Uuid;
 use super::AppState;
 use super::error::{ApiError, ApiJson, ApiQuery};
 use super::traces::{
-    DownloadQuery, JsonTrace, RawBytes, next_before, page, parse_id, samples_response,
+    DownloadQuery, JsonSamples, RawBytes, next_before, page, parse_id, samples_response,
     with_location,
 };
 use crate::analysis::pipeline::{Options, Report};
@@ -320,7 +320,7 @@ pub fn json_text(json: String) -> Response {
         (String = "text/csv"),
         (RawBytes = "application/octet-stream"),
         (RawBytes = "application/x-npy"),
-        (JsonTrace = "application/json"),
+        (JsonSamples = "application/json"),
     )))
 )]
 pub async fn get_corrected(

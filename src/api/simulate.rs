@@ -8,8 +8,9 @@
 //! recorded exactly as an uploaded trace is (see [`super::upload::store`] for the ordering
 //! that keeps acknowledged traces safe).
 //!
-//! Limits: at most [`MAX_SIMULATED_SAMPLES`] (the paper's record length) and the server's
-//! sample limit; at most [`CONCURRENT_SIMULATIONS`] simulations at once (503 beyond), since each
+//! Limits: at least [`DEFAULT_MIN_SAMPLES`] samples, as for an upload (so every stored trace
+//! can be analysed and downloaded as its schema says); at most [`MAX_SIMULATED_SAMPLES`]
+//! (the paper's record length) and the server's sample limit; at most [`CONCURRENT_SIMULATIONS`] simulations at once (503 beyond), since each
 //! holds its samples in memory while it runs.
 //!
 //! Costs: O(samples) time (about nine normal draws per sample), 8 bytes per sample of memory.
@@ -28,6 +29,7 @@ use super::error::{ApiError, ApiJson};
 use super::traces::{TraceInfo, created};
 use crate::analysis::simulate::{paper_preset_with, simulate_bead};
 use crate::store::{TraceRecord, now_ms};
+use crate::trace::DEFAULT_MIN_SAMPLES;
 
 /// Largest simulated trace: the paper's 10^7 samples (100 s at 100 kHz).
 pub const MAX_SIMULATED_SAMPLES: u64 = 10_000_000;
@@ -60,8 +62,8 @@ pub enum Preset {
 pub struct SimulateRequest {
     /// The preset (only `paper` for now).
     pub preset: Preset,
-    /// Number of samples, 1 to 10^7 (default 10^6).
-    #[schema(minimum = 1, maximum = 10000000)]
+    /// Number of samples, 16 (the least an upload may have) to 10^7 (default 10^6).
+    #[schema(minimum = 16, maximum = 10000000)]
     #[serde(default, deserialize_with = "whole_number")]
     pub samples: Option<u64>,
     /// Seed of the random streams (default 2014); the same seed gives the same trace.
@@ -110,10 +112,12 @@ pub async fn simulate(
     let samples = req.samples.unwrap_or(DEFAULT_SIMULATED_SAMPLES);
     let seed = req.seed.unwrap_or(DEFAULT_SEED);
     let limit = MAX_SIMULATED_SAMPLES.min(state.limits.max_samples);
-    if !(1..=limit).contains(&samples) {
+    // Every stored trace has at least the samples an upload needs, so it can be analysed.
+    let least = DEFAULT_MIN_SAMPLES as u64;
+    if !(least..=limit).contains(&samples) {
         return Err(ApiError::unprocessable(
             "invalid-simulation",
-            format!("samples must be between 1 and {limit}, got {samples}"),
+            format!("samples must be between {least} and {limit}, got {samples}"),
         )
         .with("limit_samples", limit));
     }

@@ -61,6 +61,21 @@ pub struct JsonTrace {
     pub scale_nm_per_v: Option<f64>,
 }
 
+/// Samples as JSON, as the downloads write them (`format=json`): in nm, any length. A
+/// stored trace has at least 16 samples, but a compensated trace of a differenced series
+/// has one fewer, so the response has no minimum (unlike [`JsonTrace`], the upload).
+#[derive(Debug, ToSchema)]
+#[allow(dead_code)]
+pub struct JsonSamples {
+    /// Sampling rate in Hz.
+    pub rate_hz: f64,
+    /// Always `nm`.
+    #[schema(example = "nm")]
+    pub unit: String,
+    /// The samples, nm.
+    pub samples: Vec<f64>,
+}
+
 /// A stored trace.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct TraceInfo {
@@ -315,7 +330,7 @@ pub async fn delete_trace(
         (String = "text/csv"),
         (RawBytes = "application/octet-stream"),
         (RawBytes = "application/x-npy"),
-        (JsonTrace = "application/json"),
+        (JsonSamples = "application/json"),
     )))
 )]
 pub async fn download_samples(
