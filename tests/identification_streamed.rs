@@ -10,7 +10,9 @@ mod identification_support;
 
 use driftlab::analysis::ArmaModel;
 use driftlab::analysis::likelihood::gaussian_loglik;
-use driftlab::analysis::selection::{CandidateSpec, SelectionOptions, identify, ljung_box};
+use driftlab::analysis::selection::{
+    CandidateResult, CandidateSpec, SelectionOptions, identify, ljung_box,
+};
 use driftlab::analysis::spectrum::residual_psd_summary;
 
 #[test]
@@ -29,27 +31,8 @@ fn fused_scores_equal_the_stored_residual_scores() {
     assert_eq!(calls, 5);
     let mut resid = Vec::new();
     for c in &id.candidates {
-        assert!(c.error.is_none(), "{}: {:?}", c.name, c.error);
-        let model = ArmaModel {
-            phi: c.phi.clone(),
-            theta: c.theta.clone(),
-            sigma2: c.sigma2_nm2,
-        };
-        let llf = gaussian_loglik(&x, &model, &mut resid).unwrap();
+        let llf = check_q_against_stored_residuals(&x, c, &opts, &mut resid);
         assert_eq!(c.loglik, llf, "{} llf", c.name);
-        let lb = ljung_box(&resid, &opts.ljung_box_lags, c.p + c.q);
-        assert_eq!(lb.len(), c.ljung_box.len());
-        for (got, want) in c.ljung_box.iter().zip(&lb) {
-            assert_eq!((got.lag, got.dof), (want.lag, want.dof));
-            assert!(
-                (got.q - want.q).abs() <= 1e-9 * want.q,
-                "{} Q({}): {} vs {}",
-                c.name,
-                want.lag,
-                got.q,
-                want.q
-            );
-        }
         let psd =
             residual_psd_summary(&resid, 1e5, opts.psd_segment_len, opts.psd_overlap).unwrap();
         assert_eq!(c.residual_psd.as_ref(), Some(&psd), "{} PSD", c.name);
@@ -72,25 +55,40 @@ fn an_ar_fit_to_a_random_walk_streams_its_residuals_and_agrees() {
     let id = identify(&x, 1e5, &opts, &mut |_, _| Ok(())).unwrap();
     let mut resid = Vec::new();
     for c in &id.candidates {
-        assert!(c.error.is_none(), "{}: {:?}", c.name, c.error);
-        let model = ArmaModel {
-            phi: c.phi.clone(),
-            theta: Vec::new(),
-            sigma2: c.sigma2_nm2,
-        };
-        gaussian_loglik(&x, &model, &mut resid).unwrap();
-        let lb = ljung_box(&resid, &opts.ljung_box_lags, c.p);
-        for (got, want) in c.ljung_box.iter().zip(&lb) {
-            assert!(
-                (got.q - want.q).abs() <= 1e-9 * want.q,
-                "{} Q({}): {} vs {}",
-                c.name,
-                want.lag,
-                got.q,
-                want.q
-            );
-        }
+        check_q_against_stored_residuals(&x, c, &opts, &mut resid);
     }
+}
+
+/// Holds a scored candidate's Ljung-Box statistics to `ljung_box` on its stored residuals
+/// (Q to 1e-9 relative; lags and degrees of freedom exactly). The residuals are left in
+/// `resid` and the stored-residual log-likelihood is returned.
+fn check_q_against_stored_residuals(
+    x: &[f64],
+    c: &CandidateResult,
+    opts: &SelectionOptions,
+    resid: &mut Vec<f64>,
+) -> f64 {
+    assert!(c.error.is_none(), "{}: {:?}", c.name, c.error);
+    let model = ArmaModel {
+        phi: c.phi.clone(),
+        theta: c.theta.clone(),
+        sigma2: c.sigma2_nm2,
+    };
+    let llf = gaussian_loglik(x, &model, resid).unwrap();
+    let lb = ljung_box(resid, &opts.ljung_box_lags, c.p + c.q);
+    assert_eq!(lb.len(), c.ljung_box.len());
+    for (got, want) in c.ljung_box.iter().zip(&lb) {
+        assert_eq!((got.lag, got.dof), (want.lag, want.dof));
+        assert!(
+            (got.q - want.q).abs() <= 1e-9 * want.q,
+            "{} Q({}): {} vs {}",
+            c.name,
+            want.lag,
+            got.q,
+            want.q
+        );
+    }
+    llf
 }
 
 #[test]

@@ -741,10 +741,10 @@ impl KalmanFilter {
     ) -> usize {
         match self.m {
             1 => self.steady_fixed::<1, WF, WV>(y, f, v),
-            2 if self.steady.as_ref().and_then(TwoState::new).is_some() && fma_available() => {
-                self.steady_two::<WF, WV>(y, f, v)
-            }
-            2 => self.steady_fixed::<2, WF, WV>(y, f, v),
+            2 => match self.steady.as_ref().and_then(TwoState::new) {
+                Some(two) if fma_available() => self.steady_two::<WF, WV>(&two, y, f, v),
+                _ => self.steady_fixed::<2, WF, WV>(y, f, v),
+            },
             3 => self.steady_fixed::<3, WF, WV>(y, f, v),
             4 => self.steady_fixed::<4, WF, WV>(y, f, v),
             5 => self.steady_fixed::<5, WF, WV>(y, f, v),
@@ -759,21 +759,19 @@ impl KalmanFilter {
     /// multiply-adds (the caller has checked [`fma_available`]).
     fn steady_two<const WF: bool, const WV: bool>(
         &mut self,
+        two: &TwoState,
         y: &[f64],
         out_f: &mut [f64],
         out_v: &mut [f64],
     ) -> usize {
-        let Some(two) = self.steady.as_ref().and_then(TwoState::new) else {
-            return 0;
-        };
         let mut s = [self.s[0], self.s[1]];
         let (ssq, carry) = (&mut self.steady_ssq, &mut self.two_carry);
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `steady_dispatch` calls this only when the CPU has FMA, the function's
         // only requirement.
-        let n = unsafe { steady_loop_two_fma::<WF, WV>(&two, &mut s, carry, ssq, y, out_f, out_v) };
+        let n = unsafe { steady_loop_two_fma::<WF, WV>(two, &mut s, carry, ssq, y, out_f, out_v) };
         #[cfg(not(target_arch = "x86_64"))]
-        let n = steady_loop_two::<WF, WV>(&two, &mut s, carry, ssq, y, out_f, out_v);
+        let n = steady_loop_two::<WF, WV>(two, &mut s, carry, ssq, y, out_f, out_v);
         self.s.copy_from_slice(&s);
         self.steady_n += n;
         n
