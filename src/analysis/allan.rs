@@ -61,6 +61,7 @@
 
 mod ci;
 mod edf;
+mod lag1_sums;
 mod levels;
 mod noise_id;
 mod phase;

@@ -27,9 +27,10 @@
 //!
 //! Cost: the series of all factors are produced by one streaming cascade over the samples
 //! (`allan/levels.rs`), O(N) in all and O(N/m) per factor, with O(1) state per factor. The
-//! nine lag-1 sums of a series and of its two differences are formed in one fused pass
-//! over each chunk (`DiffChain`, AVX2 intrinsics; before, nine separate passes plus two
-//! difference buffers per chunk). The
+//! sums of a series and of its two differences are formed in one fused pass over each
+//! chunk: on the one-pass path six accumulated sums, from which the second difference's
+//! follow (`allan/lag1_sums.rs`; 11 vector operations per four values where the nine direct
+//! sums took 20), on the exact two-pass path the nine sums directly (`DiffChain`). The
 //! lag-1 part needs only the samples and their scaling, not the phase store, so a curve on
 //! two threads runs it on the second one while the store is built, and a curve on one
 //! thread feeds it the samples from inside the build (`Lag1Stream`), while they are still
@@ -43,6 +44,7 @@
 //! modified Allan sum cost one O(N) pass.
 
 use super::DataKind;
+use super::lag1_sums::Lag1Sums;
 use super::levels::{self, Cascade, Visitor};
 use super::phase::{PhaseStore, Prepared};
 use super::sums::{self, TauSum};
@@ -119,7 +121,6 @@ impl Lag1Stream {
             let cascade = Cascade::new(&acf_ms, n, kind);
             let pass = FreqPass {
                 levels: vec![FreqMoments::default(); cascade.count()],
-                index: (0..levels::CHUNK as i32).map(f64::from).collect(),
             };
             (cascade, pass)
         });
@@ -338,36 +339,32 @@ fn two_pass(x: &[f64], scale: f64, centre: f64, kind: DataKind, ms: &[usize]) ->
 }
 
 /// One pass for frequency data: raw moments of each level `v` (plus `sum k v_k`), and the
-/// moments of its first and second differences. A linear trend only shifts the differences
-/// by a constant, which their means remove, so only level 0 needs the trend, and its
-/// residual moments follow from the raw ones (`FreqMoments::residual_r1`).
+/// moments of its first and second differences (`allan/lag1_sums.rs`). A linear trend only
+/// shifts the differences by a constant, which their means remove, so only level 0 needs
+/// the trend, and its residual moments follow from the raw ones
+/// (`FreqMoments::residual_r1`).
 struct FreqPass {
     levels: Vec<FreqMoments>,
-    /// `0, 1, 2, ...` as f64, for `sum_j j v_j` within a chunk.
-    index: Vec<f64>,
 }
 
 impl Visitor for FreqPass {
     #[inline(always)]
     fn visit(&mut self, level: usize, first: usize, values: &[f64]) {
-        self.levels[level].push(first, values, &self.index);
+        self.levels[level].push(first, values);
     }
 }
 
 /// See [`FreqPass`].
 #[derive(Debug, Clone, Default)]
 struct FreqMoments {
-    /// `sum_k k v_k`.
-    kv: f64,
-    /// Moments of `v` and of its first two differences `w`, `u`.
-    chain: DiffChain,
+    sums: Lag1Sums,
 }
 
 impl FreqMoments {
     #[inline(always)]
-    fn push(&mut self, k0: usize, values: &[f64], index: &[f64]) {
-        self.kv += k0 as f64 * lane_sum(values) + lane_dot(values, index);
-        self.chain.push(values);
+    fn push(&mut self, k0: usize, values: &[f64]) {
+        debug_assert_eq!(k0, self.sums.v().n, "chunks arrive in order");
+        self.sums.push(values);
     }
 
     /// Lag-1 autocorrelation of the least-squares residual `z = v - a - b t`
@@ -378,7 +375,7 @@ impl FreqMoments {
     /// written out below); the mean of `z` is zero. `None` when `sum z^2` is below 1e-9 of
     /// the variance of `v`, where cancellation could dominate.
     fn residual_r1(&self) -> Option<f64> {
-        let m = &self.chain.levels[0];
+        let m = self.sums.v();
         if m.n < 3 {
             return Some(0.0);
         }
@@ -386,7 +383,7 @@ impl FreqMoments {
         let c = 0.5 * (n - 1.0);
         let t2 = n * (n * n - 1.0) / 12.0;
         let s0 = m.sum;
-        let s1 = self.kv - c * s0;
+        let s1 = self.sums.kv() - c * s0;
         let (a, b) = (s0 / n, s1 / t2);
         let (vf, vl) = (m.first, m.last);
         let variance = m.sq - a * s0;
@@ -405,22 +402,37 @@ impl FreqMoments {
         Some((m.lag - a1 - a2 + a3) / zz)
     }
 
-    /// The lag-1 exponent `p`, or `None` if level 0 needs the exact two-pass computation.
+    /// The lag-1 exponent `p`, or `None` if the exact two-pass computation is needed (the
+    /// residual of level 0, or the second difference where the algorithm reaches it, would
+    /// lose too many digits to cancellation).
     fn exponent(&self) -> Option<i32> {
         let r0 = self.residual_r1()?;
-        let [_, w, u] = &self.chain.levels;
-        Some(lag1_exponent([r0, w.r1(), u.r1()]))
+        let rw = self.sums.w().r1();
+        lag1_exponent_with(|d| match d {
+            0 => Some(r0),
+            1 => Some(rw),
+            _ => self.sums.u().map(|u| u.r1()),
+        })
     }
 }
 
 /// Difference until `delta = r1/(1 + r1) < 0.25` or `d = dmax`; `p = -round(2 delta) - 2d`,
 /// given `r1` of the series and of its first `DMAX` differences.
 fn lag1_exponent(r1: [f64; DMAX + 1]) -> i32 {
+    let p = lag1_exponent_with(|d| Some(r1[d]));
+    // Every `r1` is given, so the rule always ends.
+    p.unwrap_or(0)
+}
+
+/// [`lag1_exponent`] asking for `r1` of the `d`-th difference only when the rule reaches
+/// it; `None` if that `r1` is `None`.
+fn lag1_exponent_with(mut r1: impl FnMut(usize) -> Option<f64>) -> Option<i32> {
     let mut d = 0;
     loop {
-        let delta = r1[d] / (1.0 + r1[d]);
+        let r = r1(d)?;
+        let delta = r / (1.0 + r);
         if delta < 0.25 || d >= DMAX {
-            return -(2.0 * delta).round() as i32 - 2 * d as i32;
+            return Some(-(2.0 * delta).round() as i32 - 2 * d as i32);
         }
         d += 1;
     }
@@ -566,13 +578,13 @@ impl Trend {
 
 /// Running moments of one series for its lag-1 autocorrelation.
 #[derive(Debug, Clone, Copy, Default)]
-struct Moments {
-    n: usize,
-    sum: f64,
-    sq: f64,
-    lag: f64,
-    first: f64,
-    last: f64,
+pub(super) struct Moments {
+    pub(super) n: usize,
+    pub(super) sum: f64,
+    pub(super) sq: f64,
+    pub(super) lag: f64,
+    pub(super) first: f64,
+    pub(super) last: f64,
 }
 
 impl Moments {
@@ -593,7 +605,7 @@ impl Moments {
     /// `sum_{k<n-1} (a_k - abar)(a_{k+1} - abar) / sum_k (a_k - abar)^2` (0 if degenerate),
     /// from the raw sums (the series are centred up to rounding: a least-squares residual
     /// and its differences).
-    fn r1(&self) -> f64 {
+    pub(super) fn r1(&self) -> f64 {
         if self.n < 2 {
             return 0.0;
         }
@@ -607,9 +619,10 @@ impl Moments {
 }
 
 /// Lag-1 moments of a series `v` (level 0) and of its first and second differences
-/// `w_k = v_k - v_{k-1}`, `u_k = w_k - w_{k-1}` (levels 1 and 2), fed chunk by chunk. All
-/// nine sums are formed in one pass over each chunk: the differences at `k` and `k - 1`
-/// need only `v_k .. v_{k-3}`.
+/// `w_k = v_k - v_{k-1}`, `u_k = w_k - w_{k-1}` (levels 1 and 2), fed chunk by chunk, for
+/// the exact two-pass path (the one-pass path derives the second difference's sums instead,
+/// `allan/lag1_sums.rs`). All nine sums are formed in one pass over each chunk: the
+/// differences at `k` and `k - 1` need only `v_k .. v_{k-3}`.
 #[derive(Debug, Clone, Default)]
 struct DiffChain {
     levels: [Moments; DMAX + 1],
@@ -898,7 +911,6 @@ mod tests {
         let mut cascade = Cascade::new(ms, x.len(), DataKind::Frequency);
         let mut single = FreqPass {
             levels: vec![FreqMoments::default(); ms.len()],
-            index: (0..levels::CHUNK as i32).map(f64::from).collect(),
         };
         cascade.run(x, store.scale, store.mean, &mut single);
         let mut fits = FitPass(
@@ -919,8 +931,10 @@ mod tests {
             .map(|(c, f)| {
                 let [z, w, u] = &c.chain.levels;
                 let exact = [z.r1(), w.r1(), u.r1()];
-                let [_, fw, fu] = &f.chain.levels;
-                let fast = f.residual_r1().map(|r0| [r0, fw.r1(), fu.r1()]);
+                let fast = f
+                    .residual_r1()
+                    .zip(f.sums.u())
+                    .map(|(r0, u)| [r0, f.sums.w().r1(), u.r1()]);
                 (exact, fast)
             })
             .collect()
