@@ -971,6 +971,42 @@ mod tests {
     }
 
     #[test]
+    fn smooth_differences_are_identified_as_by_the_exact_path() {
+        // An integrated random walk: its first difference is a random walk, so the rule
+        // reaches the second difference, whose sums the one-pass path cannot derive here.
+        let mut state = 99u64;
+        let (mut walk, mut level) = (0.0, 0.0);
+        let x: Vec<f64> = (0..300_000)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                walk += (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                level += walk;
+                level
+            })
+            .collect();
+        let ms = [1, 2, 4, 8, 64, 512];
+        let wanted = vec![true; ms.len()];
+        let prep = Prepared::new(&x, DataKind::Frequency).unwrap();
+        let mut cascade = Cascade::new(&ms, x.len(), DataKind::Frequency);
+        let mut single = FreqPass {
+            levels: vec![FreqMoments::default(); ms.len()],
+        };
+        cascade.run(&x, prep.scale, prep.mean, &mut single);
+        assert!(
+            single
+                .levels
+                .iter()
+                .any(|f| f.residual_r1().is_some() && f.sums.u().is_none())
+        );
+        let got = identify_lag1(&x, &prep, DataKind::Frequency, &ms, &wanted);
+        let exact = two_pass_exponents(&x, prep.scale, prep.mean, DataKind::Frequency, &ms);
+        let want: Vec<Option<i32>> = exact.iter().map(|p| Some((*p).clamp(-2, 2))).collect();
+        assert_eq!(got, want);
+    }
+
+    #[test]
     fn an_exact_line_falls_back_to_the_two_pass_path() {
         let x: Vec<f64> = (0..5000).map(|k| 3.0 + 0.25 * k as f64).collect();
         let got = both_paths(&x, &[1, 4]);
