@@ -139,21 +139,29 @@ impl Cascade {
         visitor: &mut V,
     ) {
         let Self { kind, levels, root } = self;
-        root.clear();
-        root.extend(xs.iter().map(|&v| v * scale - reference));
+        let scaled = xs.iter().map(|&v| v * scale - reference);
         let root_start = c * CHUNK;
+        root.clear();
         for i in 0..levels.len() {
             let (done, rest) = levels.split_at_mut(i);
             let level = &mut rest[0];
-            let (input, input_start) = match level.parent {
-                Some(p) => (&done[p].chunk[..], done[p].produced - done[p].chunk.len()),
-                None => (&root[..], root_start),
-            };
             level.chunk.clear();
-            match (*kind, level.ratio) {
-                (_, 1) => level.chunk.extend_from_slice(input),
-                (DataKind::Frequency, _) => sum_groups(level, input),
-                (DataKind::Phase, _) => decimate(level, input, input_start),
+            if level.parent.is_none() && level.ratio == 1 {
+                // The samples themselves (m = 1): scaled straight into the level's chunk.
+                level.chunk.extend(scaled.clone());
+            } else {
+                if level.parent.is_none() && root.is_empty() {
+                    root.extend(scaled.clone());
+                }
+                let (input, input_start) = match level.parent {
+                    Some(p) => (&done[p].chunk[..], done[p].produced - done[p].chunk.len()),
+                    None => (&root[..], root_start),
+                };
+                match (*kind, level.ratio) {
+                    (_, 1) => level.chunk.extend_from_slice(input),
+                    (DataKind::Frequency, _) => sum_groups(level, input),
+                    (DataKind::Phase, _) => decimate(level, input, input_start),
+                }
             }
             // Never more than the series' length (the last partial group is dropped).
             let room = level.len - level.produced;
