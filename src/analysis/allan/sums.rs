@@ -89,6 +89,8 @@ struct Group {
     window: usize,
     /// Indices into the factor list.
     members: Vec<usize>,
+    /// `members` cut into octave runs ([`octave_runs`]).
+    runs: Vec<Vec<usize>>,
 }
 
 /// Which factors go through the near pass and which through chain walks.
@@ -96,7 +98,35 @@ struct Group {
 struct Plan {
     /// Indices into the factor list, increasing.
     near: Vec<usize>,
+    /// `near` cut into octave runs ([`octave_runs`]).
+    near_runs: Vec<Vec<usize>>,
     groups: Vec<Group>,
+}
+
+/// `indices` (into `ms`, increasing factors) cut into runs of factors each twice the one
+/// before, at most [`FUSED_MAX`] long and balanced (a run of 12 becomes two of 6): each run
+/// is summed by one [`octave_block_sums`] call, whose streams the run's members share.
+fn octave_runs(ms: &[usize], indices: &[usize]) -> Vec<Vec<usize>> {
+    let mut runs: Vec<Vec<usize>> = Vec::new();
+    let mut current: Vec<usize> = Vec::new();
+    for &t in indices {
+        if let Some(&last) = current.last()
+            && ms[t] != 2 * ms[last]
+        {
+            runs.push(std::mem::take(&mut current));
+        }
+        current.push(t);
+    }
+    if !current.is_empty() {
+        runs.push(current);
+    }
+    runs.into_iter()
+        .flat_map(|run| {
+            let pieces = run.len().div_ceil(FUSED_MAX);
+            let size = run.len().div_ceil(pieces);
+            run.chunks(size).map(<[usize]>::to_vec).collect::<Vec<_>>()
+        })
+        .collect()
 }
 
 impl Plan {
@@ -122,11 +152,19 @@ impl Plan {
                     stride: m,
                     window,
                     members: vec![index],
+                    runs: Vec::new(),
                 }),
                 None => near.push(index),
             }
         }
-        Self { near, groups }
+        for g in &mut groups {
+            g.runs = octave_runs(ms, &g.members);
+        }
+        Self {
+            near_runs: octave_runs(ms, &near),
+            near,
+            groups,
+        }
     }
 }
 
@@ -347,18 +385,37 @@ fn near_pass(
     blocks: Range<usize>,
     acc: &mut [Compensated],
 ) {
-    let terms = &layout.terms;
     for b in blocks {
         let start = b * BLOCK;
-        for &t in &layout.plan.near {
-            if start < terms[t] {
-                acc[t].add(block_sum(
-                    points,
-                    ms[t],
-                    start,
-                    (start + BLOCK).min(terms[t]),
-                ));
-            }
+        for run in &layout.plan.near_runs {
+            add_run(points, ms, &layout.terms, run, start, BLOCK, acc);
+        }
+    }
+}
+
+/// Adds to `acc[t]`, for every factor `t` of the octave run `run`, its sum over the terms
+/// `start..start + len` (clipped to its term count): in one fused call when every member
+/// has all of them, else factor by factor. Either way each accumulator receives the same
+/// value ([`octave_block_sums`]).
+fn add_run(
+    points: &[i64],
+    ms: &[usize],
+    terms: &[usize],
+    run: &[usize],
+    start: usize,
+    len: usize,
+    acc: &mut [Compensated],
+) {
+    if run.len() > 1 && run.iter().all(|&t| start + len <= terms[t]) {
+        let sums = octave_block_sums(points, ms[run[0]], run.len(), start, start + len);
+        for (&t, s) in run.iter().zip(sums) {
+            acc[t].add(s);
+        }
+        return;
+    }
+    for &t in run {
+        if start < terms[t] {
+            acc[t].add(block_sum(points, ms[t], start, (start + len).min(terms[t])));
         }
     }
 }
@@ -394,11 +451,8 @@ fn chain_walks(
         }
         while i0 < longest {
             store.prefetch(i0 + (span + 1) * g.stride, g.window);
-            for &t in &g.members {
-                if i0 < terms[t] {
-                    let i1 = (i0 + g.window).min(terms[t]);
-                    acc[t].add(block_sum(store.points(), ms[t], i0, i1));
-                }
+            for run in &g.runs {
+                add_run(store.points(), ms, terms, run, i0, g.window, acc);
             }
             i0 += g.stride;
         }
@@ -564,6 +618,104 @@ fn block_sum_body(p: &[i64], m: usize, i0: usize, i1: usize) -> f64 {
     finish(p, m, i0, full, n, &acc)
 }
 
+/// Longest octave run summed by one fused call: its `2 FUSED_MAX` accumulators and
+/// `FUSED_MAX + 2` streams fit the 32 AVX-512 registers.
+const FUSED_MAX: usize = 7;
+
+/// `block_sum(p, m0 2^f, i0, i1)` for `f = 0..k` (`2 <= k <= FUSED_MAX`), in the first `k`
+/// places. The factors' streams `P_i`, `P_{i + m0 2^j}` (`j = 0..=k`) are shared: `k + 2`
+/// loads per eight terms where `k` separate calls make `3k`. Each factor's lanes receive
+/// the same terms in the same order as in its own call, so the sums are bitwise
+/// [`block_sum`]'s (without AVX-512 they are its calls).
+fn octave_block_sums(p: &[i64], m0: usize, k: usize, i0: usize, i1: usize) -> [f64; FUSED_MAX] {
+    assert!((2..=FUSED_MAX).contains(&k) && i0 <= i1 && i1 + (m0 << k) <= p.len());
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512dq")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports AVX-512F/DQ and FMA (checked just above), and the
+            // assertion above keeps every load of the kernel inside `p`.
+            return unsafe {
+                match k {
+                    2 => octave_sums_avx512::<2>(p, m0, i0, i1),
+                    3 => octave_sums_avx512::<3>(p, m0, i0, i1),
+                    4 => octave_sums_avx512::<4>(p, m0, i0, i1),
+                    5 => octave_sums_avx512::<5>(p, m0, i0, i1),
+                    6 => octave_sums_avx512::<6>(p, m0, i0, i1),
+                    _ => octave_sums_avx512::<7>(p, m0, i0, i1),
+                }
+            };
+        }
+    }
+    let mut out = [0.0; FUSED_MAX];
+    for (f, o) in out.iter_mut().enumerate().take(k) {
+        *o = block_sum(p, m0 << f, i0, i1);
+    }
+    out
+}
+
+/// The fused kernel of [`octave_block_sums`] for `K` factors: stream `j` is `P_{i + o_j}`
+/// with `o_0 = 0`, `o_j = m0 2^(j-1)`; factor `f` (`m = m0 2^f`) takes
+/// `D = s_{f+2} - 2 s_{f+1} + s_0` into lanes 0..8 and 8..16 exactly as
+/// [`block_sum_avx512`].
+///
+/// # Safety
+/// The CPU must support AVX-512F/DQ and FMA, and `i0 <= i1`, `i1 + m0 2^K <= p.len()`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,fma")]
+unsafe fn octave_sums_avx512<const K: usize>(
+    p: &[i64],
+    m0: usize,
+    i0: usize,
+    i1: usize,
+) -> [f64; FUSED_MAX] {
+    use std::arch::x86_64::*;
+    let n = i1 - i0;
+    let full = n / LANES * LANES;
+    let mut offsets = [0_usize; FUSED_MAX + 2];
+    for (j, o) in offsets.iter_mut().enumerate().take(K + 2).skip(1) {
+        *o = m0 << (j - 1);
+    }
+    let mut lanes = [[0.0_f64; LANES]; K];
+    // SAFETY: the largest offset is `m0 2^K`, and `k + 16 <= full <= n`, so the last load
+    // ends at `i0 + n + m0 2^K = i1 + m0 2^K <= p.len()` (the caller's contract).
+    unsafe {
+        let h = p.as_ptr().add(i0);
+        let mut acc = [[_mm512_setzero_pd(); LANES / 8]; K];
+        let mut k = 0;
+        while k < full {
+            for g in 0..LANES / 8 {
+                let o = k + 8 * g;
+                let mut s = [_mm512_setzero_si512(); FUSED_MAX + 2];
+                for j in 0..K + 2 {
+                    s[j] = _mm512_loadu_si512(h.add(o + offsets[j]).cast());
+                }
+                for (f, a) in acc.iter_mut().enumerate() {
+                    let d = _mm512_add_epi64(
+                        _mm512_sub_epi64(s[f + 2], _mm512_add_epi64(s[f + 1], s[f + 1])),
+                        s[0],
+                    );
+                    let d = _mm512_cvtepi64_pd(d);
+                    a[g] = _mm512_fmadd_pd(d, d, a[g]);
+                }
+            }
+            k += LANES;
+        }
+        for (l, a) in lanes.iter_mut().zip(&acc) {
+            for (g, v) in a.iter().enumerate() {
+                _mm512_storeu_pd(l.as_mut_ptr().add(8 * g), *v);
+            }
+        }
+    }
+    let mut out = [0.0; FUSED_MAX];
+    for (f, (o, l)) in out.iter_mut().zip(&lanes).enumerate() {
+        *o = finish(p, m0 << f, i0, full, n, l);
+    }
+    out
+}
+
 /// The lanes added left to right, plus the terms `full..n` of the block.
 #[inline(always)]
 fn finish(p: &[i64], m: usize, i0: usize, full: usize, n: usize, lanes: &[f64; LANES]) -> f64 {
@@ -666,6 +818,36 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn fused_octave_sums_are_each_factors_own_sum_to_the_bit() {
+        let p = wide_phase(9000);
+        for k in 2..=FUSED_MAX {
+            for (m0, i0, i1) in [(1, 0, 3000), (3, 5, 700), (16, 17, 1000), (1, 9, 9)] {
+                if i1 + (m0 << k) > p.len() {
+                    continue;
+                }
+                let fused = octave_block_sums(&p, m0, k, i0, i1);
+                for (f, got) in fused.iter().enumerate().take(k) {
+                    let own = block_sum_body(&p, m0 << f, i0, i1);
+                    assert_eq!(got.to_bits(), own.to_bits(), "k {k} m0 {m0} f {f}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn octave_runs_are_doubling_chains_of_at_most_the_fused_length() {
+        let ms = [1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048, 3000, 6000, 7000];
+        let all: Vec<usize> = (0..ms.len()).collect();
+        let runs = octave_runs(&ms, &all);
+        let lens: Vec<usize> = runs.iter().map(Vec::len).collect();
+        assert_eq!(lens, [6, 6, 2, 1]);
+        assert_eq!(runs.concat(), all);
+        let decade = [1, 2, 4, 10, 20, 40, 100];
+        let runs = octave_runs(&decade, &[0, 1, 2, 3, 4, 5, 6]);
+        assert_eq!(runs, [vec![0, 1, 2], vec![3, 4, 5], vec![6]]);
     }
 
     #[cfg(target_arch = "x86_64")]
