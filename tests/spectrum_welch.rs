@@ -136,6 +136,65 @@ fn bin_spread_matches_the_degrees_of_freedom() {
     }
 }
 
+/// Welch's density by its definition (module doc of `spectrum.rs`, scipy's conventions),
+/// each segment's DFT summed term by term: O(L^2), for short segments only.
+fn welch_by_definition(x: &[f64], fs: f64, l: usize, step: usize) -> Vec<f64> {
+    let w: Vec<f64> = (0..l)
+        .map(|j| 0.5 - 0.5 * (2.0 * PI * j as f64 / l as f64).cos())
+        .collect();
+    let w2: f64 = w.iter().map(|v| v * v).sum();
+    let segments = (x.len() - l) / step + 1;
+    let mut power = vec![0.0; l / 2 + 1];
+    for s in 0..segments {
+        let seg = &x[s * step..s * step + l];
+        let mean = seg.iter().sum::<f64>() / l as f64;
+        for (k, p) in power.iter_mut().enumerate() {
+            let (mut re, mut im) = (0.0, 0.0);
+            for (j, (&v, &wj)) in seg.iter().zip(&w).enumerate() {
+                let angle = -2.0 * PI * (j * k % l) as f64 / l as f64;
+                re += (v - mean) * wj * angle.cos();
+                im += (v - mean) * wj * angle.sin();
+            }
+            *p += re * re + im * im;
+        }
+    }
+    power
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let one_sided = if (1..=(l - 1) / 2).contains(&k) {
+                2.0
+            } else {
+                1.0
+            };
+            one_sided * p / (fs * w2 * segments as f64)
+        })
+        .collect()
+}
+
+#[test]
+fn density_equals_its_definition_for_odd_and_even_segment_counts() {
+    // 9 half-overlapping or 5 disjoint segments of 16 (the last FFT has no partner), 10 or
+    // 6 of 15 (every segment paired), and an AR(1) on an offset for some structure.
+    let x: Vec<f64> = ar1(80, 0.7, 1.0, 5).iter().map(|v| 40.0 + v).collect();
+    let y: Vec<f64> = ar1(90, -0.4, 1.0, 6);
+    for (series, l) in [(&x, 16), (&y, 15)] {
+        for overlap in [Overlap::Half, Overlap::None] {
+            let step = overlap.step(l);
+            let got = welch_with_overlap(series, FS, l, overlap).unwrap();
+            let want = welch_by_definition(series, FS, l, step);
+            assert_eq!(got.segments, (series.len() - l) / step + 1);
+            let top = want.iter().cloned().fold(0.0, f64::max);
+            for (k, (g, w)) in got.density_nm2_per_hz.iter().zip(&want).enumerate() {
+                assert!(
+                    (g - w).abs() <= 1e-12 * top,
+                    "L {l} {overlap:?} bin {k}: {g:e} vs {w:e}"
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn odd_segment_length_has_the_same_scaling() {
     let s2 = 2.0;

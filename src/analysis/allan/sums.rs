@@ -839,7 +839,9 @@ mod tests {
 
     #[test]
     fn octave_runs_are_doubling_chains_of_at_most_the_fused_length() {
-        let ms = [1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048, 3000, 6000, 7000];
+        let ms = [
+            1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048, 3000, 6000, 7000,
+        ];
         let all: Vec<usize> = (0..ms.len()).collect();
         let runs = octave_runs(&ms, &all);
         let lens: Vec<usize> = runs.iter().map(Vec::len).collect();
