@@ -39,7 +39,12 @@
 //! exact two-halves conversion, as AVX2 has none from 64-bit integers), and portable code
 //! (`mul_add`), all with the same sixteen lanes in the same order and the same roundings
 //! (the conversion rounds to nearest, ties to even, in all three), so the result does not
-//! depend on the CPU. Memory traffic: one pass over the store for the near factors (none
+//! depend on the CPU. Factors that double one after another (an octave list, the 1-2-4
+//! steps of a decade list) are summed in runs of up to [`FUSED_MAX`] by one AVX-512 kernel
+//! that loads each of their shared streams once (`P_i` and `P_{i + m0 2^j}`: `k + 2` loads
+//! per eight terms for `k` factors instead of `3k`), each factor's lanes exactly as in its
+//! own kernel, so the sums are bitwise the same (on 1e7 samples it took the CPU time of a
+//! before/after pair from 0.28-0.29 to 0.25-0.27 s in alternating runs). Memory traffic: one pass over the store for the near factors (none
 //! on one thread, where they run inside the build) and one per far group (three passes, or
 //! two, for an octave list); memory O(number of taus). The near blocks are split in two
 //! halves by work and each group's chains in two halves, so one curve can use two threads;
