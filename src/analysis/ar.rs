@@ -239,6 +239,43 @@ fn fill_gram(x: &[f64], mean: f64, sums: &[f64], m: usize, gram: &mut [f64]) {
     }
 }
 
+/// The AR prediction errors `out[k] = xs[k + p] - sum_{i<p} phi_i xs[k + p - 1 - i]`
+/// (`p = phi.len()`, `xs.len() = out.len() + p`): the residuals of an AR fit, and the pure
+/// AR likelihood's steady-state errors. For the paper's orders (p <= 3) one pass with the
+/// products subtracted in order `i = 0, 1, ...`; otherwise a copy and one pass per
+/// coefficient, which subtracts in the same order, so the values are the same either way.
+pub(crate) fn prediction_errors(phi: &[f64], xs: &[f64], out: &mut [f64]) {
+    let p = phi.len();
+    assert_eq!(xs.len(), out.len() + p, "the series reaches p samples back");
+    match *phi {
+        [a] => fir(&[a], xs, out),
+        [a, b] => fir(&[a, b], xs, out),
+        [a, b, c] => fir(&[a, b, c], xs, out),
+        _ => {
+            let n = out.len();
+            out.copy_from_slice(&xs[p..]);
+            for (i, f) in phi.iter().enumerate() {
+                for (o, x) in out.iter_mut().zip(&xs[p - 1 - i..p - 1 - i + n]) {
+                    *o -= f * x;
+                }
+            }
+        }
+    }
+}
+
+/// [`prediction_errors`] for a fixed order (vectorised across `k`).
+#[inline(always)]
+fn fir<const P: usize>(phi: &[f64; P], xs: &[f64], out: &mut [f64]) {
+    for (k, o) in out.iter_mut().enumerate() {
+        let w = &xs[k..k + P + 1];
+        let mut e = w[P];
+        for (i, f) in phi.iter().enumerate() {
+            e -= f * w[P - 1 - i];
+        }
+        *o = e;
+    }
+}
+
 /// True if all roots of `1 - sum_k phi_k z^k` lie strictly outside the unit circle.
 ///
 /// Schur-Cohn step-down: the coefficients are reduced order by order to reflection
@@ -276,6 +313,25 @@ pub fn is_invertible(theta: &[f64]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn prediction_errors_are_the_definition_to_the_bit_for_every_order() {
+        let x: Vec<f64> = (0..600)
+            .map(|t| ((t as f64) * 0.37).sin() * 40.0 + ((t * 7 % 13) as f64))
+            .collect();
+        let phi = [0.7358, 0.01263, -0.31, 0.05, -0.02];
+        for p in 0..=phi.len() {
+            let start = 7;
+            let mut out = vec![0.0; x.len() - start];
+            prediction_errors(&phi[..p], &x[start - p..], &mut out);
+            for (k, got) in out.iter().enumerate() {
+                let t = start + k;
+                // x_t - phi_1 x_{t-1} - ..., subtracted in this order.
+                let want = (0..p).fold(x[t], |e, i| e - phi[i] * x[t - 1 - i]);
+                assert_eq!(got.to_bits(), want.to_bits(), "p {p} t {t}");
+            }
+        }
+    }
 
     #[test]
     fn stationarity_of_known_polynomials() {

@@ -36,7 +36,7 @@ use realfft::RealFftPlanner;
 use realfft::num_complex::Complex;
 use serde::{Deserialize, Serialize};
 
-use super::ar::{is_invertible, is_stationary, yule_walker};
+use super::ar::{is_invertible, is_stationary, prediction_errors, yule_walker};
 use super::correlation::{accurate_mean, demeaned_autocovariance_checked, worker_count};
 use super::{AnalysisError, ArmaModel};
 
@@ -859,12 +859,7 @@ fn bias_correction_regression(x: &[f64], phi: &[f64], theta: &[f64]) -> NormalEq
         // u_t = x_t - sum phi_j x_{t-j} (FIR, vectorised); Z = u / theta(B) (IIR);
         // W_t = Z_t - sum theta_j Z_{t-j} = 2 Z_t - u_t; V = Z / phi(B) (IIR).
         let u = &mut ub[..b];
-        u.copy_from_slice(&x[t0..t1]);
-        for (j, f) in phi.iter().enumerate() {
-            for (ui, xi) in u.iter_mut().zip(&x[t0 - 1 - j..t1 - 1 - j]) {
-                *ui -= f * xi;
-            }
-        }
+        prediction_errors(phi, &x[t0 - p..t1], u);
         iir_pair(&neg_theta, phi, u, &mut zb, &mut vb, H);
         for ((w, z), ui) in wb[H..H + b].iter_mut().zip(&zb[H..H + b]).zip(u.iter()) {
             *w = 2.0 * z - ui;

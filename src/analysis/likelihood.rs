@@ -24,6 +24,7 @@
 //! buffer (N values, caller-owned, capacity reused) and O(m^2), or, for the streamed form
 //! used by model selection, one block of 4096 prediction errors instead of the buffer.
 
+use super::ar::prediction_errors;
 use super::kalman::{KalmanFilter, KalmanOptions};
 use super::state_space::StateSpace;
 use super::{AnalysisError, ArmaModel};
@@ -126,12 +127,7 @@ impl ArTail {
             self.f = Some(kf.innovation_variance());
         }
         let end = start + v.len();
-        v.copy_from_slice(&x[start..end]);
-        for (i, f) in self.phi.iter().enumerate() {
-            for (vi, xi) in v.iter_mut().zip(&x[start - 1 - i..end - 1 - i]) {
-                *vi -= f * xi;
-            }
-        }
+        prediction_errors(&self.phi, &x[start - self.phi.len()..end], v);
         let mut lanes = [0.0f64; 4];
         let mut chunks = v.chunks_exact(4);
         for c in &mut chunks {
