@@ -44,9 +44,10 @@
 //! that loads each of their shared streams once (`P_i` and `P_{i + m0 2^j}`: `k + 2` loads
 //! per eight terms for `k` factors instead of `3k`), each factor's lanes exactly as in its
 //! own kernel, so the sums are bitwise the same (on 1e7 samples it took the CPU time of a
-//! before/after pair from 0.28-0.29 to 0.25-0.27 s in alternating runs). Memory traffic: one pass over the store for the near factors (none
-//! on one thread, where they run inside the build) and one per far group (three passes, or
-//! two, for an octave list); memory O(number of taus). The near blocks are split in two
+//! before/after pair from 0.28-0.29 to 0.25-0.27 s in alternating runs). Memory traffic:
+//! one pass over the store for the near factors (none on one thread, where they run inside
+//! the build) and one per far group (three passes, or two, for an octave list); memory
+//! O(number of taus). The near blocks are split in two
 //! halves by work and each group's chains in two halves, so one curve can use two threads;
 //! each half is summed in the same fixed order either way, so the result does not depend
 //! on `parallel`.
