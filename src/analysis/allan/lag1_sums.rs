@@ -16,9 +16,10 @@
 //! sum_{k=3}^{n-1} u_k u_{k-1}   = 2 L1 - L2 - S + w'_1^2 + w'_{n-1}^2 - w'_2 w'_1 - w'_{n-1} w'_{n-2}
 //! ```
 //!
-//! and `sum w'`, `sum u` telescope to end values. Per four values the kernel does three
-//! difference pairs, one add and six fused multiply-adds, where forming all nine sums
-//! directly took five differences and nine accumulations plus two passes for `sum k v_k`.
+//! and `sum w'`, `sum u` telescope to end values. Per four values the kernel does six
+//! subtractions (three shifted differences), one add, six fused multiply-adds and the index
+//! step, 14 vector operations, where forming all nine sums directly took 20 (five
+//! differences, three adds, six multiplies and six adds) plus two passes for `sum k v_k`.
 //!
 //! Accuracy: the sums of `u` above cancel when `u` is much smaller than `w'` (a series whose
 //! first difference is itself smooth). Each accumulated sum carries a rounding error of at

@@ -29,7 +29,7 @@
 //! (`allan/levels.rs`), O(N) in all and O(N/m) per factor, with O(1) state per factor. The
 //! sums of a series and of its two differences are formed in one fused pass over each
 //! chunk: on the one-pass path six accumulated sums, from which the second difference's
-//! follow (`allan/lag1_sums.rs`; 11 vector operations per four values where the nine direct
+//! follow (`allan/lag1_sums.rs`; 14 vector operations per four values where the nine direct
 //! sums took 20), on the exact two-pass path the nine sums directly (`DiffChain`). The
 //! lag-1 part needs only the samples and their scaling, not the phase store, so a curve on
 //! two threads runs it on the second one while the store is built, and a curve on one
