@@ -12,6 +12,7 @@ pub mod ar;
 pub(crate) mod ar_residual_sums;
 pub mod arma;
 pub mod correlation;
+pub mod cpu;
 pub mod error;
 pub mod kalman;
 pub mod likelihood;
