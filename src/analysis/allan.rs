@@ -1,6 +1,7 @@
 //! Overlapping Allan deviation with Stable32-compatible term counts and confidence intervals.
 //!
-//! References: IEEE Std 1139-2008; W. J. Riley, "Handbook of Frequency Stability Analysis",
+//! References: D. W. Allan, "Statistics of atomic frequency standards", Proc. IEEE 54:221
+//! (1966); IEEE Std 1139-2008; W. J. Riley, "Handbook of Frequency Stability Analysis",
 //! NIST SP 1065 (2008), sec. 5.2.4 (overlapping ADEV, eq. 11), 5.3 (confidence intervals),
 //! 5.6 (noise identification); C. A. Greenhall and W. J. Riley, Proc. 35th PTTI (2003) (EDF);
 //! W. J. Riley and C. A. Greenhall, Proc. 18th EFTF (2004) (lag-1 noise identification).
@@ -41,26 +42,22 @@
 //! # Accuracy and cost
 //! The phase is exact integer arithmetic on the samples rounded to 2^-F of their scaled range
 //! (`allan/phase.rs`; for frequency data F = 40 at 1e7 samples, a rounding of at most 9e-13
-//! of the range; for phase data F = 52, the f64 samples' own resolution): on
-//! 1e7 samples with a 1e6 offset and a slow drift the deviations match an exact computation
-//! on the unrounded samples to 6e-14 relative, where a plain f64 prefix sum is off by ~5e-9
-//! (`tests/allan_precision.rs`). Time: two passes over the
-//! samples to build the phase; the Allan sums, O(N) per tau, in one blocked pass over the
-//! phase for the taus below 4096 samples and one chain walk per group of larger taus
-//! (`allan/sums.rs`; three passes over the phase for an octave list); one or two streaming
-//! passes over the samples for the noise identification of all taus (O(N/m) per tau);
-//! O(1) per tau for the EDF. A single curve uses two threads: the noise identification runs
-//! while the phase is built, then the Allan sums are split in halves;
-//! [`overlapping_adev_pair`] puts one curve on each thread instead, and there a curve runs
-//! the near Allan sums (taus below 4096) and the lag-1 noise identification from inside the
-//! phase build, on the points and samples just written and read, so that neither the
-//! blocked pass over the phase nor the identification's pass over the samples goes to
-//! memory again (same blocks, chunks and order: the same curve to the last bit). Memory:
-//! 8 bytes per phase point plus O(taus); [`overlapping_adev_reusing`] lets a second curve
-//! build its phase in the first one's memory instead of a fresh allocation.
+//! of the range; for phase data F = 52, the f64 samples' own resolution): on 1e7 samples
+//! with a 1e6 offset and a slow drift the deviations match an exact computation on the
+//! unrounded samples to 6e-14 relative, where a plain f64 prefix sum is off by ~5e-9
+//! (`tests/allan_precision.rs`). The Allan sums (`allan/sums.rs`) are O(N) per tau; the
+//! noise identification of all taus is one or two streaming passes over the samples
+//! (`allan/noise_id.rs`, O(N/m) per tau beyond the first level); the EDF is O(1) per tau.
+//! Memory: 8 bytes per phase point plus O(taus); [`overlapping_adev_reusing`] lets a second
+//! curve build its phase in the first one's memory.
+//!
+//! Every result is bitwise the same on every CPU and with `DRIFTLAB_PORTABLE=1`
+//! (`allan/kernels.rs`), and the same whether a curve runs on one thread or two: the work is
+//! cut into the same pieces, each summed in a fixed order.
 
 mod ci;
 mod edf;
+mod kernels;
 mod lag1_sums;
 mod levels;
 mod noise_id;
@@ -272,8 +269,8 @@ pub fn overlapping_adev(
 }
 
 /// Memory one Allan curve leaves for the next: the phase store's buffer (8 bytes per phase
-/// point). A fresh 80 MB store for 1e7 samples costs about 0.015 s of page faults and
-/// kernel zeroing before the first value is written; a reused one costs nothing.
+/// point), which a later curve of at most as many points builds its phase in instead of a
+/// fresh allocation.
 #[derive(Debug, Default)]
 pub struct AllanBuffers {
     store: Option<PhaseStore>,

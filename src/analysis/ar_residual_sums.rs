@@ -1,6 +1,10 @@
 //! Lag sums of a pure AR model's one-step prediction errors, from the series' own lag sums:
 //! the Ljung-Box statistics of the AR candidates without a pass over their residuals.
 //!
+//! References: G. M. Ljung and G. E. P. Box, Biometrika 65:297 (1978) (the statistic these
+//! sums feed); A. C. Harvey, *Forecasting, Structural Time Series Models and the Kalman
+//! Filter* (1989), sec. 3.4 (the exact prediction errors of an AR model).
+//!
 //! From sample p on, the exact-likelihood prediction error of an AR(p) model is the FIR
 //! `e_t = sum_{i=0}^p a_i x_{t-i}` (`a_0 = 1`, `a_i = -phi_i`; Harvey 1989, sec. 3.4: the
 //! state is known exactly once p samples are seen). Hence, for the pairs with `t - k >= p`,
@@ -12,7 +16,12 @@
 //! computed for the long AR and the correlogram) minus a few end products. The pairs with
 //! `t - k < p` involve the filter's first p prediction errors and are added directly, and
 //! the sums are then taken about the residuals' mean as [`LagSumStream`] does. The result is
-//! the stream's, to rounding, at O(p^3 h) cost instead of O(N h).
+//! the stream's, to rounding.
+//!
+//! Contract: the same sums as [`LagSumStream`] over the residuals, or `None` when the
+//! identity does not apply or would lose precision. Cost: O(p^3 h + (p + h)^2), independent
+//! of N (each of the `(p + 1)^2 (h + 1)` range sums trims at most p end products at either
+//! end); O(p + h) memory.
 //!
 //! Rounding: the identity forms small residual sums from the series' large ones, so the
 //! series' sums' rounding is amplified by about `(sum_i |a_i|)^2 S_0(x) / S_0(e)`. On the

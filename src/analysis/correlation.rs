@@ -12,19 +12,21 @@
 //! - the approximate 95 % band for a white series is `+-1.96/sqrt(N)`.
 //!
 //! Algorithm. For few lags the lag products are summed directly, block by block (O(N L)
-//! multiply-adds, cache-resident blocks, partial sums per block for accuracy). For many lags a
-//! blocked FFT correlation is used: the series is cut into blocks of B samples, each block is
-//! transformed once with a real FFT of size 2B, and the spectrum of "block with itself" plus
-//! "block with the next block shifted by B" is accumulated in the frequency domain; one inverse
-//! FFT at the end gives every lag up to B. Time O(N log B), memory O(B): no buffer of the
-//! series' length is allocated. The crossover between the two was measured on 1e7 samples
-//! (see `DIRECT_MAX_LAG`). Both paths are sums over disjoint ranges of the series, so series
-//! of 2^20 samples or more are split over two threads (the pipeline's two-core budget).
-//! Inner loops use AVX2+FMA (the direct lag sums AVX-512) when the CPU has it (runtime
-//! detection; the same products, fused multiply-adds), else portable code. [`LagSumStream`] is the direct path for a series that
-//! arrives block by block and is never stored (a candidate model's prediction errors during
-//! model selection): the same kernel about a provisional centre, moved exactly to the sample
-//! mean at the end; O(N L) time, O(L + block) memory, one thread.
+//! multiply-adds, partial sums per block for accuracy; the block kernel and its portable twin
+//! are in `correlation/kernels.rs`). For many lags a blocked FFT correlation is used: the
+//! series is cut into blocks of B samples, each block is transformed once with a real FFT of
+//! size 2B, and the spectrum of "block with itself" plus "block with the next block shifted
+//! by B" is accumulated in the frequency domain; one inverse FFT at the end gives every lag
+//! up to B. Time O(N log B), memory O(B): no buffer of the series' length is allocated. Both
+//! paths are sums over disjoint ranges of the series, so series of 2^20 samples or more are
+//! split over two threads. `LagSumStream` is the direct path for a series that arrives
+//! block by block and is never stored (a candidate model's prediction errors during model
+//! selection): the same kernel about a provisional centre, moved exactly to the sample mean
+//! at the end; O(N L) time, O(L + block) memory, one thread.
+//!
+//! Contract: the sums are those of the definition to rounding; on another CPU or with
+//! `DRIFTLAB_PORTABLE=1` they may differ in the last bits (the bound is in
+//! `correlation/kernels.rs`).
 
 use realfft::RealFftPlanner;
 use realfft::num_complex::Complex;
@@ -33,9 +35,12 @@ use serde::{Deserialize, Serialize};
 use super::AnalysisError;
 use super::ar::durbin_levinson;
 
-/// Largest lag for which direct summation is used; above it the FFT path is faster. Measured
-/// on 1e7 samples (CPU time, AVX2 kernel): direct 0.040 s at lag 20, 0.13 s at lag 96; FFT
-/// 0.12 s at any lag up to the block length.
+mod kernels;
+
+use kernels::{LAG_GROUP, block_lag_sums};
+
+/// Largest lag for which direct summation is used; above it the FFT path, whose cost does not
+/// grow with the number of lags, is the cheaper one (figures in BENCHMARKS.md).
 const DIRECT_MAX_LAG: usize = 80;
 
 /// Block length (samples) for the direct lag sums: block plus look-back stays in L1/L2.
@@ -428,185 +433,6 @@ impl LagSumStream {
     }
 }
 
-/// Lags handled together by the kernel: one load of `y_t` serves this many products.
-const LAG_GROUP: usize = 4;
-
-/// `out[k] = sum_i buf[w + i] * buf[w + i - k]` for `k < out.len() <= w`, over the block
-/// `buf[w..]`; `out.len()` is a whole number of [`LAG_GROUP`]s. Uses AVX-512 or AVX2+FMA
-/// when the CPU has it (the same products, fused multiply-adds, summed in another order),
-/// else portable code.
-fn block_lag_sums(buf: &[f64], w: usize, out: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports the enabled target features (checked just above).
-            unsafe { block_lag_sums_avx512(buf, w, out) };
-            return;
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports the enabled target features (checked just above).
-            unsafe { block_lag_sums_avx2(buf, w, out) };
-            return;
-        }
-    }
-    block_lag_sums_portable(buf, w, out);
-}
-
-/// Offsets per tile of [`block_lag_sums_avx512`]: its accumulators stay in registers.
-#[cfg(target_arch = "x86_64")]
-const OFFSET_TILE: usize = 8;
-
-/// The AVX-512 form of [`block_lag_sums`], laid out so that few loads split a cache line.
-///
-/// One 8-lane load `Y = y[t0..t0 + 8]` is multiplied by the
-/// broadcast scalar `y[t0 - o]` (an embedded-broadcast FMA operand), so lane j of the
-/// accumulator of offset o collects the products of lag `o + j`. Offsets `-7..=L-1` cover
-/// every pair `(t, t - k)` with `k < L` exactly once (`o = k - j`); lanes whose lag is
-/// negative or beyond `L - 1` are not read. That is `L + 7` multiply-adds and one unaligned
-/// load per 8 samples, where the shifted-load form of [`block_lag_sums_avx2`] needs `L`
-/// unaligned loads, and an unaligned 64-byte load crosses a cache line 7 times in 8. On this
-/// project's machine 512-bit FMAs issue at one per cycle, so for 24 lags the kernel is
-/// bound by its 32 FMAs (about 4 cycles per sample, measured 4.3) where the AVX2 form is
-/// bound by its loads (5.4).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn block_lag_sums_avx512(buf: &[f64], w: usize, out: &mut [f64]) {
-    use std::arch::x86_64::{
-        __m512d, _mm512_fmadd_pd, _mm512_loadu_pd, _mm512_set1_pd, _mm512_setzero_pd,
-        _mm512_storeu_pd,
-    };
-    const LANES: usize = 8;
-    let lags = out.len();
-    assert!(lags <= w && w <= buf.len());
-    out.fill(0.0);
-    if lags == 0 {
-        return;
-    }
-    let b = buf.len() - w;
-    let body = b - b % LANES;
-    let last = lags as isize - 1;
-    let mut tile_start = -(LANES as isize - 1);
-    while tile_start <= last {
-        // Offsets past the last lag repeat it (their results are not read), so every tile
-        // has OFFSET_TILE accumulators and reads stay within the look-back.
-        let offsets: [isize; OFFSET_TILE] =
-            std::array::from_fn(|a| (tile_start + a as isize).min(last));
-        let mut acc: [__m512d; OFFSET_TILE] = [_mm512_setzero_pd(); OFFSET_TILE];
-        let y = buf[w..].as_ptr();
-        let mut i = 0;
-        while i < body {
-            // SAFETY: i + LANES <= body <= b values follow y; y[i - o] lies in
-            // buf[w + i - (L - 1)..w + i + LANES - 1], inside buf because L <= w.
-            unsafe {
-                let cur = _mm512_loadu_pd(y.add(i));
-                for (a, &o) in offsets.iter().enumerate() {
-                    let s = _mm512_set1_pd(*y.offset(i as isize - o));
-                    acc[a] = _mm512_fmadd_pd(cur, s, acc[a]);
-                }
-            }
-            i += LANES;
-        }
-        for (a, &o) in offsets.iter().enumerate() {
-            if o != tile_start + a as isize {
-                break;
-            }
-            let mut lanes = [0.0f64; LANES];
-            // SAFETY: `lanes` holds LANES f64.
-            unsafe { _mm512_storeu_pd(lanes.as_mut_ptr(), acc[a]) };
-            for (j, v) in lanes.iter().enumerate() {
-                let k = o + j as isize;
-                if (0..=last).contains(&k) {
-                    out[k as usize] += v;
-                }
-            }
-        }
-        tile_start += OFFSET_TILE as isize;
-    }
-    let cur = &buf[w..];
-    for i in body..b {
-        for (k, o) in out.iter_mut().enumerate() {
-            *o += cur[i] * buf[w + i - k];
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn block_lag_sums_avx2(buf: &[f64], w: usize, out: &mut [f64]) {
-    use std::arch::x86_64::{
-        __m256d, _mm_add_pd, _mm_cvtsd_f64, _mm_unpackhi_pd, _mm256_add_pd, _mm256_castpd256_pd128,
-        _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_setzero_pd,
-    };
-    // 8 rows per step in two 4-lane registers per lag: 8 independent FMA chains hide the
-    // FMA latency, and each loaded y_t serves LAG_GROUP lags.
-    const STEP: usize = 8;
-    let b = buf.len() - w;
-    let body = b - b % STEP;
-    let cur = &buf[w..];
-    for (g, out_g) in out.chunks_exact_mut(LAG_GROUP).enumerate() {
-        let k0 = g * LAG_GROUP;
-        let lagged: [&[f64]; LAG_GROUP] =
-            std::array::from_fn(|l| &buf[w - (k0 + l)..w - (k0 + l) + b]);
-        let mut acc: [[__m256d; 2]; LAG_GROUP] = [[_mm256_setzero_pd(); 2]; LAG_GROUP];
-        let mut i = 0;
-        while i < body {
-            // SAFETY: i + STEP <= body <= b, and `cur` and every `lagged[l]` hold b values.
-            unsafe {
-                let c0 = _mm256_loadu_pd(cur.as_ptr().add(i));
-                let c1 = _mm256_loadu_pd(cur.as_ptr().add(i + 4));
-                for l in 0..LAG_GROUP {
-                    let p = lagged[l].as_ptr().add(i);
-                    acc[l][0] = _mm256_fmadd_pd(c0, _mm256_loadu_pd(p), acc[l][0]);
-                    acc[l][1] = _mm256_fmadd_pd(c1, _mm256_loadu_pd(p.add(4)), acc[l][1]);
-                }
-            }
-            i += STEP;
-        }
-        for l in 0..LAG_GROUP {
-            let v = _mm256_add_pd(acc[l][0], acc[l][1]);
-            let h = _mm_add_pd(_mm256_castpd256_pd128(v), _mm256_extractf128_pd::<1>(v));
-            let mut t = _mm_cvtsd_f64(_mm_add_pd(h, _mm_unpackhi_pd(h, h)));
-            for ii in body..b {
-                t += cur[ii] * lagged[l][ii];
-            }
-            out_g[l] = t;
-        }
-    }
-}
-
-/// Portable version (SSE2 auto-vectorisation).
-fn block_lag_sums_portable(buf: &[f64], w: usize, out: &mut [f64]) {
-    const LANES: usize = 4;
-    let b = buf.len() - w;
-    let cur = &buf[w..];
-    let body = b - b % LANES;
-    for (g, out_g) in out.chunks_exact_mut(LAG_GROUP).enumerate() {
-        let k0 = g * LAG_GROUP;
-        let lagged: [&[f64]; LAG_GROUP] =
-            std::array::from_fn(|l| &buf[w - (k0 + l)..w - (k0 + l) + b]);
-        let mut acc = [[0.0f64; LANES]; LAG_GROUP];
-        let mut i = 0;
-        while i < body {
-            let c: &[f64; LANES] = cur[i..i + LANES].try_into().expect("chunk of LANES");
-            for l in 0..LAG_GROUP {
-                let s: &[f64; LANES] = lagged[l][i..i + LANES].try_into().expect("chunk");
-                for j in 0..LANES {
-                    acc[l][j] += c[j] * s[j];
-                }
-            }
-            i += LANES;
-        }
-        for l in 0..LAG_GROUP {
-            let mut t = (acc[l][0] + acc[l][2]) + (acc[l][1] + acc[l][3]);
-            for ii in body..b {
-                t += cur[ii] * lagged[l][ii];
-            }
-            out_g[l] = t;
-        }
-    }
-}
-
 /// Blocked FFT lag sums for lags 0..=max_lag (requires max_lag < N).
 pub fn fft_lag_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
     fft_lag_sums_with(x, mean, max_lag, worker_count(x.len()))
@@ -820,55 +646,6 @@ mod tests {
         for k in [0usize, 1, 150, 299, 300] {
             let want: f64 = (k..n).map(|t| (x[t] - mean) * (x[t - k] - mean)).sum();
             assert!((f[k] - want).abs() <= 1e-11 * d[0], "fft {k}");
-        }
-    }
-
-    #[test]
-    fn every_block_kernel_matches_the_straight_sums() {
-        // Blocks with and without a tail of fewer than 8 samples, lag counts (whole groups
-        // of LAG_GROUP, as the callers ask) below, at and above a tile of offsets,
-        // look-backs wider than the lags.
-        for &(b, w, lags) in &[
-            (2048usize, 24usize, 24usize),
-            (2048, 24, 20),
-            (1001, 8, 8),
-            (13, 4, 4),
-            (7, 12, 12),
-            (64, 40, 36),
-        ] {
-            let buf: Vec<f64> = series(w + b).iter().map(|v| v - 0.3).collect();
-            let want: Vec<f64> = (0..lags)
-                .map(|k| (0..b).map(|i| buf[w + i] * buf[w + i - k]).sum())
-                .collect();
-            let scale: f64 = (0..b).map(|i| buf[w + i] * buf[w + i]).sum();
-            let mut kernels: Vec<(&str, Vec<f64>)> = Vec::new();
-            let mut out = vec![f64::NAN; lags];
-            block_lag_sums_portable(&buf, w, &mut out);
-            kernels.push(("portable", out.clone()));
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    // SAFETY: the features were detected just above.
-                    unsafe { block_lag_sums_avx2(&buf, w, &mut out) };
-                    kernels.push(("avx2", out.clone()));
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    out.fill(f64::NAN);
-                    // SAFETY: the feature was detected just above.
-                    unsafe { block_lag_sums_avx512(&buf, w, &mut out) };
-                    kernels.push(("avx512", out.clone()));
-                }
-            }
-            for (name, got) in &kernels {
-                for (k, (g, e)) in got.iter().zip(&want).enumerate() {
-                    assert!(
-                        (g - e).abs() <= 1e-13 * scale,
-                        "{name} b={b} w={w} lag {k}: {g} vs {e}"
-                    );
-                }
-            }
         }
     }
 

@@ -33,9 +33,16 @@ pub fn features() -> Features {
         if portable_forced() {
             Features::default()
         } else {
-            detect()
+            detected()
         }
     })
+}
+
+/// The features this CPU has, whatever `DRIFTLAB_PORTABLE` says: for the tests that hold
+/// each kernel to its portable twin, which run in both modes.
+pub fn detected() -> Features {
+    static CACHED: OnceLock<Features> = OnceLock::new();
+    *CACHED.get_or_init(detect)
 }
 
 /// Whether `DRIFTLAB_PORTABLE` asks for the portable path.

@@ -1,41 +1,34 @@
 //! Running overlapping Allan deviation of a live position stream, with bounded memory.
 //!
-//! Reference: the overlapping Allan variance of "frequency" data (IEEE Std 1139-2008; NIST
-//! SP 1065, Riley 2008, eq. 11), read for a position trace as the Allan variance of
-//! tau-averaged positions. With the prefix sums `z_0 = 0, z_j = x_0 + .. + x_{j-1}` of N
-//! samples and averaging factor m (tau = m / rate):
+//! Reference: the overlapping Allan variance of "frequency" data (D. W. Allan, Proc. IEEE 54,
+//! 1966; IEEE Std 1139-2008; W. J. Riley, NIST SP 1065, 2008, eq. 11), read for a position
+//! trace as the Allan variance of tau-averaged positions. With the prefix sums `z_0 = 0,
+//! z_j = x_0 + .. + x_{j-1}` of N samples and averaging factor m (tau = m / rate):
 //! ```text
 //! sigma^2(m) = 1 / (2 m^2 (N - 2m + 1)) * sum_{j = 2m}^{N} (z_j - 2 z_{j-m} + z_{j-2m})^2
 //! ```
 //! with `N - 2m + 1` terms (the `#` column of Stable32's tables). A factor is reported once
-//! `m <= N / 4`, Stable32's limit, which the batch `analysis::allan` uses too.
-//! Each new sample adds one prefix sum and one term per averaging factor, so the sums can be
-//! kept running: this is the same estimator as the batch `analysis::allan`, term for term.
+//! `m <= N / 4`, Stable32's limit, which the batch `analysis::allan` uses too. Each new
+//! sample adds one prefix sum and one term per averaging factor, so the sums are kept
+//! running: the same estimator as the batch `analysis::allan`, term for term.
 //!
-//! Memory: one ring of the last `2 m_max + CHUNK` prefix sums (CHUNK = 4096), shared by all
-//! averaging factors, plus one compensated accumulator per factor. Each prefix sum is kept as
-//! an unevaluated pair `hi + lo` (16 bytes), so the ring takes `16 (2 m_max + 4096)` bytes:
-//! 4.26 MB for the default `m_max = 2^17` (tau_max = 1.31 s at 100 kHz). Nothing grows with
-//! the length of the stream.
+//! Contract: [`RunningAllan::push`] accepts finite samples in frames of any length; the
+//! deviations do not depend on how the stream is cut into frames, and
+//! [`RunningAllan::push_pair`] gives bit for bit what two `push`es give.
 //!
-//! Numerical stability over hours: the first sample is subtracted from every sample before
-//! summing, so the prefix sums grow with the residual level, not with the absolute position;
-//! `hi` is the plain running sum and `lo` collects the exact rounding error of every addition
-//! (Knuth's two-sum), so `hi + lo` is the exact prefix sum up to the rounding of `lo` itself.
-//! A term `z_j - 2 z_{j-m} + z_{j-2m}` is formed as `(hi_j - hi_{j-m}) - (hi_{j-m} - hi_{j-2m})`
-//! plus the same combination of the `lo`s: nearby `hi`s subtract exactly (Sterbenz), so the
-//! term keeps full relative precision however large the sums have grown. The squared terms of
-//! one block (at most 512) are summed in eight plain f64 lanes and the block's total is added
-//! to the factor's Neumaier-compensated accumulator, so the error does not grow with the
-//! number of blocks.
+//! Precision over hours: the first sample is subtracted from every sample, so the prefix
+//! sums grow with the residual level, not with the absolute position; each prefix sum is
+//! kept as an unevaluated pair `hi + lo`, `lo` collecting the exact rounding error of every
+//! addition (Knuth's two-sum), so `hi + lo` is the exact prefix sum up to the rounding of
+//! `lo` itself. A term is formed as `(hi_j - hi_{j-m}) - (hi_{j-m} - hi_{j-2m})` plus the same
+//! combination of the `lo`s: nearby `hi`s subtract exactly (Sterbenz), so the term keeps full
+//! relative precision however large the sums have grown. The squared terms of one block of
+//! samples are summed in eight lanes and the block's total is added to the factor's
+//! Neumaier-compensated accumulator, so the error does not grow with the number of blocks.
 //!
-//! Time: O(K) per sample for K averaging factors (18 octaves for m_max = 2^17), in a loop over
-//! contiguous slices of the ring that the compiler vectorises; no allocation after `new`.
-//! Samples are folded in blocks of 512: a block's prefix sums are appended, then every factor
-//! adds the block's terms, so for the factors below 512 all reads stay in L1; only the far
-//! reads of the large factors (`z_{j-m}`, `z_{j-2m}`) stream from L2 or memory.
-//! [`RunningAllan::push_pair`] runs the input's and the output's prefix recursions in one
-//! loop.
+//! Cost: O(K) time per sample for K averaging factors, no allocation after construction;
+//! memory one ring of the last `2 m_max + CHUNK` prefix pairs (16 bytes each), shared by all
+//! factors, plus one accumulator per factor, independent of the length of the stream.
 
 use serde::{Deserialize, Serialize};
 
@@ -44,9 +37,9 @@ use super::StreamError;
 /// The ring's slack beyond `2 m_max` (at least one block).
 pub const CHUNK: usize = 4096;
 
-/// Samples folded per pass over the averaging factors. A block's new prefix sums and, for
-/// `m < BLOCK`, the older ones its terms reach back to fit in L1 together (`48 BLOCK` bytes
-/// for both rings), so only the far reads of the large factors leave L1.
+/// Samples folded per pass over the averaging factors: a block's prefix sums are appended,
+/// then every factor adds the block's terms, so the newest prefix sums are read while they
+/// are still close.
 const BLOCK: usize = 512;
 
 /// Default largest averaging factor: 2^17 (1.31 s at 100 kHz, the first octave past the
@@ -211,8 +204,8 @@ impl RunningAllan {
     /// Adds one frame to each of two series: `a`'s samples `xa` and `b`'s `xb` (the
     /// corrector's input and output). When both have the same factors, count and frame length,
     /// their two prefix-sum recursions, each a chain of dependent additions, run interleaved in
-    /// one loop, which nearly halves the time of that part; otherwise this is two `push`es.
-    /// Either way the results are bit for bit those of `a.push(xa); b.push(xb)`.
+    /// one loop; otherwise this is two `push`es. Either way the results are bit for bit those
+    /// of `a.push(xa); b.push(xb)`.
     pub fn push_pair(a: &mut RunningAllan, xa: &[f64], b: &mut RunningAllan, xb: &[f64]) {
         let aligned = a.n == b.n
             && a.ms == b.ms
@@ -371,30 +364,10 @@ fn second_difference_sq(hi: &[f64], lo: &[f64], m: u64, a: u64, b: u64) -> f64 {
     total
 }
 
-/// Sum of squared second differences over contiguous slices. Eight independent lanes let
-/// the compiler vectorise; on x86-64 with AVX2 (detected at run time) the same code is
-/// compiled for 256-bit registers. Both paths add in the same order, so they give the same
-/// bits.
+/// Sum of squared second differences over contiguous slices, in eight independent lanes
+/// (which the compiler vectorises) added pairwise at the end, then the remainder.
 #[inline]
 fn kernel(h0: &[f64], h1: &[f64], h2: &[f64], l0: &[f64], l1: &[f64], l2: &[f64]) -> f64 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { kernel_avx2(h0, h1, h2, l0, l1, l2) };
-        }
-    }
-    kernel_portable(h0, h1, h2, l0, l1, l2)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn kernel_avx2(h0: &[f64], h1: &[f64], h2: &[f64], l0: &[f64], l1: &[f64], l2: &[f64]) -> f64 {
-    kernel_portable(h0, h1, h2, l0, l1, l2)
-}
-
-#[inline(always)]
-fn kernel_portable(h0: &[f64], h1: &[f64], h2: &[f64], l0: &[f64], l1: &[f64], l2: &[f64]) -> f64 {
     const LANES: usize = 8;
     let term = |a: f64, b: f64, c: f64, d: f64, e: f64, f: f64| {
         let v = ((a - b) - (b - c)) + ((d - e) - (e - f));

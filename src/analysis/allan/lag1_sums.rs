@@ -16,10 +16,11 @@
 //! sum_{k=3}^{n-1} u_k u_{k-1}   = 2 L1 - L2 - S + w'_1^2 + w'_{n-1}^2 - w'_2 w'_1 - w'_{n-1} w'_{n-2}
 //! ```
 //!
-//! and `sum w'`, `sum u` telescope to end values. Per four values the kernel does six
-//! subtractions (three shifted differences), one add, six fused multiply-adds and the index
-//! step, 14 vector operations, where forming all nine sums directly took 20 (five
-//! differences, three adds, six multiplies and six adds) plus two passes for `sum k v_k`.
+//! and `sum w'`, `sum u` telescope to end values. The seven sums are formed in one pass over
+//! each chunk by the lane kernel of `allan/kernels.rs` (bitwise the same on every CPU).
+//!
+//! Contract: [`Lag1Sums::push`] may be called with chunks of any length; the moments are
+//! those of the whole series to rounding. Cost: O(1) per value, O(1) memory.
 //!
 //! Accuracy: the sums of `u` above cancel when `u` is much smaller than `w'` (a series whose
 //! first difference is itself smooth). Each accumulated sum carries a rounding error of at
@@ -29,12 +30,9 @@
 //! `sum u^2` exceeds `1e7 gamma S`, which keeps the lag-1 autocorrelation of `u` within about
 //! 1e-6 of exact; otherwise the caller falls back to the exact two-pass computation.
 
+use super::kernels::{self, LAG1_LANES as LANES, add_lag1_terms as add_terms};
 use super::levels;
 use super::noise_id::Moments;
-
-/// Lanes of the kernel: seven accumulators of four lanes and the temporaries fit the
-/// sixteen AVX2 registers.
-const LANES: usize = 4;
 
 /// Sums of a series and of its shifted first differences (module doc), fed chunk by chunk.
 #[derive(Debug, Clone, Default)]
@@ -111,18 +109,7 @@ impl Lag1Sums {
         let full = count / LANES * LANES;
         // Index of `a[0]` in the series.
         let base = (self.n - 3) as f64;
-        #[cfg(target_arch = "x86_64")]
-        let lanes = if std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above); the kernel reads
-            // `a[0..full + 3]`, inside `a` as `full <= n - 3`.
-            unsafe { run_lanes_avx2(a, full, self.shift, base) }
-        } else {
-            run_lanes(a, full, self.shift, base)
-        };
-        #[cfg(not(target_arch = "x86_64"))]
-        let lanes = run_lanes(a, full, self.shift, base);
+        let lanes = kernels::lag1_lanes(a, full, self.shift, base);
         let mut total = lanes.map(|l| l.iter().sum::<f64>());
         let mut tail = [0.0_f64; 7];
         for j in 3 + full..n {
@@ -210,79 +197,6 @@ impl Lag1Sums {
     }
 }
 
-/// Adds value `j`'s terms (`j >= 3`) to the seven sums, in the kernel's order.
-#[inline(always)]
-fn add_terms(acc: &mut [f64; 7], a: &[f64], j: usize, c: f64, base: f64) {
-    let (v, v1, v2, v3) = (a[j], a[j - 1], a[j - 2], a[j - 3]);
-    let (w, w1, w2) = ((v - v1) - c, (v1 - v2) - c, (v2 - v3) - c);
-    acc[0] += v;
-    acc[1] = v.mul_add(v, acc[1]);
-    acc[2] = v1.mul_add(v, acc[2]);
-    acc[3] = w.mul_add(w, acc[3]);
-    acc[4] = w1.mul_add(w, acc[4]);
-    acc[5] = w2.mul_add(w, acc[5]);
-    acc[6] = (base + j as f64).mul_add(v, acc[6]);
-}
-
-/// The lanes over values `3..3 + full` of `a`: lane `l` takes the values `3 + l mod LANES`.
-#[inline(always)]
-fn run_lanes(a: &[f64], full: usize, c: f64, base: f64) -> [[f64; LANES]; 7] {
-    let mut lanes = [[0.0_f64; LANES]; 7];
-    for i in (0..full).step_by(LANES) {
-        for l in 0..LANES {
-            let mut acc = lanes.map(|lane| lane[l]);
-            add_terms(&mut acc, a, 3 + i + l, c, base);
-            for (lane, v) in lanes.iter_mut().zip(acc) {
-                lane[l] = v;
-            }
-        }
-    }
-    lanes
-}
-
-/// [`run_lanes`] in AVX2 intrinsics, the same operations in the same lanes.
-///
-/// # Safety
-/// The CPU must support AVX2 and FMA, and `full + 3 <= a.len()`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn run_lanes_avx2(a: &[f64], full: usize, c: f64, base: f64) -> [[f64; LANES]; 7] {
-    use std::arch::x86_64::*;
-    let mut out = [[0.0_f64; LANES]; 7];
-    // SAFETY: the loads read `a[i..i + 3 + LANES]` for `i + LANES <= full`, inside `a` by the
-    // caller's contract; the stores write `out`.
-    unsafe {
-        let p = a.as_ptr();
-        let shift = _mm256_set1_pd(c);
-        let step = _mm256_set1_pd(LANES as f64);
-        let mut index = _mm256_add_pd(_mm256_set1_pd(base), _mm256_setr_pd(3.0, 4.0, 5.0, 6.0));
-        let mut acc = [_mm256_setzero_pd(); 7];
-        let mut i = 0;
-        while i < full {
-            let v = _mm256_loadu_pd(p.add(i + 3));
-            let v1 = _mm256_loadu_pd(p.add(i + 2));
-            let v2 = _mm256_loadu_pd(p.add(i + 1));
-            let v3 = _mm256_loadu_pd(p.add(i));
-            let w = _mm256_sub_pd(_mm256_sub_pd(v, v1), shift);
-            let w1 = _mm256_sub_pd(_mm256_sub_pd(v1, v2), shift);
-            let w2 = _mm256_sub_pd(_mm256_sub_pd(v2, v3), shift);
-            acc[0] = _mm256_add_pd(acc[0], v);
-            acc[1] = _mm256_fmadd_pd(v, v, acc[1]);
-            acc[2] = _mm256_fmadd_pd(v1, v, acc[2]);
-            acc[3] = _mm256_fmadd_pd(w, w, acc[3]);
-            acc[4] = _mm256_fmadd_pd(w1, w, acc[4]);
-            acc[5] = _mm256_fmadd_pd(w2, w, acc[5]);
-            acc[6] = _mm256_fmadd_pd(index, v, acc[6]);
-            index = _mm256_add_pd(index, step);
-            i += LANES;
-        }
-        for (o, a) in out.iter_mut().zip(acc) {
-            _mm256_storeu_pd(o.as_mut_ptr(), a);
-        }
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -339,24 +253,6 @@ mod tests {
             assert!((v0.sum - want[0].sum).abs() < 1e-9 * want[0].sq.sqrt());
             assert!((v0.sq - want[0].sq).abs() < 1e-12 * want[0].sq);
             assert!((sums.kv() - want_kv).abs() < 1e-12 * want_kv.abs());
-        }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[test]
-    fn the_avx2_kernel_gives_the_portable_lanes_to_the_bit() {
-        if !(std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma"))
-        {
-            return;
-        }
-        let a = series(4099, 11);
-        for full in [0, 4, 8, 4096] {
-            let portable = run_lanes(&a, full, 0.37, 1234.0);
-            // SAFETY: AVX2 and FMA are present (checked above); `full + 3 <= a.len()`.
-            let avx2 = unsafe { run_lanes_avx2(&a, full, 0.37, 1234.0) };
-            let bits = |l: [[f64; LANES]; 7]| l.map(|r| r.map(f64::to_bits));
-            assert_eq!(bits(portable), bits(avx2), "full {full}");
         }
     }
 

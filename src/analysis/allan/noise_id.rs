@@ -25,25 +25,22 @@
 //! The result is clamped to `-2..=2`, the range the Allan variance (`d = 2`, `alpha > -3`)
 //! and its EDF admit.
 //!
-//! Cost: the series of all factors are produced by one streaming cascade over the samples
-//! (`allan/levels.rs`), O(N) in all and O(N/m) per factor, with O(1) state per factor. The
-//! sums of a series and of its two differences are formed in one fused pass over each
-//! chunk: on the one-pass path six accumulated sums, from which the second difference's
-//! follow (`allan/lag1_sums.rs`; 14 vector operations per four values where the nine direct
-//! sums took 20), on the exact two-pass path the nine sums directly (`DiffChain`). The
-//! lag-1 part needs only the samples and their scaling, not the phase store, so a curve on
-//! two threads runs it on the second one while the store is built, and a curve on one
-//! thread feeds it the samples from inside the build (`Lag1Stream`), while they are still
-//! in cache, instead of reading them again; the chunks and their order are the same, so is
-//! the result. For
-//! frequency data one pass suffices: the differenced series do not see a linear trend (their
-//! means absorb it) and the residual's moments follow from the raw ones; a factor whose
-//! residual is too small for that algebra, and phase data (quadratic trend), take two passes
-//! (trend fits, then the lag-1 sums of the residuals and of their first two differences).
+//! Paths: for frequency data one pass suffices, since the differenced series do not see a
+//! linear trend (their means absorb it) and the residual's moments follow from the raw ones
+//! (`allan/lag1_sums.rs`); a factor whose residual or second difference is too small for
+//! that algebra, and phase data (quadratic trend), take two passes (trend fits, then the
+//! lag-1 sums of the residuals and of their first two differences, `DiffChain`). Both give
+//! the same exponent; which one runs depends only on the data, never on the CPU.
+//!
+//! Contract: [`Lag1Stream`] fed in any number of steps gives bitwise what
+//! [`identify_lag1`] gives. Cost: the series of all factors come from one streaming cascade
+//! over the samples (`allan/levels.rs`), O(N) in all and O(N/m) per factor, with O(1) state
+//! per factor; the lag-1 part needs only the samples and their scaling, not the phase store.
 //! Only in the B1 fallback with `mu = -2` (fewer than 30 points, so `m > N/30`) does the
 //! modified Allan sum cost one O(N) pass.
 
 use super::DataKind;
+use super::kernels::{self, RUN_LANES};
 use super::lag1_sums::Lag1Sums;
 use super::levels::{self, Cascade, Visitor};
 use super::phase::{PhaseStore, Prepared};
@@ -143,27 +140,11 @@ impl Lag1Stream {
         if self.single.is_none() {
             return;
         }
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
-                // requirement of a `target_feature` function; its body is safe code.
-                return unsafe { self.feed_avx2(x, available) };
-            }
-        }
-        self.feed_body(x, available);
+        kernels::vectorised(|| self.feed_body(x, available));
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    fn feed_avx2(&mut self, x: &[f64], available: usize) {
-        self.feed_body(x, available);
-    }
-
-    /// Every helper is `inline(always)` so that the AVX2 instance above is compiled with
-    /// AVX2 throughout.
+    /// Every helper is `inline(always)`, so that [`kernels::vectorised`] compiles all of it
+    /// for the vector unit.
     #[inline(always)]
     fn feed_body(&mut self, x: &[f64], available: usize) {
         let Some((cascade, pass)) = &mut self.single else {
@@ -291,24 +272,7 @@ fn two_pass_exponents(
     kind: DataKind,
     ms: &[usize],
 ) -> Vec<i32> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above), the only
-            // requirement of a `target_feature` function; its body is safe code.
-            return unsafe { two_pass_avx2(x, scale, centre, kind, ms) };
-        }
-    }
-    two_pass(x, scale, centre, kind, ms)
-}
-
-/// Every helper of [`two_pass`] is `inline(always)`, so this instance is compiled with AVX2
-/// throughout.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn two_pass_avx2(x: &[f64], scale: f64, centre: f64, kind: DataKind, ms: &[usize]) -> Vec<i32> {
-    two_pass(x, scale, centre, kind, ms)
+    kernels::vectorised(|| two_pass(x, scale, centre, kind, ms))
 }
 
 /// Trend fits in a first pass, lag-1 moments of the residuals and of their first two
@@ -628,10 +592,6 @@ struct DiffChain {
     levels: [Moments; DMAX + 1],
 }
 
-/// Lanes of [`DiffChain::push_run`]: nine accumulators of four lanes fit the sixteen AVX2
-/// registers with room for the temporaries.
-const RUN_LANES: usize = 4;
-
 impl DiffChain {
     #[inline(always)]
     fn push(&mut self, values: &[f64]) {
@@ -696,16 +656,7 @@ fn run_sums(s: [&[f64]; 4]) -> [f64; 9] {
     let n = s[0].len();
     assert!(s.iter().all(|q| q.len() == n));
     let full = n / RUN_LANES * RUN_LANES;
-    #[cfg(target_arch = "x86_64")]
-    let lanes = if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above), and the four slices have
-        // `n >= full` elements (asserted above), all the kernel reads.
-        unsafe { run_lanes_avx2(s, full) }
-    } else {
-        run_lanes(s, full)
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let lanes = run_lanes(s, full);
+    let lanes = kernels::diff_chain_lanes(s, full);
     let mut total = [0.0_f64; 9];
     for (t, l) in total.iter_mut().zip(&lanes) {
         *t = l.iter().sum::<f64>();
@@ -724,73 +675,6 @@ fn run_sums(s: [&[f64]; 4]) -> [f64; 9] {
         *t += r;
     }
     total
-}
-
-/// The lanes of [`run_sums`] over the first `full` elements, portable.
-#[inline(always)]
-fn run_lanes(s: [&[f64]; 4], full: usize) -> [[f64; RUN_LANES]; 9] {
-    let mut acc = [[0.0_f64; RUN_LANES]; 9];
-    for i in (0..full).step_by(RUN_LANES) {
-        for l in 0..RUN_LANES {
-            let (v, v1, v2, v3) = (s[0][i + l], s[1][i + l], s[2][i + l], s[3][i + l]);
-            let (w, w1, w2) = (v - v1, v1 - v2, v2 - v3);
-            let (u, u1) = (w - w1, w1 - w2);
-            let t = [v, v * v, v1 * v, w, w * w, w1 * w, u, u * u, u1 * u];
-            for (a, t) in acc.iter_mut().zip(t) {
-                a[l] += t;
-            }
-        }
-    }
-    acc
-}
-
-/// The lanes of [`run_sums`] in AVX2 intrinsics (the compiler pairs the nine sums instead
-/// of the lanes when it vectorises [`run_lanes`]), in exactly its order and roundings.
-///
-/// # Safety
-/// The CPU must support AVX2, and every slice of `s` must have at least `full` elements,
-/// `full` a multiple of [`RUN_LANES`].
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn run_lanes_avx2(s: [&[f64]; 4], full: usize) -> [[f64; RUN_LANES]; 9] {
-    use std::arch::x86_64::*;
-    let mut out = [[0.0_f64; RUN_LANES]; 9];
-    // SAFETY: `i + 4 <= full <= len` for every load (the caller's contract).
-    unsafe {
-        let p = s.map(<[f64]>::as_ptr);
-        let mut acc = [_mm256_setzero_pd(); 9];
-        let mut i = 0;
-        while i < full {
-            let v = _mm256_loadu_pd(p[0].add(i));
-            let v1 = _mm256_loadu_pd(p[1].add(i));
-            let v2 = _mm256_loadu_pd(p[2].add(i));
-            let v3 = _mm256_loadu_pd(p[3].add(i));
-            let w = _mm256_sub_pd(v, v1);
-            let w1 = _mm256_sub_pd(v1, v2);
-            let w2 = _mm256_sub_pd(v2, v3);
-            let u = _mm256_sub_pd(w, w1);
-            let u1 = _mm256_sub_pd(w1, w2);
-            let t = [
-                v,
-                _mm256_mul_pd(v, v),
-                _mm256_mul_pd(v1, v),
-                w,
-                _mm256_mul_pd(w, w),
-                _mm256_mul_pd(w1, w),
-                u,
-                _mm256_mul_pd(u, u),
-                _mm256_mul_pd(u1, u),
-            ];
-            for (a, t) in acc.iter_mut().zip(t) {
-                *a = _mm256_add_pd(*a, t);
-            }
-            i += RUN_LANES;
-        }
-        for (o, a) in out.iter_mut().zip(acc) {
-            _mm256_storeu_pd(o.as_mut_ptr(), a);
-        }
-    }
-    out
 }
 
 /// Lag-1 moments of a detrended series `z` and of its first two differences.

@@ -25,20 +25,16 @@
 //! error of an Allan variance is about `2^-F / (sqrt(6) sigma_s)` divided by the square root
 //! of the number of independent terms, `sigma_s` the noise in scaled units: ~1e-14 at one
 //! sample's tau for 1e7 samples whose noise is a hundredth of their range, up to ~1e-11 at
-//! the longest taus, where only a few independent terms remain. The alternative, a plain f64 running sum, loses most digits of
-//! `D` to cancellation against `|P|` (on 1e7 samples with a large offset and a slow drift it
-//! is off by ~5e-9; `tests/allan_precision.rs` shows both).
+//! the longest taus, where only a few independent terms remain. A plain f64 running sum
+//! instead loses most digits of `D` to cancellation against `|P|` (on 1e7 samples with a
+//! large offset and a slow drift it is off by ~5e-9; `tests/allan_precision.rs` shows both).
 //!
+//! Contract: [`Prepared::new`] rejects a non-finite sample; the store is the same however it
+//! is built (integer sums are exact, so the chunking of the running sum changes no value).
 //! Cost: two passes over the input (range and mean, [`Prepared`], then the running sum,
-//! [`PhaseStore::build`], chunked so that the scaling and rounding vectorise and only one
-//! integer add per sample is serial; integer sums are exact, so the chunking changes no
-//! value), O(N). [`PhaseStore::build_visiting`] hands the part built so far to a callback
-//! every few thousand points, so that other passes (the near Allan sums, the lag-1 noise
-//! identification) can run on the newest points and samples while they are in cache.
-//! Memory: 8 bytes per phase point (the page zeroing of a fresh 80 MB store for 1e7
-//! samples is a sizeable part of building it), on Linux advised onto transparent huge
-//! pages, starting on a 64-byte cache line so that the Allan kernels' vector loads at
-//! multiples of 8 points never straddle two lines.
+//! [`PhaseStore::build`]), O(N) time; [`PhaseStore::build_visiting`] hands the part built
+//! so far to a callback at fixed intervals, so that other passes can run on the newest
+//! points. Memory: 8 bytes per phase point.
 
 use crate::analysis::AnalysisError;
 
@@ -68,8 +64,7 @@ impl<T: Copy + Default> Aligned<T> {
     fn zeroed(len: usize) -> Self {
         const LINE: usize = 64;
         let size = std::mem::size_of::<T>();
-        let mut buf = vec![T::default(); len + LINE / size];
-        prefer_huge_pages(&mut buf);
+        let buf = vec![T::default(); len + LINE / size];
         // The allocation is aligned to `T`, so the distance to the next line is a whole
         // number of elements.
         let start = (buf.as_ptr() as usize).next_multiple_of(LINE) - buf.as_ptr() as usize;
@@ -218,59 +213,12 @@ impl PhaseStore {
         self.points.as_slice()
     }
 
-    /// Hints the CPU to fetch phase points `start..start + len` (clipped to the store) into
-    /// cache; no effect on any value.
-    #[inline]
-    pub(crate) fn prefetch(&self, start: usize, len: usize) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let p = self.points();
-            let end = (start + len).min(p.len());
-            // One hint per 64-byte line (the store starts on a line).
-            for i in (start..end).step_by(8) {
-                // SAFETY: `i < p.len()`, so the pointer is inside the buffer; a prefetch
-                // reads nothing the program sees and cannot fault.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(p.as_ptr().add(i).cast()) };
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = (start, len);
-    }
-
     /// `P_b - P_a`, exact (module doc), as f64.
     #[inline]
     pub(crate) fn diff(&self, a: usize, b: usize) -> f64 {
         let p = self.points();
         p[b].wrapping_sub(p[a]) as f64
     }
-}
-
-/// Asks the kernel to back a large, not yet touched buffer with transparent huge pages
-/// (Linux `madvise(MADV_HUGEPAGE)`): a 1e7-sample store is 80 MB, and faulting it in 4 KiB
-/// pages costs more than building it. Only advice: the contents are unchanged, failure is
-/// harmless and ignored; elsewhere this is a no-op.
-fn prefer_huge_pages<T>(buf: &mut [T]) {
-    #[cfg(target_os = "linux")]
-    {
-        const HUGE: usize = 2 << 20;
-        const MADV_HUGEPAGE: i32 = 14;
-        unsafe extern "C" {
-            fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
-        }
-        let start = buf.as_mut_ptr() as usize;
-        let end = start + std::mem::size_of_val(buf);
-        let aligned = start.next_multiple_of(HUGE);
-        if end > aligned + HUGE {
-            let len = (end - aligned) / HUGE * HUGE;
-            // SAFETY: [aligned, aligned + len) lies inside `buf`, memory this process owns
-            // for the duration of the call; MADV_HUGEPAGE only changes how the kernel backs
-            // the pages, never their contents or validity, so no Rust invariant is affected.
-            let _ = unsafe { madvise(aligned as *mut std::ffi::c_void, len, MADV_HUGEPAGE) };
-        }
-    }
-    #[cfg(not(target_os = "linux"))]
-    let _ = buf;
 }
 
 /// Samples per chunk of the running sum (its buffer stays in L1).
