@@ -20,6 +20,7 @@
 //!   O(values).
 //! - [`vectorised`]: runs a closure compiled for AVX2 and FMA, for the streaming code
 //!   around those kernels.
+//! - [`prefer_huge_pages`]: a paging hint for the phase store; no effect on any value.
 
 use crate::analysis::cpu;
 
@@ -402,6 +403,30 @@ unsafe fn lag1_lanes_avx2(a: &[f64], full: usize, c: f64, base: f64) -> [[f64; L
         }
     }
     out
+}
+
+/// Asks the kernel to back a large, not yet touched buffer with transparent huge pages
+/// (Linux `madvise(MADV_HUGEPAGE)`), so that faulting in a phase store takes fewer, larger
+/// pages. Only advice: the contents are unchanged, failure is harmless and ignored;
+/// elsewhere this is a no-op.
+pub(super) fn prefer_huge_pages<T>(buf: &mut [T]) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let start = buf.as_mut_ptr() as usize;
+        let end = start + std::mem::size_of_val(buf);
+        let aligned = start.next_multiple_of(HUGE);
+        if end > aligned + HUGE {
+            let len = (end - aligned) / HUGE * HUGE;
+            // SAFETY: [aligned, aligned + len) lies inside `buf`, memory this process owns
+            // for the duration of the call; MADV_HUGEPAGE only changes how the kernel backs
+            // the pages, never their contents or validity, so no Rust invariant is affected.
+            let _ =
+                unsafe { libc::madvise(aligned as *mut libc::c_void, len, libc::MADV_HUGEPAGE) };
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = buf;
 }
 
 #[cfg(test)]

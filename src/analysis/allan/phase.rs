@@ -34,7 +34,7 @@
 //! Cost: two passes over the input (range and mean, [`Prepared`], then the running sum,
 //! [`PhaseStore::build`]), O(N) time; [`PhaseStore::build_visiting`] hands the part built
 //! so far to a callback at fixed intervals, so that other passes can run on the newest
-//! points. Memory: 8 bytes per phase point.
+//! points. Memory: 8 bytes per phase point (on Linux advised onto transparent huge pages).
 
 use crate::analysis::AnalysisError;
 
@@ -64,7 +64,8 @@ impl<T: Copy + Default> Aligned<T> {
     fn zeroed(len: usize) -> Self {
         const LINE: usize = 64;
         let size = std::mem::size_of::<T>();
-        let buf = vec![T::default(); len + LINE / size];
+        let mut buf = vec![T::default(); len + LINE / size];
+        super::kernels::prefer_huge_pages(&mut buf);
         // The allocation is aligned to `T`, so the distance to the next line is a whole
         // number of elements.
         let start = (buf.as_ptr() as usize).next_multiple_of(LINE) - buf.as_ptr() as usize;
