@@ -11,7 +11,7 @@
 //! time in between (`common::HostWatch`), to tell a slow host from slow code.
 
 mod common;
-#[path = "../tests/identification_support/mod.rs"]
+#[path = "../tests/engine/identification_support.rs"]
 mod identification_support;
 
 use std::hint::black_box;

@@ -44,7 +44,7 @@
 //! of the range; for phase data F = 52, the f64 samples' own resolution): on
 //! 1e7 samples with a 1e6 offset and a slow drift the deviations match an exact computation
 //! on the unrounded samples to 6e-14 relative, where a plain f64 prefix sum is off by ~5e-9
-//! (`tests/allan_precision.rs`). Time: two passes over the
+//! (`tests/engine/allan_precision.rs`). Time: two passes over the
 //! samples to build the phase; the Allan sums, O(N) per tau, in one blocked pass over the
 //! phase for the taus below 4096 samples and one chain walk per group of larger taus
 //! (`allan/sums.rs`; three passes over the phase for an octave list); one or two streaming

@@ -108,7 +108,7 @@ impl MeasurementNoise {
     /// which cancels in the difference. On the paper's ARMA(2,1) plus white noise of 10 nm^2
     /// (N = 20000) this has a standard deviation of about 1 nm^2, against about 3.7 nm^2 for
     /// `c(0)` minus the model's variance, and about 3 nm^2 for a least-squares fit over lags
-    /// 1..20 (Monte Carlo, tests/kalman_noise.rs). The estimate needs only the shape of the
+    /// 1..20 (Monte Carlo, tests/engine/kalman_noise.rs). The estimate needs only the shape of the
     /// model, not its sigma2, but the model must describe the signal without the measurement
     /// noise (known parameters, or a fit to a clean record): a model fitted to the noisy
     /// record itself has absorbed the noise into its correlation shape, and the estimate then

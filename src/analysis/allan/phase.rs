@@ -27,7 +27,7 @@
 //! sample's tau for 1e7 samples whose noise is a hundredth of their range, up to ~1e-11 at
 //! the longest taus, where only a few independent terms remain. The alternative, a plain f64 running sum, loses most digits of
 //! `D` to cancellation against `|P|` (on 1e7 samples with a large offset and a slow drift it
-//! is off by ~5e-9; `tests/allan_precision.rs` shows both).
+//! is off by ~5e-9; `tests/engine/allan_precision.rs` shows both).
 //!
 //! Cost: two passes over the input (range and mean, [`Prepared`], then the running sum,
 //! [`PhaseStore::build`], chunked so that the scaling and rounding vectorise and only one

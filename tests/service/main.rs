@@ -1,0 +1,16 @@
+//! The service's integration tests as one test binary: the HTTP API, authentication, errors,
+//! durability, shutdown, OpenAPI, the dashboard routes and the `driftlab analyze` command
+//! line, each in its own module (`service_support` holds the shared servers and encoders).
+//! One binary instead of one per file keeps the link step of `cargo test` short.
+
+mod cli_analyze;
+mod dashboard_routes;
+mod service_api;
+mod service_auth;
+mod service_cli;
+mod service_docs;
+mod service_durability;
+mod service_errors;
+mod service_openapi;
+mod service_shutdown;
+mod service_support;

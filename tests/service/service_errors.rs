@@ -1,0 +1,561 @@
+//! Every error class answers a 4xx `application/problem+json` with a useful detail: axum's
+//! own rejections (bad JSON, missing field, wrong content type, body too large, bad query),
+//! unknown ids and routes, every bad-input class of the trace reader, the sample limit, the
+//! queue bound, stalled uploads and the concurrency limit. Nothing here may answer 5xx.
+
+use crate::service_support as support;
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::time::Duration;
+
+use serde_json::json;
+use support::*;
+
+/// name, content type, query, body, expected problem type, words the detail must contain.
+type BadUpload<'a> = (&'a str, &'a str, &'a str, Vec<u8>, &'a str, Vec<&'a str>);
+
+fn column(values: &[f64]) -> String {
+    let mut s = String::from("x\n");
+    for v in values {
+        s.push_str(&format!("{v:?}\n"));
+    }
+    s
+}
+
+async fn post(
+    srv: &TestServer,
+    path: &str,
+    ct: &str,
+    body: impl Into<reqwest::Body>,
+) -> reqwest::Response {
+    srv.client
+        .post(srv.url(path))
+        .header("content-type", ct)
+        .body(body)
+        .send()
+        .await
+        .expect("request")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn axum_rejections_are_problems() {
+    let srv = TestServer::with(|c| c.max_body_bytes = 4096).await;
+    // Malformed JSON.
+    let r = post(&srv, "/v1/jobs", "application/json", "{\"trace_id\": ").await;
+    assert_problem(r, 400, &["JSON"]).await;
+    // Missing field.
+    let r = post(&srv, "/v1/jobs", "application/json", "{}").await;
+    assert_problem(r, 422, &["missing field `trace_id`"]).await;
+    // Wrong type / unknown field.
+    let r = post(&srv, "/v1/jobs", "application/json", "{\"trace_id\": 5}").await;
+    assert_problem(r, 422, &["trace_id"]).await;
+    let r = post(
+        &srv,
+        "/v1/jobs",
+        "application/json",
+        json!({"trace_id": uuid::Uuid::now_v7(), "extra": 1}).to_string(),
+    )
+    .await;
+    assert_problem(r, 422, &["unknown field `extra`"]).await;
+    // Wrong content type.
+    let r = post(&srv, "/v1/jobs", "text/plain", "{}").await;
+    assert_problem(r, 415, &["application/json"]).await;
+    // Body too large, for a JSON route and for uploads (declared and streamed lengths).
+    let big = format!("{{\"trace_id\": \"{}\"}}", "x".repeat(5000));
+    let r = post(&srv, "/v1/jobs", "application/json", big).await;
+    let p = assert_problem(r, 413, &["4096 bytes", "--max-body-bytes"]).await;
+    assert_eq!(p["limit_bytes"], 4096);
+    let r = post(
+        &srv,
+        "/v1/traces?rate_hz=10",
+        "application/octet-stream",
+        vec![0u8; 8000],
+    )
+    .await;
+    assert_problem(r, 413, &["4096 bytes"]).await;
+    let chunks: Vec<Result<Vec<u8>, std::io::Error>> =
+        (0..10).map(|_| Ok(vec![0u8; 800])).collect();
+    let streamed = reqwest::Body::wrap_stream(futures_util::stream::iter(chunks));
+    let r = post(
+        &srv,
+        "/v1/traces?rate_hz=10",
+        "application/octet-stream",
+        streamed,
+    )
+    .await;
+    assert_problem(r, 413, &["4096 bytes"]).await;
+    let form = reqwest::multipart::Form::new().part(
+        "file",
+        reqwest::multipart::Part::bytes(vec![b'1'; 8000]).file_name("a.csv"),
+    );
+    let r = srv
+        .client
+        .post(srv.url("/v1/traces"))
+        .multipart(form)
+        .send()
+        .await
+        .expect("multipart");
+    assert_problem(r, 413, &["4096 bytes"]).await;
+    // Bad query strings.
+    let r = srv.get("/v1/jobs?limit=abc").await;
+    assert_problem(r, 400, &["limit"]).await;
+    let r = srv.get("/v1/jobs?limit=0").await;
+    assert_problem(r, 400, &["between 1 and 1000"]).await;
+    let r = srv.get("/v1/jobs?status=sleeping").await;
+    assert_problem(r, 400, &["status"]).await;
+    let r = srv.get("/v1/traces?page=2").await;
+    assert_problem(r, 400, &["unknown field `page`"]).await;
+    let r = post(&srv, "/v1/traces?rate_hz=-3", "text/csv", "x\n1\n").await;
+    assert_problem(r, 400, &["rate_hz must be a positive"]).await;
+    let r = post(
+        &srv,
+        "/v1/traces?rate_hz=1&unit=furlong",
+        "text/csv",
+        "x\n1\n",
+    )
+    .await;
+    assert_problem(r, 400, &["unit"]).await;
+    // Unknown routes and methods.
+    let r = srv.get("/v2/traces").await;
+    assert_problem(r, 404, &["GET /v2/traces"]).await;
+    let r = srv
+        .client
+        .put(srv.url("/v1/traces"))
+        .send()
+        .await
+        .expect("method");
+    assert_problem(r, 405, &["PUT", "allowed"]).await;
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_ids_are_404() {
+    let srv = TestServer::start().await;
+    let missing = uuid::Uuid::now_v7().to_string();
+    for path in [
+        format!("/v1/traces/{missing}"),
+        format!("/v1/traces/{missing}/samples"),
+        format!("/v1/jobs/{missing}"),
+        format!("/v1/jobs/{missing}/result"),
+        format!("/v1/jobs/{missing}/corrected"),
+    ] {
+        let r = srv.get(&path).await;
+        assert_problem(r, 404, &[&missing]).await;
+    }
+    for path in ["/v1/traces/not-an-id", "/v1/jobs/42"] {
+        let r = srv.get(path).await;
+        assert_problem(r, 404, &["no "]).await;
+    }
+    let r = srv.delete(&format!("/v1/traces/{missing}")).await;
+    assert_problem(r, 404, &[&missing]).await;
+    let r = srv.delete(&format!("/v1/jobs/{missing}")).await;
+    assert_problem(r, 404, &[&missing]).await;
+    let r = post(
+        &srv,
+        "/v1/jobs",
+        "application/json",
+        json!({ "trace_id": missing }).to_string(),
+    )
+    .await;
+    assert_problem(r, 404, &["trace", &missing]).await;
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_bad_trace_input_is_a_422_naming_the_problem() {
+    let srv = TestServer::start().await;
+    let ok: Vec<f64> = (0..40).map(|i| f64::from(i % 7) - 3.0).collect();
+    let mut with_nan = column(&ok);
+    with_nan.push_str("NaN\n");
+    let mut non_numeric = column(&ok[..20]);
+    non_numeric.push_str("1.5e\n");
+    let mut ragged = String::from("a,b\n");
+    for i in 0..30 {
+        ragged.push_str(&format!("{i},{}\n", i * 2));
+    }
+    ragged.push_str("7\n");
+    let mut jumpy = String::from("t_s,x\n");
+    for i in 0..40 {
+        let t = if i < 20 {
+            i as f64 * 0.001
+        } else {
+            i as f64 * 0.001 + 0.0005
+        };
+        jumpy.push_str(&format!("{t:?},{}\n", i % 5));
+    }
+    let cases: Vec<BadUpload> = vec![
+        (
+            "empty",
+            "?rate_hz=10",
+            "text/csv",
+            Vec::new(),
+            "empty-input",
+            vec!["empty"],
+        ),
+        (
+            "comments only",
+            "?rate_hz=10",
+            "text/csv",
+            b"# nothing\nx\n".to_vec(),
+            "empty-input",
+            vec!["empty"],
+        ),
+        (
+            "too few",
+            "?rate_hz=10",
+            "text/csv",
+            column(&ok[..5]).into_bytes(),
+            "too-few-samples",
+            vec!["found 5", "at least 16"],
+        ),
+        (
+            "NaN",
+            "?rate_hz=10",
+            "text/csv",
+            with_nan.into_bytes(),
+            "non-finite",
+            vec!["index 40", "line 42"],
+        ),
+        (
+            "raw NaN",
+            "?rate_hz=10",
+            "application/octet-stream",
+            f64_bytes(&[ok.as_slice(), &[f64::INFINITY]].concat()),
+            "non-finite",
+            vec!["index 40"],
+        ),
+        (
+            "non-numeric",
+            "?rate_hz=10",
+            "text/csv",
+            non_numeric.into_bytes(),
+            "non-numeric-cell",
+            vec!["line 22, column 1", "1.5e"],
+        ),
+        (
+            "ragged",
+            "?rate_hz=10&column=b",
+            "text/csv",
+            ragged.clone().into_bytes(),
+            "ragged-row",
+            vec!["line 32"],
+        ),
+        (
+            "unknown column",
+            "?rate_hz=10&column=z_nm",
+            "text/csv",
+            ragged.into_bytes(),
+            "unknown-column",
+            vec!["z_nm", "a, b"],
+        ),
+        (
+            "non-uniform time",
+            "",
+            "text/csv",
+            jumpy.into_bytes(),
+            "non-uniform-time",
+            vec!["t_s", "line 22"],
+        ),
+        (
+            "raw length",
+            "?rate_hz=10",
+            "application/octet-stream",
+            vec![0u8; 8 * 20 + 3],
+            "raw-length",
+            vec!["163 bytes", "8-byte"],
+        ),
+        (
+            "npy dtype",
+            "?rate_hz=10",
+            "application/x-npy",
+            npy("<c16", "(20,)", &vec![0u8; 320]),
+            "unsupported-npy",
+            vec!["dtype", "c16"],
+        ),
+        (
+            "npy truncated",
+            "?rate_hz=10",
+            "application/x-npy",
+            npy("<f8", "(20,)", &[0u8; 100]),
+            "truncated",
+            vec!["npy"],
+        ),
+        (
+            "npy header",
+            "?rate_hz=10",
+            "application/x-npy",
+            b"not an npy file at all".to_vec(),
+            "bad-npy",
+            vec!["npy"],
+        ),
+        (
+            "missing rate",
+            "",
+            "application/octet-stream",
+            f64_bytes(&ok),
+            "missing-rate",
+            vec!["rate"],
+        ),
+        (
+            "volts without scale",
+            "?rate_hz=10&unit=V",
+            "text/csv",
+            column(&ok).into_bytes(),
+            "missing-scale",
+            vec!["scale_nm_per_v"],
+        ),
+        (
+            "bad JSON trace",
+            "",
+            "application/json",
+            b"{\"rate_hz\": 10, \"samples\": [1, 2,".to_vec(),
+            "bad-json",
+            vec!["line 1"],
+        ),
+    ];
+    for (label, query, ct, body, reason, needles) in cases {
+        let r = post(&srv, &format!("/v1/traces{query}"), ct, body.clone()).await;
+        let p = assert_problem(r, 422, &needles).await;
+        assert_eq!(p["reason"], reason, "{label}: {p}");
+        // /v1/analyze reads the same way and fails the same way, before any job exists.
+        let r = post(&srv, &format!("/v1/analyze{query}"), ct, body).await;
+        let p = assert_problem(r, 422, &needles).await;
+        assert_eq!(p["reason"], reason, "{label} via analyze: {p}");
+    }
+    // Nothing was stored by the failures.
+    let list: serde_json::Value = srv.get("/v1/traces").await.json().await.expect("json");
+    assert_eq!(list["items"], json!([]));
+    let leftovers = std::fs::read_dir(srv.dir.join("tmp")).expect("tmp").count();
+    assert_eq!(leftovers, 0, "temp files are removed");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn content_types_samples_and_options_are_checked() {
+    let srv = TestServer::with(|c| c.max_samples = 100).await;
+    let r = srv
+        .client
+        .post(srv.url("/v1/traces?rate_hz=10"))
+        .body(f64_bytes(&[1.0; 20]))
+        .send()
+        .await
+        .expect("no type");
+    assert_problem(r, 415, &["Content-Type", "?format="]).await;
+    let r = post(&srv, "/v1/traces?rate_hz=10", "image/png", vec![1u8; 16]).await;
+    assert_problem(r, 415, &["image/png"]).await;
+    let r = post(
+        &srv,
+        "/v1/traces?rate_hz=10",
+        "application/octet-stream",
+        f64_bytes(&[1.0; 101]),
+    )
+    .await;
+    let p = assert_problem(r, 413, &["101 samples", "limit of 100", "--max-samples"]).await;
+    assert_eq!(p["limit_samples"], 100);
+    let r = post(
+        &srv,
+        "/v1/traces?rate_hz=10",
+        "text/csv",
+        column(&[1.0; 150]),
+    )
+    .await;
+    assert_problem(r, 413, &["150 samples"]).await;
+    // A multipart form without a file, or with an unknown field.
+    let form = reqwest::multipart::Form::new().text("rate_hz", "10");
+    let r = srv
+        .client
+        .post(srv.url("/v1/traces"))
+        .multipart(form)
+        .send()
+        .await
+        .expect("mp");
+    assert_problem(r, 400, &["no file part"]).await;
+    let form = reqwest::multipart::Form::new().text("colour", "red").part(
+        "file",
+        reqwest::multipart::Part::bytes(column(&[1.0; 20]).into_bytes()).file_name("a.csv"),
+    );
+    let r = srv
+        .client
+        .post(srv.url("/v1/traces"))
+        .multipart(form)
+        .send()
+        .await
+        .expect("mp");
+    assert_problem(r, 400, &["unknown form field 'colour'"]).await;
+    let form = reqwest::multipart::Form::new().part(
+        "file",
+        reqwest::multipart::Part::bytes(vec![1u8; 16]).file_name("trace.xyz"),
+    );
+    let r = srv
+        .client
+        .post(srv.url("/v1/traces"))
+        .multipart(form)
+        .send()
+        .await
+        .expect("mp");
+    assert_problem(r, 415, &["trace.xyz", "format="]).await;
+    let r = post(&srv, "/v1/traces", "multipart/form-data", "no boundary").await;
+    assert_problem(r, 400, &["multipart"]).await;
+    // Options the pipeline does not know.
+    let t = srv.upload_f64(&ar1(50, 1), 10.0, "o").await;
+    let r = post(
+        &srv,
+        "/v1/jobs",
+        "application/json",
+        json!({ "trace_id": t["id"], "options": { "no_such_option": 1 } }).to_string(),
+    )
+    .await;
+    assert_problem(r, 422, &["options", "no_such_option"]).await;
+    let r = post(
+        &srv,
+        "/v1/analyze?rate_hz=10&options=%7Bnot%20json",
+        "text/csv",
+        column(&[1.0; 20]),
+    )
+    .await;
+    assert_problem(r, 400, &["options is not valid JSON"]).await;
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_queue_is_503_with_retry_after_and_unfinished_jobs_409() {
+    let srv = TestServer::paused(2, 1 << 20).await;
+    let t = srv.upload_f64(&ar1(100, 4), 10.0, "q").await;
+    let tid = t["id"].as_str().expect("id").to_string();
+    let first = srv.submit(&tid).await;
+    srv.submit(&tid).await;
+    let r = post(
+        &srv,
+        "/v1/jobs",
+        "application/json",
+        json!({ "trace_id": tid }).to_string(),
+    )
+    .await;
+    let retry = r.headers().get("retry-after").cloned();
+    let p = assert_problem(r, 503, &["queue is full", "2 jobs"]).await;
+    let retry = retry
+        .expect("Retry-After")
+        .to_str()
+        .expect("ascii")
+        .parse::<u64>()
+        .expect("seconds");
+    assert!(retry >= 1);
+    assert_eq!(p["retry_after_s"], retry);
+    let r = post(
+        &srv,
+        "/v1/analyze?rate_hz=10",
+        "application/octet-stream",
+        f64_bytes(&ar1(50, 2)),
+    )
+    .await;
+    assert_problem(r, 503, &["queue is full"]).await;
+    let id = first["id"].as_str().expect("id");
+    for path in ["result", "corrected"] {
+        let r = srv.get(&format!("/v1/jobs/{id}/{path}")).await;
+        let p = assert_problem(r, 409, &["queued", &format!("GET /v1/jobs/{id}")]).await;
+        assert_eq!(p["job_status"], "queued");
+    }
+    srv.stop().await;
+}
+
+/// Sends request headers and part of a body over a raw socket, leaving the rest unsent.
+fn partial_upload(addr: &str, path: &str, declared: usize, sent: &[u8]) -> TcpStream {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    write!(
+        s,
+        "POST {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/octet-stream\r\n\
+         Content-Length: {declared}\r\n\r\n"
+    )
+    .expect("headers");
+    s.write_all(sent).expect("body");
+    s
+}
+
+fn read_response(mut s: TcpStream) -> String {
+    s.set_read_timeout(Some(Duration::from_secs(30)))
+        .expect("timeout");
+    let mut out = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => {
+                out.extend_from_slice(&buf[..n]);
+                let text = String::from_utf8_lossy(&out);
+                if let Some((head, body)) = text.split_once("\r\n\r\n")
+                    && let Some(len) = head.lines().find_map(|l| {
+                        l.to_ascii_lowercase()
+                            .strip_prefix("content-length: ")
+                            .map(String::from)
+                    })
+                    && body.len() >= len.trim().parse::<usize>().unwrap_or(0)
+                {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    String::from_utf8_lossy(&out).into_owned()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_upload_is_408_but_a_slow_one_completes() {
+    let srv = TestServer::with(|c| c.request_timeout = Duration::from_millis(800)).await;
+    let addr = srv.addr();
+    let stalled = tokio::task::spawn_blocking({
+        let addr = addr.clone();
+        move || {
+            let s = partial_upload(&addr, "/v1/traces?rate_hz=10", 800, &[0u8; 80]);
+            read_response(s)
+        }
+    })
+    .await
+    .expect("join");
+    assert!(stalled.starts_with("HTTP/1.1 408"), "{stalled}");
+    assert!(stalled.contains("application/problem+json"), "{stalled}");
+    assert!(stalled.contains("no data arrived for 0.8 s"), "{stalled}");
+
+    // 100 samples in 5 chunks, 400 ms apart: 1.6 s in all, twice the timeout, never idle for
+    // longer than it. The upload must be accepted.
+    let samples = ar1(100, 8);
+    let bytes = f64_bytes(&samples);
+    let slow = tokio::task::spawn_blocking(move || {
+        let mut s = partial_upload(&addr, "/v1/traces?rate_hz=10", bytes.len(), &bytes[..160]);
+        for chunk in bytes[160..].chunks(160) {
+            std::thread::sleep(Duration::from_millis(400));
+            s.write_all(chunk).expect("chunk");
+        }
+        read_response(s)
+    })
+    .await
+    .expect("join");
+    assert!(slow.starts_with("HTTP/1.1 201"), "{slow}");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn past_the_concurrency_limit_requests_get_503_but_probes_answer() {
+    let srv = TestServer::with(|c| c.max_concurrent_requests = 1).await;
+    let addr = srv.addr();
+    // Hold the only permit with an upload that has not finished sending.
+    let holder = partial_upload(&addr, "/v1/traces?rate_hz=10", 800, &[0u8; 8]);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let r = srv.get("/v1/traces").await;
+    let retry = r.headers().get("retry-after").cloned();
+    assert_problem(
+        r,
+        503,
+        &["1 concurrent requests", "--max-concurrent-requests"],
+    )
+    .await;
+    assert!(retry.is_some());
+    let r = srv.get("/healthz").await;
+    assert_eq!(r.status(), 200);
+    drop(holder);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let r = srv.get("/v1/traces").await;
+    assert_eq!(r.status(), 200);
+    srv.stop().await;
+}
