@@ -1,4 +1,4 @@
-//! The one analysis pipeline: `Trace + Options -> Report` (steps 1-6 of METHOD.md).
+//! The one analysis pipeline: `Trace + Options -> Report` (steps 1-6 of docs/method.md).
 //!
 //! The CLI, the HTTP jobs, the live stream's warm-up and the dashboard's demo all call
 //! [`run`]. Progress is reported per stage through [`Control`], and the same object lets a

@@ -2,7 +2,7 @@
 //! beside the paper's own numbers in `docs/paper-replication.md`.
 //!
 //! Every number in the document comes from this run; nothing is typed in by hand except the
-//! paper's values (Wang et al. 2014, Table 1 and section 4, as restated in METHOD.md).
+//! paper's values (Wang et al. 2014, Table 1 and section 4, as restated in docs/method.md).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -267,7 +267,7 @@ fn document(
         md,
         "Produced by `driftlab replicate --seed {} --samples {} --excerpt {}` (driftlab {}). \
          Every number below comes from that run; the paper's numbers are from its Table 1 and \
-         section 4 (see METHOD.md). Re-run the command to regenerate this file.\n",
+         section 4 (see docs/method.md). Re-run the command to regenerate this file.\n",
         args.seed, args.samples, args.excerpt, report.software_version
     );
     let _ = writeln!(

@@ -51,7 +51,7 @@ pub fn simulate_arma(
             reason: format!("cannot allocate {n} samples: {e}"),
         })?;
 
-    // The "Harvey form" state space of METHOD.md (A. C. Harvey, *Forecasting, Structural Time
+    // The "Harvey form" state space of docs/method.md (A. C. Harvey, *Forecasting, Structural Time
     // Series Models and the Kalman Filter*, 1989): with r = max(p, q + 1), phi_i = 0 for i > p,
     // theta_0 = 1 and theta_j = 0 for j > q,
     //   s_i(k) = phi_{i+1} x(k-1) + s_{i+1}(k-1) + theta_i a(k),  x(k) = s_0(k),

@@ -8,7 +8,7 @@
 //!   would record it: overdamped Brownian motion (an Ornstein-Uhlenbeck process, optionally
 //!   averaged over each sample interval by the detector), plus slow drift (a random walk and a
 //!   1/f-like component) and white detector noise. [`paper_preset`] sets it up to resemble the
-//!   record of Wang et al. 2014 (see `METHOD.md`).
+//!   record of Wang et al. 2014 (see `docs/method.md`).
 //!
 //! # References
 //! - D. T. Gillespie, "Exact numerical simulation of the Ornstein-Uhlenbeck process and its

@@ -1,6 +1,6 @@
 //! A [`BeadParams`] preset whose trace has the statistics of the record in Wang et al. 2014.
 //!
-//! Targets (METHOD.md): 100 kHz, 100 s, variance 188.90 nm^2, lag-1/lag-2 autocorrelation
+//! Targets (docs/method.md): 100 kHz, 100 s, variance 188.90 nm^2, lag-1/lag-2 autocorrelation
 //! 0.802/0.603 (implied by every model of the paper's Table 1), an ARMA(1,1) near
 //! phi = 0.752, theta = +0.144, and an overlapping Allan deviation of 0.7 nm at tau = 1 s.
 //!
