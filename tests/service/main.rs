@@ -1,6 +1,7 @@
 //! The service's integration tests as one test binary: the HTTP API, authentication, errors,
-//! durability, shutdown, OpenAPI, the dashboard routes and the `driftlab analyze` command
-//! line and the frozen paper-preset report, each in its own module (`service_support` holds the shared servers and encoders).
+//! durability, shutdown, OpenAPI, the dashboard routes, the `driftlab analyze` command line
+//! and the frozen paper-preset report, each in its own module (`service_support` holds the
+//! shared servers and encoders).
 //! One binary instead of one per file keeps the link step of `cargo test` short.
 
 mod cli_analyze;
