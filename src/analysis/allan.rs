@@ -45,7 +45,7 @@
 //! of the range; for phase data F = 52, the f64 samples' own resolution): on 1e7 samples
 //! with a 1e6 offset and a slow drift the deviations match an exact computation on the
 //! unrounded samples to 6e-14 relative, where a plain f64 prefix sum is off by ~5e-9
-//! (`tests/allan_precision.rs`). The Allan sums (`allan/sums.rs`) are O(N) per tau; the
+//! (`tests/engine/allan_precision.rs`). The Allan sums (`allan/sums.rs`) are O(N) per tau; the
 //! noise identification of all taus is one or two streaming passes over the samples
 //! (`allan/noise_id.rs`, O(N/m) per tau beyond the first level); the EDF is O(1) per tau.
 //! Memory: 8 bytes per phase point plus O(taus); [`overlapping_adev_reusing`] lets a second

@@ -27,7 +27,7 @@
 //! sample's tau for 1e7 samples whose noise is a hundredth of their range, up to ~1e-11 at
 //! the longest taus, where only a few independent terms remain. A plain f64 running sum
 //! instead loses most digits of `D` to cancellation against `|P|` (on 1e7 samples with a
-//! large offset and a slow drift it is off by ~5e-9; `tests/allan_precision.rs` shows both).
+//! large offset and a slow drift it is off by ~5e-9; `tests/engine/allan_precision.rs` shows both).
 //!
 //! Contract: [`Prepared::new`] rejects a non-finite sample; the store is the same however it
 //! is built (integer sums are exact, so the chunking of the running sum changes no value).
