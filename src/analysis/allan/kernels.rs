@@ -615,4 +615,16 @@ mod tests {
             assert_eq!(bits(lag1_lanes(&a, full, 0.37, 1234.0)), bits(portable));
         }
     }
+
+    /// The streaming code compiled for AVX2 + FMA is its baseline build to the bit: here the
+    /// portable lanes, whose `mul_add`s become fused instructions there and library calls
+    /// here.
+    #[test]
+    fn vectorised_code_is_the_baseline_build_to_the_bit() {
+        let a = series(4099, 13);
+        let bits = |l: [[f64; LAG1_LANES]; 7]| l.map(|r| r.map(f64::to_bits));
+        let plain = lag1_lanes_portable(&a, 4096, -0.11, 77.0);
+        let fast = vectorised(|| lag1_lanes_portable(&a, 4096, -0.11, 77.0));
+        assert_eq!(bits(plain), bits(fast));
+    }
 }
