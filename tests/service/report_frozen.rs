@@ -96,7 +96,9 @@ fn paper_preset_report_is_unchanged() {
     std::fs::create_dir_all(&dir).expect("temp dir");
     let trace = dir.join("paper1.f64");
     let trace_text = trace.to_str().expect("utf-8 path");
-    driftlab(&["simulate", "--preset", "paper", "--seed", "1", "-o", trace_text]);
+    driftlab(&[
+        "simulate", "--preset", "paper", "--seed", "1", "-o", trace_text,
+    ]);
     let stdout = driftlab(&["analyze", trace_text, "--rate-hz", "100000"]);
     std::fs::remove_dir_all(&dir).ok();
 
@@ -119,6 +121,11 @@ fn paper_preset_report_is_unchanged() {
         failures.is_empty(),
         "{} fields differ from the committed report:\n{}",
         failures.len(),
-        failures.iter().take(40).cloned().collect::<Vec<_>>().join("\n")
+        failures
+            .iter()
+            .take(40)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("\n")
     );
 }
