@@ -52,12 +52,28 @@ async fn page_and_assets_are_served_with_types_caching_and_etags() {
         .chars()
         .take_while(|c| *c != '/')
         .collect();
-    for (name, ty) in [
-        ("app.js", "text/javascript; charset=utf-8"),
-        ("plot.js", "text/javascript; charset=utf-8"),
-        ("style.css", "text/css; charset=utf-8"),
-        ("favicon.svg", "image/svg+xml"),
-    ] {
+    // Every asset the page links (the entry module, the preloaded modules, the stylesheet,
+    // the icon) and every module those modules import.
+    let mut names: Vec<String> = page
+        .match_indices(&format!("/assets/{version}/"))
+        .map(|(i, m)| {
+            let rest = &page[i + m.len()..];
+            rest[..rest.find('"').expect("end of link")].to_string()
+        })
+        .collect();
+    for name in ["app.js", "plot.js", "style.css", "favicon.svg"] {
+        assert!(names.iter().any(|n| n == name), "the page links {name}");
+    }
+    let mut i = 0;
+    while i < names.len() {
+        let name = names[i].clone();
+        i += 1;
+        let ty = match name.rsplit('.').next() {
+            Some("js") => "text/javascript; charset=utf-8",
+            Some("css") => "text/css; charset=utf-8",
+            Some("svg") => "image/svg+xml",
+            other => panic!("unexpected asset type {other:?} of {name}"),
+        };
         let url = format!("{}/assets/{version}/{name}", s.base);
         let r = s.client.get(&url).send().await.expect("asset");
         assert_eq!(r.status(), 200, "{name}");
@@ -67,6 +83,16 @@ async fn page_and_assets_are_served_with_types_caching_and_etags() {
             "public, max-age=31536000, immutable"
         );
         let tag = r.headers()["etag"].to_str().expect("etag").to_string();
+        if ty.starts_with("text/javascript") {
+            let text = r.text().await.expect("module");
+            for (j, m) in text.match_indices(" from './") {
+                let rest = &text[j + m.len()..];
+                let import = rest[..rest.find('\'').expect("end of import")].to_string();
+                if !names.contains(&import) {
+                    names.push(import);
+                }
+            }
+        }
         let again = s
             .client
             .get(&url)

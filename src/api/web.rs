@@ -1,10 +1,12 @@
 //! The browser dashboard: `/` and its assets, compiled into the binary.
 //!
 //! Lab PCs are often offline, so everything the page loads comes from here: `web/index.html`,
-//! `web/app.js`, `web/plot.js` (our own SVG plotting), `web/style.css` and a favicon, embedded
-//! with `include_str!`. Nothing is fetched from anywhere else, and the page's
+//! the page's ES modules (`web/app.js`, the entry point, and the modules it imports, among them
+//! `web/plot.js`, our own SVG plotting), `web/style.css` and a favicon, embedded with
+//! `include_bytes!`. Nothing is fetched from anywhere else, and the page's
 //! Content-Security-Policy (`default-src 'self'`) makes the browser refuse it if a change ever
-//! tried.
+//! tried. The page names every module in a `modulepreload` link, so the browser fetches them
+//! in parallel instead of discovering them import by import.
 //!
 //! Caching (RFC 9111 / RFC 9110 sec. 8.8.3): the assets live under `/assets/<version>/`, where
 //! `<version>` is the first 16 hex digits of the SHA-256 of all of them, so a new build gets
@@ -39,18 +41,20 @@ struct Asset {
     body: &'static [u8],
 }
 
-/// The page's assets, served under `/assets/<version>/<name>`.
-const ASSETS: [Asset; 4] = [
-    Asset {
-        name: "app.js",
-        content_type: "text/javascript; charset=utf-8",
-        body: include_bytes!("../../web/app.js"),
-    },
-    Asset {
-        name: "plot.js",
-        content_type: "text/javascript; charset=utf-8",
-        body: include_bytes!("../../web/plot.js"),
-    },
+/// The page's assets, served under `/assets/<version>/<name>`; the favicon is the last.
+const ASSETS: [Asset; 14] = [
+    js("app.js", include_bytes!("../../web/app.js")),
+    js("api.js", include_bytes!("../../web/api.js")),
+    js("format.js", include_bytes!("../../web/format.js")),
+    js("dom.js", include_bytes!("../../web/dom.js")),
+    js("cards.js", include_bytes!("../../web/cards.js")),
+    js("figures.js", include_bytes!("../../web/figures.js")),
+    js("report.js", include_bytes!("../../web/report.js")),
+    js("upload.js", include_bytes!("../../web/upload.js")),
+    js("results.js", include_bytes!("../../web/results.js")),
+    js("jobs.js", include_bytes!("../../web/jobs.js")),
+    js("live.js", include_bytes!("../../web/live.js")),
+    js("plot.js", include_bytes!("../../web/plot.js")),
     Asset {
         name: "style.css",
         content_type: "text/css; charset=utf-8",
@@ -62,6 +66,15 @@ const ASSETS: [Asset; 4] = [
         body: include_bytes!("../../web/favicon.svg"),
     },
 ];
+
+/// A JavaScript module of the page.
+const fn js(name: &'static str, body: &'static [u8]) -> Asset {
+    Asset {
+        name,
+        content_type: "text/javascript; charset=utf-8",
+        body,
+    }
+}
 
 /// The page template; `{{ASSETS}}` becomes `/assets/<version>`.
 const INDEX_TEMPLATE: &str = include_str!("../../web/index.html");
@@ -242,12 +255,25 @@ mod tests {
         let page = &BUILT.index;
         assert!(!page.contains("{{ASSETS}}"));
         let base = format!("/assets/{}/", BUILT.version);
-        for a in ASSETS.iter().filter(|a| a.name != "plot.js") {
+        for a in &ASSETS {
             assert!(
                 page.contains(&format!("{base}{}", a.name)),
                 "{} not linked",
                 a.name
             );
+        }
+        // Every module a module imports is one of the assets.
+        for a in ASSETS.iter().filter(|a| a.name.ends_with(".js")) {
+            let text = String::from_utf8_lossy(a.body);
+            for (i, _) in text.match_indices(" from './") {
+                let rest = &text[i + " from './".len()..];
+                let name = &rest[..rest.find('\'').expect("closing quote")];
+                assert!(
+                    ASSETS.iter().any(|b| b.name == name),
+                    "{} imports {name}, which is not embedded",
+                    a.name
+                );
+            }
         }
         // No absolute URL to anywhere else in any file the page loads.
         for text in ASSETS

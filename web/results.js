@@ -1,0 +1,366 @@
+// results.js - the results view of one finished job (#/results/<job>): the summary cards,
+// the Allan deviation, ACF/PACF and residual PSD plots, the candidate table, the zoomable
+// raw vs compensated trace and the downloads.
+//
+// Contract: everything shown comes from GET /v1/jobs/{id}, /result and /preview; every card
+// and plot reads the report through get() and shows a dash or "no data" when a field is
+// missing, so a partial report never breaks the page, and a part that throws is reported
+// under the title while the rest is still drawn. When everything is drawn, body carries
+// data-results-ready=<job id> (the browser test waits on it).
+// Cost: three requests per job, one more per zoom step of the trace; drawing is linear in
+// the report's points and the plot width.
+
+import { api } from './api.js';
+import { badge, beforeAfter, card, num } from './cards.js';
+import { $, $$, h, toast } from './dom.js';
+import { fig, setExportTag } from './figures.js';
+import { arr, fmtFixed, fmtInt, fmtNum, fmtSeconds, fmtTime, get, isNum, shortId, subscript } from './format.js';
+import { COLORS, download } from './plot.js';
+import { modelName, selectedCandidate, selectionOf, verdictOf } from './report.js';
+
+const state = {
+  jobId: null,
+  report: null,
+  job: null,
+  preview: null,
+  range: null,
+};
+
+function paramList(symbol, values, field) {
+  return arr(values).map((v, i) => h('span', { class: 'param' }, `${symbol}${subscript(i + 1)} = `, num(v, `${field}.${i}`), ' '));
+}
+
+/** "minimum after 0.19 nm at 0.3 s" from {tau_s, deviation_nm} (or a bare number). */
+function minimumLine(which, m, field) {
+  if (m === null || m === undefined) return null;
+  const key = isNum(m) ? null : ['deviation_nm', 'deviation'].find((k) => isNum(m[k]));
+  const value = isNum(m) ? m : key ? m[key] : undefined;
+  return h('div', { class: 'sub' }, `minimum ${which} `, num(value, key ? `${field}.${key}` : field), ' nm',
+    isNum(get(m, 'tau_s')) ? ` at \u03c4 = ${fmtNum(m.tau_s)} s` : '');
+}
+
+/** "runs 17, accepted in (11, 24]" of a runs test, when the report has the counts. */
+function runsLine(label, t, field) {
+  if (!t || !isNum(t.runs)) return null;
+  return h('div', { class: 'sub' }, `runs (${label}) `, num(t.runs, `${field}.runs`),
+    isNum(t.accept_lower) && isNum(t.accept_upper) ? `, random if in (${t.accept_lower}, ${t.accept_upper}]` : '');
+}
+
+function renderCards(report, job) {
+  const box = $('#cards');
+  box.textContent = '';
+  const t = get(report, 'trace') || {};
+  box.appendChild(card('Samples',
+    h('div', { class: 'big' }, num(t.samples, 'trace.samples', '', fmtInt)),
+    h('div', { class: 'sub' }, 'at ', num(t.rate_hz, 'trace.rate_hz', '', fmtInt), ' Hz')));
+  box.appendChild(card('Duration',
+    h('div', { class: 'big' }, num(t.duration_s, 'trace.duration_s'), h('span', { class: 'sub', text: ' s' })),
+    h('div', { class: 'sub', text: job && isNum(job.run_s) ? `analysed in ${fmtSeconds(job.run_s)}` : '' })));
+  const c = get(report, 'compensation') || {};
+  box.appendChild(card('Variance before \u2192 after',
+    beforeAfter(c.variance_before_nm2, c.variance_after_nm2, 'compensation.variance_before_nm2', 'compensation.variance_after_nm2', 'nm\u00b2'),
+    h('div', { class: 'sub' }, 'reduction ratio ', num(c.reduction_ratio, 'compensation.reduction_ratio'))));
+  const { cand, name } = selectedCandidate(report);
+  const model = get(report, 'compensation.model');
+  const mfield = model ? 'compensation.model' : null;
+  const m = model || cand;
+  const sigma2 = model ? model.sigma2 : cand && cand.sigma2_nm2;
+  box.appendChild(card('Selected model',
+    h('div', { class: 'big', 'data-field': 'model-name', text: name || modelName(cand, modelName(model)) }),
+    h('div', { class: 'sub' },
+      m ? paramList('\u03c6', m.phi, mfield ? `${mfield}.phi` : 'candidate.phi') : null,
+      m ? paramList('\u03b8', m.theta, mfield ? `${mfield}.theta` : 'candidate.theta') : null,
+      m ? h('span', null, '\u03c3\u00b2 = ', num(sigma2, model ? 'compensation.model.sigma2' : 'candidate.sigma2_nm2'), ' nm\u00b2') : null),
+    h('div', { class: 'sub', text: selectionOf(report).criterion ? `selected by ${String(selectionOf(report).criterion).toUpperCase()}` : '' })));
+  const a = get(report, 'allan') || {};
+  box.appendChild(card('Allan deviation at 1 s',
+    beforeAfter(a.at_1s_before_nm, a.at_1s_after_nm, 'allan.at_1s_before_nm', 'allan.at_1s_after_nm', 'nm'),
+    minimumLine('before', a.minimum_before, 'allan.minimum_before'),
+    minimumLine('after', a.minimum_after, 'allan.minimum_after')));
+  const p = get(report, 'preprocessing') || {};
+  box.appendChild(card('Stationarity and normality',
+    h('div', null,
+      badge(verdictOf(p.runs_mean, 'stationary', 'not stationary'), 'runs test, mean'),
+      badge(verdictOf(p.runs_mean_square, 'stationary', 'not stationary'), 'runs test, mean square'),
+      badge(verdictOf(p.normality, 'normal', 'not normal'), 'normality')),
+    runsLine('mean', p.runs_mean, 'preprocessing.runs_mean'),
+    runsLine('mean square', p.runs_mean_square, 'preprocessing.runs_mean_square'),
+    h('div', { class: 'sub' }, 'skewness ', num(get(p, 'moments.skewness'), 'preprocessing.moments.skewness'),
+      ', kurtosis ', num(get(p, 'moments.kurtosis'), 'preprocessing.moments.kurtosis'),
+      isNum(get(p, 'normality.jarque_bera_p')) ? h('span', null, ', Jarque\u2013Bera p = ', num(p.normality.jarque_bera_p, 'preprocessing.normality.jarque_bera_p')) : null)));
+}
+
+function lagsFor(values, maxLag, first) {
+  // ACF usually starts at lag 0 (length max_lag + 1), PACF at lag 1 (length max_lag).
+  const n = values.length;
+  let start = first;
+  if (isNum(maxLag)) start = n === maxLag + 1 ? 0 : n === maxLag ? 1 : first;
+  return values.map((_, i) => i + start);
+}
+
+function renderCorrelogram(report) {
+  const cg = get(report, 'identification.correlogram') || {};
+  const band = cg.band;
+  for (const [id, key, title, first] of [['fig-acf', 'acf', 'ACF', 0], ['fig-pacf', 'pacf', 'PACF', 1]]) {
+    const ys = arr(cg[key]);
+    const lags = lagsFor(ys, cg.max_lag, first);
+    const bandVal = Array.isArray(band) ? (band.length === ys.length ? band : band.slice(-ys.length)) : band;
+    fig(id, { xlabel: 'lag', ylabel: title, height: 280 }).setData([
+      isNum(bandVal) || Array.isArray(bandVal) ? { kind: 'hband', x: lags, value: bandVal, color: COLORS.band, label: '\u00b1 confidence band' } : null,
+      ys.length ? { kind: 'stems', x: lags, y: ys, color: COLORS.after, label: title, radius: 2.5 } : null,
+    ]);
+  }
+}
+
+function allanLayers(points, color, label, dash) {
+  const p = arr(points).filter((q) => q && isNum(q.tau_s) && isNum(q.deviation));
+  if (!p.length) return [];
+  const x = p.map((q) => q.tau_s);
+  return [
+    { kind: 'errorbars', x, lo: p.map((q) => q.lower), hi: p.map((q) => q.upper), color },
+    { kind: 'line', x, y: p.map((q) => q.deviation), color, dash },
+    { kind: 'markers', x, y: p.map((q) => q.deviation), color, label, radius: 3 },
+  ];
+}
+
+function renderAllan(report) {
+  const a = get(report, 'allan') || {};
+  const before = get(a, 'before.points') || (Array.isArray(a.before) ? a.before : []);
+  const after = get(a, 'after.points') || (Array.isArray(a.after) ? a.after : []);
+  fig('fig-allan', { xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 320 }).setData([
+    ...allanLayers(before, COLORS.before, 'before compensation'),
+    ...allanLayers(after, COLORS.after, 'after compensation'),
+  ]);
+}
+
+function renderPsd(report) {
+  const { cand } = selectedCandidate(report);
+  const psd = (cand && cand.residual_psd) || {};
+  const f = arr(psd.frequency_hz);
+  const d = arr(psd.density_nm2_per_hz);
+  fig('fig-psd', { xscale: 'log', yscale: 'log', xlabel: 'frequency (Hz)', ylabel: 'PSD (nm\u00b2/Hz)', height: 320 }).setData(
+    f.length && d.length ? [{ kind: 'line', x: f, y: d, color: COLORS.third, label: `residual of ${modelName(cand)}` }] : [],
+  );
+  const welch = isNum(psd.segments) && isNum(psd.segment_len)
+    ? ` Welch: ${psd.segments} ${psd.overlap === 'half' ? 'half-overlapping' : 'disjoint'} Hann segments of ${psd.segment_len} samples.`
+    : '';
+  $('#psd-note').textContent = (isNum(psd.flatness)
+    ? `Spectral flatness ${fmtNum(psd.flatness)} (1 = perfectly white).`
+    : 'A white residual has a flat spectrum.') + welch;
+}
+
+function renderCandidates(report) {
+  const tbody = $('#candidates tbody');
+  tbody.textContent = '';
+  const cands = arr(selectionOf(report).candidates);
+  const { index } = selectedCandidate(report);
+  const list = (xs) => (arr(xs).length ? arr(xs).map((v) => fmtNum(v)).join(', ') : '\u2014');
+  cands.forEach((c, i) => {
+    if (!c) return;
+    const lb = arr(c.ljung_box).map((t) => `p(${t.lag}) = ${fmtNum(t.p_value, 3)}`).join('; ') || '\u2014';
+    const sel = i === index;
+    tbody.appendChild(h('tr', { class: sel ? 'selected' : '', 'aria-selected': sel ? 'true' : 'false', 'data-candidate': c.name },
+      h('td', null, c.name || `#${i + 1}`, sel ? h('span', { class: 'visually-hidden', text: ' (selected)' }) : null),
+      h('td', { text: list(c.phi) }), h('td', { text: list(c.theta) }),
+      h('td', { class: 'num', text: fmtNum(c.sigma2_nm2) }), h('td', { class: 'num', text: fmtFixed(c.loglik) }),
+      h('td', { class: 'num', text: fmtFixed(c.aic) }), h('td', { class: 'num', text: fmtFixed(c.bic) }),
+      h('td', { text: lb }), h('td', { text: c.error ? String(c.error) : '' })));
+  });
+  if (!cands.length) tbody.appendChild(h('tr', null, h('td', { colspan: 9, class: 'meta', text: 'No candidate models in this report.' })));
+  const sel = selectionOf(report);
+  const reason = sel.reason ? String(sel.reason) : '';
+  $('#selection-reason').textContent = [sel.criterion ? `Selected by ${String(sel.criterion).toUpperCase()}.` : '',
+    reason ? reason.charAt(0).toUpperCase() + reason.slice(1) + (/[.!]$/.test(reason) ? '' : '.') : ''].join(' ').trim();
+}
+
+// The trace plot: min/max envelopes from /v1/jobs/{id}/preview, refetched for each zoom.
+async function loadTrace(range) {
+  const jobId = state.jobId;
+  const f = fig('fig-trace', {
+    xlabel: 'time (s)', ylabel: 'position (nm)', height: 320,
+    zoom: {
+      onZoom: (t0, t1) => zoomTo(t0, t1),
+      onReset: () => loadTrace(null),
+    },
+  });
+  const n = get(state.job, 'samples') || get(state.report, 'trace.samples');
+  const rate = get(state.job, 'rate_hz') || get(state.report, 'trace.rate_hz');
+  const points = Math.min(4000, Math.max(200, Math.floor(f.width())));
+  const q = new URLSearchParams({ points: String(points) });
+  if (range) {
+    q.set('start', String(range[0]));
+    q.set('end', String(range[1]));
+  }
+  let pv;
+  try {
+    pv = await api.get(`/v1/jobs/${jobId}/preview?${q}`);
+  } catch (e) {
+    $('#trace-note').textContent = `The trace could not be loaded: ${e.message}`;
+    f.setData([]);
+    return;
+  }
+  if (state.jobId !== jobId) return;
+  state.preview = pv;
+  state.range = [pv.start, pv.end];
+  drawTrace();
+  const fr = pv.rate_hz || rate;
+  $('#trace-note').textContent = `${fmtInt(pv.end - pv.start)} of ${fmtInt(pv.samples || n)} samples shown (${fmtNum(pv.start / fr)} to ${fmtNum(pv.end / fr)} s), ` +
+    (pv.bucket_samples > 1 ? `min/max of every ${fmtInt(pv.bucket_samples)} samples. ` : 'every sample. ') +
+    'Drag across the plot to zoom in, double-click to reset.';
+}
+
+function drawTrace() {
+  const pv = state.preview;
+  if (!pv) return;
+  const rate = pv.rate_hz;
+  const per = pv.bucket_samples || 1;
+  const demean = $('#trace-demean').checked;
+  const layer = (env, color, label) => {
+    if (!env || !Array.isArray(env.min_nm)) return null;
+    const off = demean && isNum(env.mean_nm) ? env.mean_nm : 0;
+    const x = env.min_nm.map((_, i) => (pv.start + (i + 0.5) * per) / rate);
+    return { kind: 'envelope', x, lo: env.min_nm.map((v) => v - off), hi: env.max_nm.map((v) => v - off), color, label, opacity: 0.5 };
+  };
+  fig('fig-trace').setData([
+    layer(pv.raw, COLORS.before, 'raw'),
+    layer(pv.compensated, COLORS.after, 'compensated'),
+  ], [pv.start / rate, pv.end / rate]);
+}
+
+function zoomTo(t0, t1) {
+  const pv = state.preview;
+  if (!pv) return;
+  const n = pv.samples;
+  let a = Math.max(0, Math.floor(t0 * pv.rate_hz));
+  let b = Math.min(n, Math.ceil(t1 * pv.rate_hz));
+  if (b - a < 20) {
+    const c = Math.floor((a + b) / 2);
+    a = Math.max(0, c - 10);
+    b = Math.min(n, a + 20);
+  }
+  loadTrace([a, b]);
+}
+
+function zoomButton(kind) {
+  const pv = state.preview;
+  if (!pv) return;
+  if (kind === 'reset') {
+    loadTrace(null);
+    return;
+  }
+  const [a, b] = state.range || [0, pv.samples];
+  const len = b - a;
+  const c = (a + b) / 2;
+  let na = a;
+  let nb = b;
+  if (kind === 'in') {
+    na = c - len / 8;
+    nb = c + len / 8;
+  } else if (kind === 'out') {
+    na = c - len * 2;
+    nb = c + len * 2;
+  } else if (kind === 'left') {
+    na = a - len / 2;
+    nb = b - len / 2;
+  } else if (kind === 'right') {
+    na = a + len / 2;
+    nb = b + len / 2;
+  }
+  const width = Math.min(pv.samples, Math.max(20, nb - na));
+  na = Math.max(0, Math.min(pv.samples - width, Math.round(na)));
+  loadTrace([na, Math.round(na + width)]);
+}
+
+function setLink(id, url, name) {
+  const a = document.getElementById(id);
+  if (url) {
+    a.href = url;
+    a.setAttribute('download', name);
+    a.removeAttribute('aria-disabled');
+  } else {
+    a.removeAttribute('href');
+    a.setAttribute('aria-disabled', 'true');
+  }
+}
+
+/** Loads and draws the results of a job. */
+export async function loadResults(jobId) {
+  const t0 = performance.now();
+  state.jobId = jobId;
+  setExportTag(shortId(jobId));
+  state.report = null;
+  state.preview = null;
+  delete document.body.dataset.resultsReady;
+  $('#results-error').textContent = '';
+  $('#result-meta').textContent = `job ${jobId}`;
+  let job;
+  try {
+    job = await api.get(`/v1/jobs/${jobId}`);
+    if (job.status === 'queued' || job.status === 'running') {
+      $('#results-error').textContent = `This job is ${job.status}; the results appear when it is done.`;
+      job = await api.pollJob(jobId);
+      $('#results-error').textContent = '';
+    }
+    if (job.status !== 'done') {
+      $('#results-error').textContent = `This job ${job.status === 'failed' ? 'failed' : 'was ' + job.status}: ${job.error || 'no reason recorded'}.`;
+      return;
+    }
+  } catch (e) {
+    $('#results-error').textContent = e.message;
+    return;
+  }
+  if (state.jobId !== jobId) return;
+  state.job = job;
+  let report;
+  try {
+    report = await api.get(`/v1/jobs/${jobId}/result`);
+  } catch (e) {
+    $('#results-error').textContent = e.message;
+    return;
+  }
+  if (state.jobId !== jobId) return;
+  state.report = report;
+  $('#result-meta').textContent = `job ${shortId(jobId)} \u00b7 trace ${shortId(job.trace_id)} \u00b7 finished ${fmtTime(job.finished_at)}` +
+    (report.software_version ? ` \u00b7 driftlab ${report.software_version}` : '');
+  setLink('dl-report', `/v1/jobs/${jobId}/result`, `report-${jobId}.json`);
+  setLink('dl-csv', `/v1/jobs/${jobId}/corrected?format=csv`, `corrected-${jobId}.csv`);
+  setLink('dl-f64', `/v1/jobs/${jobId}/corrected?format=f64`, `corrected-${jobId}.f64`);
+  setLink('dl-npy', `/v1/jobs/${jobId}/corrected?format=npy`, `corrected-${jobId}.npy`);
+  const render = [renderCards, renderAllan, renderCorrelogram, renderPsd, renderCandidates];
+  for (const r of render) {
+    try {
+      r(report, job);
+    } catch (e) {
+      // A malformed part of a report must not take the rest of the page with it.
+      $('#results-error').textContent = `Part of the report could not be shown: ${e.message}`;
+    }
+  }
+  await loadTrace(null);
+  if (state.jobId !== jobId) return;
+  const ms = performance.now() - t0;
+  document.body.dataset.resultsReady = jobId;
+  document.body.dataset.resultsMs = String(Math.round(ms));
+  document.body.dataset.resultsAt = String(Math.round(performance.now()));
+}
+
+
+/** Downloads through fetch when a token must be sent (links cannot carry the header). */
+export function setupResults() {
+  for (const id of ['dl-report', 'dl-csv', 'dl-f64', 'dl-npy']) {
+    const a = document.getElementById(id);
+    a.addEventListener('click', async (ev) => {
+      if (!api.token || !a.href) return;
+      ev.preventDefault();
+      try {
+        download(await api.blob(a.href), a.getAttribute('download'));
+      } catch (e) {
+        toast(`Download failed: ${e.message}`);
+      }
+    });
+  }
+  $('#trace-demean').addEventListener('change', drawTrace);
+  for (const b of $$('[data-zoom]')) b.addEventListener('click', () => zoomButton(b.dataset.zoom));
+  $('#live-from-job').addEventListener('click', () => {
+    if (state.job) location.hash = `#/live?trace=${state.job.trace_id}&job=${state.job.id}`;
+  });
+}
