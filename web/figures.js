@@ -1,8 +1,8 @@
 // figures.js - the page's plots: one Figure (plot.js) per <figure class="fig"> element,
 // created on first use, with its SVG and PNG export buttons wired.
 //
-// Contract: fig(id, opts) returns the same Figure for the same element id (the options of
-// the first call hold); exported files are named driftlab-<figure>[-<tag>].svg|png, where
+// Contract: fig(id, opts) returns the same Figure for the same element id; options given
+// on a later call are merged into the figure's (a new report may change a label); exported files are named driftlab-<figure>[-<tag>].svg|png, where
 // the tag (the job shown, for the results) is set with setExportTag().
 // Cost: constant per call; drawing is plot.js's.
 
@@ -34,6 +34,8 @@ export function fig(id, opts) {
         }
       });
     }
+  } else if (opts) {
+    Object.assign(figures[id].opts, opts);
   }
   return figures[id];
 }

@@ -62,6 +62,16 @@ export function fmtSeconds(s) {
   return `${(s / 60).toFixed(1)} min`;
 }
 
+/** A duration with an SI prefix and 3 significant digits: 10 µs, 2.5 ms, 1.31 s. */
+export function fmtDuration(s) {
+  if (!isNum(s)) return DASH;
+  const a = Math.abs(s);
+  if (a === 0) return '0 s';
+  if (a < 1e-3) return `${Number((s * 1e6).toPrecision(3))} \u00b5s`;
+  if (a < 1) return `${Number((s * 1e3).toPrecision(3))} ms`;
+  return `${Number(s.toPrecision(3))} s`;
+}
+
 export function fmtTime(iso) {
   if (!iso) return DASH;
   const d = new Date(iso);

@@ -8,12 +8,12 @@
 
 import { api } from './api.js';
 import { $, currentView, h, toast } from './dom.js';
-import { fmtBytes, fmtInt, fmtNum, fmtSeconds, fmtTime, isNum, shortId } from './format.js';
+import { fmtBytes, fmtInt, fmtSeconds, fmtTime, isNum, shortId } from './format.js';
 import { analyzeStored } from './upload.js';
 
-const lists = { jobsBefore: null, tracesBefore: null, timer: 0 };
+const lists = { jobsBefore: null, tracesBefore: null, timer: 0, names: new Map() };
 
-function jobRow(j) {
+function jobRow(j, traceName) {
   const waited = j.started_at ? (new Date(j.started_at) - new Date(j.created_at)) / 1000 : null;
   const st = h('span', { class: `state ${j.status}`, text: j.status });
   const stateCell = h('td', null, st);
@@ -56,7 +56,8 @@ function jobRow(j) {
     }));
   }
   return h('tr', { 'data-job': j.id },
-    h('td', { text: fmtTime(j.created_at) }), h('td', null, h('code', { text: shortId(j.id), title: j.id })), stateCell,
+    h('td', { text: fmtTime(j.created_at) }), h('td', { text: traceName || `trace ${shortId(j.trace_id)}` }),
+    h('td', null, h('code', { text: shortId(j.id), title: j.id })), stateCell,
     h('td', { class: 'num', text: fmtInt(j.samples) }), h('td', { class: 'num', text: fmtBytes(j.samples * 8) }),
     h('td', { class: 'num', text: fmtSeconds(waited) }), h('td', { class: 'num', text: fmtSeconds(j.run_s) }), actions);
 }
@@ -64,7 +65,7 @@ function jobRow(j) {
 function traceRow(t) {
   return h('tr', { 'data-trace': t.id },
     h('td', { text: fmtTime(t.created_at) }), h('td', { text: t.name || shortId(t.id) }),
-    h('td', { class: 'num', text: fmtInt(t.samples) }), h('td', { class: 'num', text: `${fmtNum(t.rate_hz)} Hz` }),
+    h('td', { class: 'num', text: fmtInt(t.samples) }), h('td', { class: 'num', text: `${fmtInt(t.rate_hz)} Hz` }),
     h('td', { class: 'num', text: fmtSeconds(t.duration_s) }), h('td', { class: 'num', text: fmtBytes(t.bytes) }),
     h('td', { class: 'actions-cell' },
       h('button', {
@@ -102,9 +103,10 @@ export async function loadJobs(fresh) {
       jb.textContent = '';
       tb.textContent = '';
     }
-    for (const j of jobs.items) jb.appendChild(jobRow(j));
+    for (const t of traces.items) lists.names.set(t.id, t.name || `trace ${shortId(t.id)}`);
+    for (const j of jobs.items) jb.appendChild(jobRow(j, lists.names.get(j.trace_id)));
     for (const t of traces.items) tb.appendChild(traceRow(t));
-    if (!jb.children.length) jb.appendChild(h('tr', null, h('td', { colspan: 8, class: 'meta', text: 'No jobs yet.' })));
+    if (!jb.children.length) jb.appendChild(h('tr', null, h('td', { colspan: 9, class: 'meta', text: 'No jobs yet.' })));
     if (!tb.children.length) tb.appendChild(h('tr', null, h('td', { colspan: 7, class: 'meta', text: 'No traces yet.' })));
     lists.jobsBefore = jobs.next_before;
     lists.tracesBefore = traces.next_before;

@@ -15,7 +15,7 @@ import { api, ApiProblem } from './api.js';
 import { beforeAfter, card, num } from './cards.js';
 import { $, h } from './dom.js';
 import { fig } from './figures.js';
-import { arr, fmtInt, fmtNum, fmtSeconds, get, isNum, shortId } from './format.js';
+import { arr, fmtBytes, fmtDuration, fmtInt, fmtNum, fmtSeconds, get, isNum, shortId } from './format.js';
 import { COLORS } from './plot.js';
 import { modelName } from './report.js';
 
@@ -55,10 +55,13 @@ export async function prepareLive(params) {
     ts.textContent = '';
     js.textContent = '';
     for (const t of traces.items) {
-      ts.appendChild(h('option', { value: t.id, text: `${t.name || shortId(t.id)} \u00b7 ${fmtInt(t.samples)} samples \u00b7 ${fmtNum(t.rate_hz)} Hz` }));
+      ts.appendChild(h('option', { value: t.id, text: `${t.name || shortId(t.id)} \u00b7 ${fmtInt(t.samples)} samples \u00b7 ${fmtInt(t.rate_hz)} Hz` }));
     }
     if (!traces.items.length) ts.appendChild(h('option', { value: '', text: '(none stored yet)' }));
-    for (const j of jobs.items) js.appendChild(h('option', { value: j.id, text: `job ${shortId(j.id)} (trace ${shortId(j.trace_id)})` }));
+    const names = new Map(traces.items.map((t) => [t.id, t.name || `trace ${shortId(t.id)}`]));
+    for (const j of jobs.items) {
+      js.appendChild(h('option', { value: j.id, text: `${names.get(j.trace_id) || `trace ${shortId(j.trace_id)}`} \u00b7 ${fmtInt(j.samples)} samples \u00b7 job ${shortId(j.id)}` }));
+    }
     if (!jobs.items.length) js.appendChild(h('option', { value: '', text: '(no finished job)' }));
     if (keepT) {
       ts.value = keepT;
@@ -71,9 +74,11 @@ export async function prepareLive(params) {
   } catch (e) {
     $('#live-error').textContent = e.message;
   }
-  fig('fig-live-trace', { xlabel: 'time (s)', ylabel: 'position (nm)', height: 300, emptyText: 'start a stream' });
-  fig('fig-live-var', { xlabel: 'stream time (s)', ylabel: 'variance (nm\u00b2)', height: 280, emptyText: 'no stats yet', legendLeft: true });
-  fig('fig-live-allan', { xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 280, emptyText: 'no stats yet' });
+  fig('fig-live-trace', { xlabel: 'time (s)', ylabel: 'position (nm)', height: 300, emptyText: 'press Start stream' });
+  fig('fig-live-var', { xlabel: 'stream time (s)', ylabel: 'variance (nm\u00b2)', height: 280, emptyText: 'no statistics yet',
+    readout: { x: (v) => `t = ${fmtNum(v)} s`, yunit: 'nm\u00b2' } });
+  fig('fig-live-allan', { xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 280, emptyText: 'no statistics yet',
+    readout: { x: (v) => `\u03c4 = ${fmtDuration(v)}`, yunit: 'nm' } });
   for (const id of ['fig-live-trace', 'fig-live-var', 'fig-live-allan']) if (!fig(id).svg) fig(id).setData([]);
 }
 
@@ -85,14 +90,16 @@ function liveCards() {
   const ratio = isNum(s.variance_in_nm2) && isNum(s.variance_out_nm2) && s.variance_out_nm2 > 0 ? s.variance_in_nm2 / s.variance_out_nm2 : null;
   box.appendChild(card('Samples streamed', h('div', { class: 'big' }, num(s.samples_in, 'stats.samples_in', '', fmtInt)),
     h('div', { class: 'sub', text: `${fmtInt(s.samples_out)} returned \u00b7 ${fmtSeconds(s.elapsed_s)}` })));
-  box.appendChild(card('Variance in \u2192 out', beforeAfter(s.variance_in_nm2, s.variance_out_nm2, 'stats.variance_in_nm2', 'stats.variance_out_nm2', 'nm\u00b2'),
+  box.appendChild(card('Variance raw \u2192 compensated', beforeAfter(s.variance_in_nm2, s.variance_out_nm2, 'stats.variance_in_nm2', 'stats.variance_out_nm2', 'nm\u00b2'),
     h('div', { class: 'sub', text: ratio ? `ratio ${fmtNum(ratio)}` : '' })));
   const r = live.ready;
-  box.appendChild(card('Model', h('div', { class: 'big', text: r ? r.model_name || modelName(r.model) : 'waiting for warm-up' }),
+  box.appendChild(card('Model', h('div', { class: 'big', text: r ? r.model_name || modelName(r.model) : 'waiting for the warm-up' }),
     h('div', { class: 'sub', text: r ? `${r.model_source || ''}${r.warmup_samples ? ` on ${fmtInt(r.warmup_samples)} samples` : ''}` : '' })));
   const at1 = arr(s.allan).reduce((best, p) => (!best || Math.abs(Math.log(p.tau_s)) < Math.abs(Math.log(best.tau_s)) ? p : best), null);
-  box.appendChild(card(`Allan deviation at ${at1 ? fmtNum(at1.tau_s) : '\u2014'} s`,
-    beforeAfter(at1 && at1.deviation_in_nm, at1 && at1.deviation_out_nm, 'stats.allan.in', 'stats.allan.out', 'nm')));
+  const exact = at1 && Math.abs(at1.tau_s - 1) <= 1e-9;
+  box.appendChild(card('Allan deviation at \u03c4 = 1 s',
+    beforeAfter(at1 && at1.deviation_in_nm, at1 && at1.deviation_out_nm, 'stats.allan.in', 'stats.allan.out', 'nm'),
+    h('div', { class: 'sub', 'data-field': 'live-tau', text: !at1 ? 'no \u03c4 computed yet' : exact ? '' : `at \u03c4 = ${fmtNum(at1.tau_s)} s, the nearest computed so far` })));
 }
 
 function drawLive(force) {
@@ -141,15 +148,15 @@ function drawLive(force) {
       chi.push(c1);
     }
     fig('fig-live-trace').setData([
-      { kind: 'envelope', x, lo: rlo, hi: rhi, color: COLORS.before, label: 'raw (offset removed)', opacity: 0.5 },
-      { kind: 'envelope', x, lo: clo, hi: chi, color: COLORS.after, label: 'compensated', opacity: 0.5 },
+      { kind: 'envelope', x, lo: rlo, hi: rhi, color: COLORS.before, label: 'raw (offset removed)', opacity: 0.35 },
+      { kind: 'envelope', x, lo: clo, hi: chi, color: COLORS.after, label: 'compensated', opacity: 0.85 },
     ], [Math.max(0, end / live.rate - WINDOW_S), Math.max(WINDOW_S, end / live.rate)]);
   }
   const hs = live.history;
   if (hs.length) {
     fig('fig-live-var').setData([
-      { kind: 'line', x: hs.map((p) => p.t), y: hs.map((p) => p.vin), color: COLORS.before, label: 'in' },
-      { kind: 'line', x: hs.map((p) => p.t), y: hs.map((p) => p.vout), color: COLORS.after, label: 'out' },
+      { kind: 'line', x: hs.map((p) => p.t), y: hs.map((p) => p.vin), color: COLORS.before, label: 'raw' },
+      { kind: 'line', x: hs.map((p) => p.t), y: hs.map((p) => p.vout), color: COLORS.after, label: 'compensated' },
     ]);
   }
   const al = arr(get(live.lastStats, 'allan')).filter((p) => p && isNum(p.tau_s));
@@ -157,9 +164,9 @@ function drawLive(force) {
     const x = al.map((p) => p.tau_s);
     fig('fig-live-allan').setData([
       { kind: 'line', x, y: al.map((p) => p.deviation_in_nm), color: COLORS.before },
-      { kind: 'markers', x, y: al.map((p) => p.deviation_in_nm), color: COLORS.before, label: 'in' },
+      { kind: 'markers', x, y: al.map((p) => p.deviation_in_nm), color: COLORS.before, label: 'raw' },
       { kind: 'line', x, y: al.map((p) => p.deviation_out_nm), color: COLORS.after },
-      { kind: 'markers', x, y: al.map((p) => p.deviation_out_nm), color: COLORS.after, label: 'out' },
+      { kind: 'markers', x, y: al.map((p) => p.deviation_out_nm), color: COLORS.after, label: 'compensated' },
     ]);
   }
 }
@@ -237,6 +244,9 @@ async function startLive(ev) {
       liveStatus('simulating on the server\u2026');
       const t = await api.post('/v1/simulate', { preset: 'paper', samples: n, seed: Math.floor(Math.random() * 1e9) });
       traceId = t.id;
+      $('#live-stored').textContent = `The simulated trace is stored (${fmtBytes(t.bytes)}) so it can be replayed; delete it under Jobs \u2192 Traces when done.`;
+    } else {
+      $('#live-stored').textContent = '';
     }
     if (!traceId) throw new ApiProblem(0, 'Choose a stored trace (or the simulated source).');
     const info = await api.get(`/v1/traces/${traceId}`);
@@ -272,7 +282,12 @@ async function startLive(ev) {
       ws.send(JSON.stringify(start));
       live.t0 = performance.now();
       live.timer = setInterval(pump, 40);
-      liveStatus(start.model === 'auto' ? `warming up on ${fmtInt(start.warmup_samples)} samples` : 'starting');
+      const waiting = start.model === 'auto' ? `warming up: identifying the model on the first ${fmtInt(start.warmup_samples)} samples\u2026` : 'starting\u2026';
+      liveStatus(waiting);
+      for (const id of ['fig-live-trace', 'fig-live-var', 'fig-live-allan']) {
+        fig(id).opts.emptyText = waiting;
+        if (fig(id).container.dataset.rendered !== 'data') fig(id).setData([]);
+      }
       $('#live-stop').disabled = false;
     };
     ws.onmessage = onLiveMessage;

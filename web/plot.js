@@ -3,28 +3,39 @@
 // A Figure draws layers into one SVG inside a container element:
 //   line       {x, y}                 polyline; gaps at non-finite (or, on a log axis,
 //                                     non-positive) values
-//   markers    {x, y}                 circles
+//   markers    {x, y, lo?, hi?}       circles; lo/hi (an interval per point) only feed the
+//                                     hover readout, errorbars draw them
 //   errorbars  {x, lo, hi}            vertical bars with caps (confidence intervals)
 //   stems      {x, y}                 vertical lines from 0 with a marker (ACF, PACF)
 //   hband      {x?, value}            +-value as dashed lines and a shaded band; value is a
 //                                     number or one per x (a lag-dependent band)
 //   envelope   {x, lo, hi}            filled band from lo to hi (min/max-decimated traces)
-// Axes are linear ("nice" 1-2-5 ticks) or logarithmic (decade ticks, minor ticks at
-// 2..9 x 10^k, labels 10^k). Every style is a presentation attribute, so the SVG that
+// Axes are linear ("nice" 1-2-5 ticks) or logarithmic: 1, 2 and 5 times 10^k labelled when a
+// decade is tall or wide enough for them, otherwise the decades alone; the labels of one
+// axis share one notation (plain decimals, or powers of ten when a label would need more
+// than three decimals or five digits). The legend sits above the plot area, never over the
+// data. Hovering the plot area (or the arrow keys, when the plot has the focus) shows a
+// readout of the nearest point: x, then every labelled layer's value at it (with the
+// interval where the layer has one). Every style is a presentation attribute, so the SVG that
 // exportSVG() writes stands alone, and exportPNG() rasterises that same SVG on a canvas.
 // With opts.zoom, dragging across the plot selects an x-range (opts.zoom.onZoom(x0, x1))
 // and a double click resets (opts.zoom.onReset()).
+// For tests, the SVG carries its mapping: data-x-scale/data-y-scale (linear|log),
+// data-x-domain/data-y-domain ("lo hi") and data-plot ("left top right bottom", SVG units).
 //
-// Cost: O(points) per render; the caller decimates data to about the plot's pixel width.
+// Cost: O(points) per render; a readout is O(layers log points). The caller decimates data
+// to about the plot's pixel width.
 
 const SVGNS = 'http://www.w3.org/2000/svg';
 const FONT = 'system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif';
 
-/** Colours shared by all figures (colour-blind-safe pair for before/after). */
+/** Colours shared by all figures. Raw/before is a dark orange and compensated/after a
+ * blue (a colour-blind-safe pair, Okabe-Ito), both at least 3:1 against white so that lines
+ * and legend swatches stand out (WCAG 2.2, 1.4.11). */
 export const COLORS = {
-  before: '#d55e00',
-  after: '#0072b2',
-  third: '#009e73',
+  before: '#c45400',
+  after: '#0067a3',
+  third: '#007a5a',
   band: '#6b7280',
   grid: '#e5e7eb',
   axis: '#374151',
@@ -82,6 +93,45 @@ export function logTicks(lo, hi) {
     }
   }
   return { major, minor };
+}
+
+/** Mantissa (1..9) and exponent of a tick value m * 10^k. */
+function mantExp(v) {
+  const k = Math.floor(Math.log10(v) + 1e-9);
+  return [Math.round(v / Math.pow(10, k)), k];
+}
+
+/**
+ * The values to label on a log axis over [lo, hi] and their texts, in one notation:
+ * [{v, text, sup?}], where sup is an exponent shown raised after text ("2x10" + "-4").
+ * `perDecade` is the axis length of one decade in pixels, `minGap` the pixels two labels
+ * need between them.
+ */
+export function logLabels(lo, hi, perDecade, minGap) {
+  const { major, minor } = logTicks(lo, hi);
+  const decades = major.map((k) => Math.pow(10, k));
+  // 2 and 5 are 0.3 and 0.4 decades from their neighbours.
+  let values;
+  if (perDecade * 0.3 >= minGap) {
+    values = decades.concat(minor.filter((v) => [2, 5].includes(mantExp(v)[0]))).sort((a, b) => a - b);
+  } else {
+    const every = Math.max(1, Math.ceil(minGap / Math.max(perDecade, 1e-9)));
+    values = major.filter((k) => k % every === 0).map((k) => Math.pow(10, k));
+  }
+  if (values.length < 2) values = decades.concat(minor).sort((a, b) => a - b);
+  if (values.length < 2) values = linearTicks(lo, hi, 3).ticks.filter((v) => v > 0);
+  const plain = values.every((v) => v >= 1e-3 && v < 1e5 && Math.abs(v * 1000 - Math.round(v * 1000)) < 1e-6 * Math.max(1, v * 1000));
+  return values.map((v) => {
+    if (plain) return { v, text: plainNumber(v) };
+    const k = Math.floor(Math.log10(v) + 1e-9);
+    const m = Number((v / Math.pow(10, k)).toPrecision(3));
+    return { v, text: m === 1 ? '10' : `${m}\u00d710`, sup: String(k).replace('-', '\u2212') };
+  });
+}
+
+/** The shortest decimal text of a value with at most three decimals (0.5, 2, 0.002, 20). */
+function plainNumber(v) {
+  return String(Number(v.toFixed(3)));
 }
 
 class Scale {
@@ -146,6 +196,32 @@ function fmt(v) {
   return Math.round(v * 100) / 100;
 }
 
+/** A value in a readout: 4 significant digits, exponent form for extremes. */
+export function readoutNumber(v) {
+  if (!finite(v)) return '\u2014';
+  if (v === 0) return '0';
+  const a = Math.abs(v);
+  let t = v.toPrecision(4);
+  // Trailing zeros of the decimals carry no information; an exponent keeps all four digits.
+  if (t.includes('e') || a >= 1e5 || a < 1e-3) t = v.toExponential(3).replace('e+', 'e');
+  else if (t.includes('.')) t = t.replace(/0+$/, '').replace(/\.$/, '');
+  return t.replace('-', '\u2212');
+}
+
+/** The index in the ascending array xs whose value is nearest to x (by the scale's pixels). */
+function nearestIndex(xs, x, s) {
+  let lo = 0;
+  let hi = xs.length - 1;
+  if (hi < 0) return -1;
+  while (hi - lo > 1) {
+    const mid = (lo + hi) >> 1;
+    if (xs[mid] < x) lo = mid;
+    else hi = mid;
+  }
+  const d = (i) => (s.ok(xs[i]) ? Math.abs(s.map(xs[i]) - s.map(x)) : Infinity);
+  return d(lo) <= d(hi) ? lo : hi;
+}
+
 /** A figure in a container; call setData() to (re)draw it. */
 export class Figure {
   /**
@@ -189,6 +265,8 @@ export class Figure {
     const W = this.width();
     const H = o.height;
     const m = { l: 70, r: 16, t: o.title ? 30 : 12, b: 46 };
+    const legend = this.legendLayout(W, m);
+    m.t += legend.height;
     const svg = el('svg', {
       xmlns: SVGNS,
       width: W,
@@ -267,12 +345,23 @@ export class Figure {
         x: (m.l + W - m.r) / 2, y: (m.t + H - m.b) / 2, 'text-anchor': 'middle', fill: COLORS.muted,
       }, svg).textContent = o.emptyText || 'no data';
     }
-    this.drawLegend(svg, W, m);
+    this.drawLegend(svg, legend);
+    svg.setAttribute('data-x-scale', sx.kind);
+    svg.setAttribute('data-y-scale', sy.kind);
+    svg.setAttribute('data-x-domain', `${sx.lo} ${sx.hi}`);
+    svg.setAttribute('data-y-domain', `${sy.lo} ${sy.hi}`);
+    svg.setAttribute('data-plot', `${m.l} ${m.t} ${W - m.r} ${H - m.b}`);
     if (o.zoom) this.attachZoom(svg, W, H, m);
+    if (!empty) this.attachReadout(svg, W, H, m);
 
     if (this.svg) this.container.replaceChild(svg, this.svg);
     else this.container.appendChild(svg);
     this.svg = svg;
+    // New data under a resting pointer (a live plot): the readout follows it.
+    if (!empty && this.hoverX !== null && this.hoverX !== undefined) {
+      if (this.container.matches(':hover')) this.showReadout(this.hoverX);
+      else this.hoverX = null;
+    }
     this.container.dataset.points = String(this.points);
     this.container.dataset.rendered = empty ? 'empty' : 'data';
   }
@@ -286,9 +375,10 @@ export class Figure {
       ? el('line', { x1: fmt(p), x2: fmt(p), y1: H - m.b, y2: H - m.b + len, stroke: COLORS.axis }, g)
       : el('line', { x1: m.l - len, x2: m.l, y1: fmt(p), y2: fmt(p), stroke: COLORS.axis }, g));
     const label = (p, text, sup) => {
+      const cls = `tick-label ${which}`;
       const t = isX
-        ? el('text', { x: fmt(p), y: H - m.b + 18, 'text-anchor': 'middle', fill: COLORS.text }, g)
-        : el('text', { x: m.l - 8, y: fmt(p) + 4, 'text-anchor': 'end', fill: COLORS.text }, g);
+        ? el('text', { x: fmt(p), y: H - m.b + 18, 'text-anchor': 'middle', fill: COLORS.text, class: cls }, g)
+        : el('text', { x: m.l - 8, y: fmt(p) + 4, 'text-anchor': 'end', fill: COLORS.text, class: cls }, g);
       t.textContent = text;
       if (sup !== undefined) {
         const ts = el('tspan', { dy: -6, 'font-size': 9 }, t);
@@ -301,28 +391,20 @@ export class Figure {
         grid(s.map(v)).setAttribute('stroke-opacity', '0.5');
         tick(s.map(v), 3);
       }
-      const every = major.length > 8 ? Math.ceil(major.length / 8) : 1;
       for (const k of major) {
         const p = s.map(Math.pow(10, k));
         grid(p);
         tick(p, 6);
-        if (k % every === 0) label(p, '10', String(k).replace('-', '\u2212'));
       }
-      if (major.length < 2) {
-        // Less than a decade: label some minor ticks too, in plain numbers (2 and 5, else all
-        // of them, else linear ticks inside the range), so that at least two labels show.
-        const mant = (v) => Math.round(v / Math.pow(10, Math.floor(Math.log10(v) + 1e-9)));
-        let extra = minor.filter((v) => mant(v) === 2 || mant(v) === 5);
-        if (major.length + extra.length < 2) extra = minor.length > 8 ? minor.filter((v) => mant(v) % 2 === 0) : minor;
-        if (major.length + extra.length < 2) {
-          const lt = linearTicks(s.lo, s.hi, 3);
-          extra = lt.ticks.filter((v) => v > 0);
-          for (const v of extra) {
-            grid(s.map(v));
-            tick(s.map(v), 4);
-          }
+      const perDecade = Math.abs(s.p1 - s.p0) / (s.b - s.a);
+      // x labels are up to 5 characters wide, y labels one line tall.
+      for (const L of logLabels(s.lo, s.hi, perDecade, isX ? 44 : 18)) {
+        const p = s.map(L.v);
+        if (!major.some((k) => Math.abs(Math.pow(10, k) - L.v) <= 1e-9 * L.v) && !minor.includes(L.v)) {
+          grid(p);
+          tick(p, 4);
         }
-        for (const v of extra) label(s.map(v), formatTick(v, v / 10));
+        label(p, L.text, L.sup);
       }
     } else {
       const { ticks, step } = linearTicks(s.lo, s.hi, isX ? Math.max(3, Math.floor((W - m.l - m.r) / 110)) : 5);
@@ -436,34 +518,167 @@ export class Figure {
     }
   }
 
-  drawLegend(svg, W, m) {
+  /** Where the legend's items go: rows above the plot area, as wide as the plot. */
+  legendLayout(W, m) {
     const items = this.layers.filter((L) => L.label && !L.nolegend);
-    if (!items.length) return;
+    const rowH = 18;
+    const widthOf = (L) => 30 + L.label.length * 6.8;
+    const place = [];
+    let x = m.l;
+    let row = 0;
+    for (const L of items) {
+      const w = widthOf(L);
+      if (x > m.l && x + w > W - m.r) {
+        row += 1;
+        x = m.l;
+      }
+      place.push({ L, x, y: m.t + row * rowH + rowH / 2 });
+      x += w + 12;
+    }
+    return { place, height: items.length ? (row + 1) * rowH + 4 : 0 };
+  }
+
+  drawLegend(svg, legend) {
+    if (!legend.place.length) return;
     const g = el('g', { class: 'legend' }, svg);
-    const lineH = 16;
-    const widthOf = (s) => 28 + s.length * 6.6;
-    const boxW = Math.max(...items.map((L) => widthOf(L.label))) + 8;
-    const x = this.opts.legendLeft ? m.l + 8 : W - m.r - boxW - 6;
-    const y = m.t + 6;
-    el('rect', {
-      x, y, width: boxW, height: items.length * lineH + 8, fill: '#ffffff', 'fill-opacity': 0.85,
-      stroke: COLORS.grid,
-    }, g);
-    items.forEach((L, i) => {
-      const cy = y + 4 + lineH * i + lineH / 2;
+    for (const { L, x, y } of legend.place) {
       const color = L.color || COLORS.after;
       if (L.kind === 'markers' || L.kind === 'stems') {
-        el('circle', { cx: x + 14, cy, r: 3.5, fill: color }, g);
+        el('circle', { cx: x + 11, cy: y, r: 4, fill: color }, g);
       } else if (L.kind === 'envelope') {
-        el('rect', { x: x + 6, y: cy - 5, width: 16, height: 10, fill: color, 'fill-opacity': 0.55 }, g);
+        el('rect', { x: x + 2, y: y - 6, width: 18, height: 12, fill: color, 'fill-opacity': L.opacity || 0.55, stroke: color, 'stroke-width': 1.5 }, g);
       } else {
         el('line', {
-          x1: x + 6, x2: x + 22, y1: cy, y2: cy, stroke: color, 'stroke-width': 2,
+          x1: x + 2, x2: x + 20, y1: y, y2: y, stroke: color, 'stroke-width': 2.5,
           'stroke-dasharray': L.kind === 'hband' ? '5 4' : L.dash,
         }, g);
       }
-      el('text', { x: x + 28, y: cy + 4, fill: COLORS.text }, g).textContent = L.label;
+      el('text', { x: x + 26, y: y + 4, fill: COLORS.text, class: 'legend-label' }, g).textContent = L.label;
+    }
+  }
+
+  /**
+   * The readout of the point nearest to x: {index, x, lines: [{label, y, lo, hi}]}, from
+   * the labelled layers; null when there is none.
+   */
+  readoutAt(x) {
+    const layers = this.layers.filter((L) => L.label && L.x && L.x.length && L.kind !== 'errorbars');
+    if (!layers.length) return null;
+    const base = layers.find((L) => L.kind !== 'hband') || layers[0];
+    const i = nearestIndex(base.x, x, this.sx);
+    if (i < 0) return null;
+    const xv = base.x[i];
+    const lines = [];
+    for (const L of layers) {
+      const j = L === base ? i : nearestIndex(L.x, xv, this.sx);
+      if (j < 0 || !(this.sx.ok(L.x[j]))) continue;
+      if (L.kind === 'hband') {
+        const v = Array.isArray(L.value) ? L.value[j] : L.value;
+        if (finite(v)) lines.push({ label: L.label, y: v, band: true });
+      } else if (L.kind === 'envelope') {
+        lines.push({ label: L.label, lo: L.lo[j], hi: L.hi[j] });
+      } else if (L.y) {
+        lines.push({ label: L.label, y: L.y[j], lo: L.lo ? L.lo[j] : undefined, hi: L.hi ? L.hi[j] : undefined });
+      }
+    }
+    return { index: i, x: xv, lines };
+  }
+
+  /** The readout's text: "<x>" then "<layer>: <value>" per line. */
+  readoutText(r) {
+    const o = this.opts;
+    const ro = o.readout || {};
+    const xText = ro.x ? ro.x(r.x) : `${o.xlabel || 'x'} = ${readoutNumber(r.x)}`;
+    const unit = ro.yunit ? ` ${ro.yunit}` : '';
+    const lines = r.lines.map((l) => {
+      let v;
+      if (l.band) v = `\u00b1${readoutNumber(l.y)}`;
+      else if (l.y === undefined) v = `${readoutNumber(l.lo)} to ${readoutNumber(l.hi)}${unit}`;
+      else {
+        v = `${readoutNumber(l.y)}${unit}`;
+        if (finite(l.lo) && finite(l.hi)) v += ` (interval ${readoutNumber(l.lo)} to ${readoutNumber(l.hi)})`;
+      }
+      return `${l.label}: ${v}`;
     });
+    return [xText, ...lines];
+  }
+
+  /** Hover (and arrow keys on the focused plot) show the readout of the nearest point. */
+  attachReadout(svg, W, H, m) {
+    const box = this.container;
+    let tip = box.querySelector('.readout');
+    if (!tip) {
+      tip = document.createElement('div');
+      tip.className = 'readout';
+      tip.setAttribute('aria-live', 'polite');
+      tip.hidden = true;
+      box.appendChild(tip);
+    }
+    tip.hidden = true;
+    const cursor = el('g', { class: 'cursor', 'pointer-events': 'none' }, svg);
+    let current = -1;
+    const showAt = (x) => {
+      const r = this.readoutAt(x);
+      cursor.textContent = '';
+      if (!r) {
+        tip.hidden = true;
+        return;
+      }
+      current = r.index;
+      const px = this.sx.map(r.x);
+      el('line', { x1: fmt(px), x2: fmt(px), y1: m.t, y2: H - m.b, stroke: COLORS.axis, 'stroke-width': 1, 'stroke-dasharray': '3 3' }, cursor);
+      for (const l of r.lines) {
+        if (l.band || !finite(l.y) || !this.sy.ok(l.y)) continue;
+        el('circle', { cx: fmt(px), cy: fmt(this.sy.map(l.y)), r: 4.5, fill: 'none', stroke: COLORS.text, 'stroke-width': 1.5 }, cursor);
+      }
+      tip.textContent = '';
+      for (const line of this.readoutText(r)) {
+        const d = document.createElement('div');
+        d.textContent = line;
+        tip.appendChild(d);
+      }
+      tip.dataset.index = String(r.index);
+      tip.dataset.x = String(r.x);
+      tip.hidden = false;
+      // Beside the cursor, on whichever side has room.
+      const scale = svg.getBoundingClientRect().width / W || 1;
+      const left = px * scale;
+      const w = tip.offsetWidth;
+      tip.style.left = `${Math.max(0, left + 12 + w > box.clientWidth ? left - 12 - w : left + 12)}px`;
+      tip.style.top = `${m.t * scale + 4}px`;
+    };
+    const hide = () => {
+      cursor.textContent = '';
+      tip.hidden = true;
+      this.hoverX = null;
+    };
+    this.showReadout = showAt;
+    svg.addEventListener('pointermove', (ev) => {
+      const r = svg.getBoundingClientRect();
+      const px = ((ev.clientX - r.left) / r.width) * W;
+      const py = ((ev.clientY - r.top) / r.height) * H;
+      if (px < m.l || px > W - m.r || py < m.t || py > H - m.b) hide();
+      else {
+        this.hoverX = this.sx.invert(px);
+        showAt(this.hoverX);
+      }
+    });
+    svg.addEventListener('pointerleave', hide);
+    svg.setAttribute('tabindex', '0');
+    svg.setAttribute('aria-label', `${this.opts.ariaLabel || this.opts.name || 'plot'}: arrow keys read the values`);
+    svg.addEventListener('keydown', (ev) => {
+      const layer = this.layers.find((L) => L.label && L.x && L.x.length && L.kind !== 'errorbars' && L.kind !== 'hband');
+      if (!layer) return;
+      if (ev.key === 'Escape') return hide();
+      const step = ev.key === 'ArrowRight' ? 1 : ev.key === 'ArrowLeft' ? -1 : 0;
+      if (!step) return;
+      ev.preventDefault();
+      const n = layer.x.length;
+      let i = current < 0 ? (step > 0 ? 0 : n - 1) : Math.min(n - 1, Math.max(0, current + step));
+      while (i > 0 && i < n - 1 && !this.sx.ok(layer.x[i])) i += step;
+      showAt(layer.x[i]);
+    });
+    svg.addEventListener('blur', hide);
   }
 
   attachZoom(svg, W, H, m) {
@@ -506,6 +721,8 @@ export class Figure {
     const copy = this.svg.cloneNode(true);
     copy.removeAttribute('class');
     copy.removeAttribute('style');
+    copy.removeAttribute('tabindex');
+    for (const c of copy.querySelectorAll('.cursor')) c.remove();
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + new XMLSerializer().serializeToString(copy);
   }
 

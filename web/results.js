@@ -14,7 +14,7 @@ import { api } from './api.js';
 import { badge, beforeAfter, card, num } from './cards.js';
 import { $, $$, h, toast } from './dom.js';
 import { fig, setExportTag } from './figures.js';
-import { arr, fmtFixed, fmtInt, fmtNum, fmtSeconds, fmtTime, get, isNum, shortId, subscript } from './format.js';
+import { arr, fmtDuration, fmtFixed, fmtInt, fmtNum, fmtSeconds, fmtTime, get, isNum, shortId, subscript } from './format.js';
 import { COLORS, download } from './plot.js';
 import { modelName, selectedCandidate, selectionOf, verdictOf } from './report.js';
 
@@ -27,7 +27,8 @@ const state = {
 };
 
 function paramList(symbol, values, field) {
-  return arr(values).map((v, i) => h('span', { class: 'param' }, `${symbol}${subscript(i + 1)} = `, num(v, `${field}.${i}`), ' '));
+  // The space between two parameters is outside them: a line may break there.
+  return arr(values).flatMap((v, i) => [h('span', { class: 'param' }, `${symbol}${subscript(i + 1)} = `, num(v, `${field}.${i}`)), ' ']);
 }
 
 /** "minimum after 0.19 nm at 0.3 s" from {tau_s, deviation_nm} (or a bare number). */
@@ -46,37 +47,86 @@ function runsLine(label, t, field) {
     isNum(t.accept_lower) && isNum(t.accept_upper) ? `, random if in (${t.accept_lower}, ${t.accept_upper}]` : '');
 }
 
+/** The Ljung-Box test that decides whiteness (the longest lag with a p-value, as the
+ * selection's own reason uses) and whether it fails at the 5 % level. */
+export function whiteness(cand) {
+  const lb = arr(get(cand, 'ljung_box')).filter((t) => t && isNum(t.p_value));
+  if (!lb.length) return null;
+  const t = lb[lb.length - 1];
+  return { lag: t.lag, p: t.p_value, white: t.p_value >= 0.05 };
+}
+
+/** One sentence on what the compensation did to the variance. */
+export function varianceSentence(before, after) {
+  if (!isNum(before) || !isNum(after) || before <= 0) return null;
+  const change = (1 - after / before) * 100;
+  const pct = Math.abs(change) < 10 ? Math.abs(change).toFixed(1) : Math.abs(change).toFixed(0);
+  if (Math.abs(change) < 2) return { warn: true, text: `variance changed by ${pct} %: the filter removed almost nothing` };
+  if (change > 0) return { warn: false, text: `variance reduced by ${pct} %: the filter removed that share of the fluctuation` };
+  return { warn: true, text: `variance grew by ${pct} %: the compensated trace fluctuates more than the raw one` };
+}
+
+/** Where the rate of a trace came from, as this page recorded it at upload; '' if unknown. */
+function rateSource(traceId) {
+  try {
+    const m = JSON.parse(sessionStorage.getItem('driftlab-rate-source') || '{}');
+    return m[traceId] || '';
+  } catch (_) {
+    return '';
+  }
+}
+
+function note(text, warn, tag) {
+  if (!text) return null;
+  return h('div', { class: `note${warn ? ' warn' : ''}`, 'data-warning': warn ? tag : null, text });
+}
+
 function renderCards(report, job) {
   const box = $('#cards');
   box.textContent = '';
   const t = get(report, 'trace') || {};
+  const source = job ? rateSource(job.trace_id) : '';
   box.appendChild(card('Samples',
     h('div', { class: 'big' }, num(t.samples, 'trace.samples', '', fmtInt)),
-    h('div', { class: 'sub' }, 'at ', num(t.rate_hz, 'trace.rate_hz', '', fmtInt), ' Hz')));
+    h('div', { class: 'sub' }, 'at ', num(t.rate_hz, 'trace.rate_hz', '', fmtInt), ' Hz',
+      source ? h('span', { 'data-rate-source': '', text: ` (${source})` }) : null)));
   box.appendChild(card('Duration',
     h('div', { class: 'big' }, num(t.duration_s, 'trace.duration_s'), h('span', { class: 'sub', text: ' s' })),
     h('div', { class: 'sub', text: job && isNum(job.run_s) ? `analysed in ${fmtSeconds(job.run_s)}` : '' })));
   const c = get(report, 'compensation') || {};
-  box.appendChild(card('Variance before \u2192 after',
+  const vs = varianceSentence(c.variance_before_nm2, c.variance_after_nm2);
+  box.appendChild(card('Variance raw \u2192 compensated',
     beforeAfter(c.variance_before_nm2, c.variance_after_nm2, 'compensation.variance_before_nm2', 'compensation.variance_after_nm2', 'nm\u00b2'),
-    h('div', { class: 'sub' }, 'reduction ratio ', num(c.reduction_ratio, 'compensation.reduction_ratio'))));
+    note(vs && vs.text, vs && vs.warn, 'negligible-reduction'),
+    h('div', { class: 'sub' }, 'reduction ratio (raw/compensated) ', num(c.reduction_ratio, 'compensation.reduction_ratio'))));
   const { cand, name } = selectedCandidate(report);
   const model = get(report, 'compensation.model');
   const mfield = model ? 'compensation.model' : null;
   const m = model || cand;
   const sigma2 = model ? model.sigma2 : cand && cand.sigma2_nm2;
+  const w = whiteness(cand);
   box.appendChild(card('Selected model',
     h('div', { class: 'big', 'data-field': 'model-name', text: name || modelName(cand, modelName(model)) }),
     h('div', { class: 'sub' },
       m ? paramList('\u03c6', m.phi, mfield ? `${mfield}.phi` : 'candidate.phi') : null,
       m ? paramList('\u03b8', m.theta, mfield ? `${mfield}.theta` : 'candidate.theta') : null,
       m ? h('span', null, '\u03c3\u00b2 = ', num(sigma2, model ? 'compensation.model.sigma2' : 'candidate.sigma2_nm2'), ' nm\u00b2') : null),
-    h('div', { class: 'sub', text: selectionOf(report).criterion ? `selected by ${String(selectionOf(report).criterion).toUpperCase()}` : '' })));
+    h('div', { class: 'sub', text: selectionOf(report).criterion ? `the drift model the filter uses, selected by ${String(selectionOf(report).criterion).toUpperCase()}` : '' }),
+    w ? note(w.white
+      ? `residuals white: Ljung\u2013Box p = ${fmtNum(w.p, 3)} at lag ${w.lag}`
+      : `residuals not white: Ljung\u2013Box p = ${fmtNum(w.p, 3)} at lag ${w.lag} (below 0.05); the model leaves correlated drift unexplained`,
+    !w.white, 'residuals-not-white') : null));
   const a = get(report, 'allan') || {};
-  box.appendChild(card('Allan deviation at 1 s',
+  const taus = arr(get(a, 'before.points')).map((q) => q && q.tau_s).filter(isNum);
+  const maxTau = taus.length ? Math.max(...taus) : null;
+  const missing = !isNum(a.at_1s_before_nm) || !isNum(a.at_1s_after_nm);
+  box.appendChild(card('Allan deviation at \u03c4 = 1 s',
     beforeAfter(a.at_1s_before_nm, a.at_1s_after_nm, 'allan.at_1s_before_nm', 'allan.at_1s_after_nm', 'nm'),
-    minimumLine('before', a.minimum_before, 'allan.minimum_before'),
-    minimumLine('after', a.minimum_after, 'allan.minimum_after')));
+    missing
+      ? note(`not available: the longest \u03c4 computed is ${maxTau ? fmtDuration(maxTau) : 'none'}${isNum(t.duration_s) ? ` for this ${fmtDuration(t.duration_s)} trace` : ''}; \u03c4 = 1 s needs a longer record`, true, 'no-tau-1s')
+      : h('div', { class: 'sub', text: 'how far the mean position wanders over 1 s (lower is steadier)' }),
+    minimumLine('raw', a.minimum_before, 'allan.minimum_before'),
+    minimumLine('compensated', a.minimum_after, 'allan.minimum_after')));
   const p = get(report, 'preprocessing') || {};
   box.appendChild(card('Stationarity and normality',
     h('div', null,
@@ -87,7 +137,8 @@ function renderCards(report, job) {
     runsLine('mean square', p.runs_mean_square, 'preprocessing.runs_mean_square'),
     h('div', { class: 'sub' }, 'skewness ', num(get(p, 'moments.skewness'), 'preprocessing.moments.skewness'),
       ', kurtosis ', num(get(p, 'moments.kurtosis'), 'preprocessing.moments.kurtosis'),
-      isNum(get(p, 'normality.jarque_bera_p')) ? h('span', null, ', Jarque\u2013Bera p = ', num(p.normality.jarque_bera_p, 'preprocessing.normality.jarque_bera_p')) : null)));
+      isNum(get(p, 'normality.jarque_bera_p')) ? h('span', null, ', Jarque\u2013Bera p = ', num(p.normality.jarque_bera_p, 'preprocessing.normality.jarque_bera_p')) : null),
+    h('div', { class: 'sub', text: 'the ARMA model assumes a stationary trace' })));
 }
 
 function lagsFor(values, maxLag, first) {
@@ -105,7 +156,13 @@ function renderCorrelogram(report) {
     const ys = arr(cg[key]);
     const lags = lagsFor(ys, cg.max_lag, first);
     const bandVal = Array.isArray(band) ? (band.length === ys.length ? band : band.slice(-ys.length)) : band;
-    fig(id, { xlabel: 'lag', ylabel: title, height: 280 }).setData([
+    const rate = get(report, 'trace.rate_hz');
+    const dt = isNum(rate) && rate > 0 ? 1 / rate : null;
+    fig(id, {
+      xlabel: dt ? `lag (samples; 1 sample = ${fmtDuration(dt)})` : 'lag (samples)', ylabel: title, height: 280,
+      readout: { x: (v) => `lag ${fmtInt(v)} samples${dt ? ` = ${fmtDuration(v * dt)}` : ''}` },
+    });
+    fig(id).setData([
       isNum(bandVal) || Array.isArray(bandVal) ? { kind: 'hband', x: lags, value: bandVal, color: COLORS.band, label: '\u00b1 confidence band' } : null,
       ys.length ? { kind: 'stems', x: lags, y: ys, color: COLORS.after, label: title, radius: 2.5 } : null,
     ]);
@@ -119,7 +176,7 @@ function allanLayers(points, color, label, dash) {
   return [
     { kind: 'errorbars', x, lo: p.map((q) => q.lower), hi: p.map((q) => q.upper), color },
     { kind: 'line', x, y: p.map((q) => q.deviation), color, dash },
-    { kind: 'markers', x, y: p.map((q) => q.deviation), color, label, radius: 3 },
+    { kind: 'markers', x, y: p.map((q) => q.deviation), lo: p.map((q) => q.lower), hi: p.map((q) => q.upper), color, label, radius: 3 },
   ];
 }
 
@@ -127,9 +184,12 @@ function renderAllan(report) {
   const a = get(report, 'allan') || {};
   const before = get(a, 'before.points') || (Array.isArray(a.before) ? a.before : []);
   const after = get(a, 'after.points') || (Array.isArray(a.after) ? a.after : []);
-  fig('fig-allan', { xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 320 }).setData([
-    ...allanLayers(before, COLORS.before, 'before compensation'),
-    ...allanLayers(after, COLORS.after, 'after compensation'),
+  fig('fig-allan', {
+    xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 320,
+    readout: { x: (v) => `\u03c4 = ${fmtDuration(v)}`, yunit: 'nm' },
+  }).setData([
+    ...allanLayers(before, COLORS.before, 'raw'),
+    ...allanLayers(after, COLORS.after, 'compensated'),
   ]);
 }
 
@@ -138,7 +198,10 @@ function renderPsd(report) {
   const psd = (cand && cand.residual_psd) || {};
   const f = arr(psd.frequency_hz);
   const d = arr(psd.density_nm2_per_hz);
-  fig('fig-psd', { xscale: 'log', yscale: 'log', xlabel: 'frequency (Hz)', ylabel: 'PSD (nm\u00b2/Hz)', height: 320 }).setData(
+  fig('fig-psd', {
+    xscale: 'log', yscale: 'log', xlabel: 'frequency (Hz)', ylabel: 'PSD (nm\u00b2/Hz)', height: 320,
+    readout: { x: (v) => `f = ${fmtNum(v)} Hz`, yunit: 'nm\u00b2/Hz' },
+  }).setData(
     f.length && d.length ? [{ kind: 'line', x: f, y: d, color: COLORS.third, label: `residual of ${modelName(cand)}` }] : [],
   );
   const welch = isNum(psd.segments) && isNum(psd.segment_len)
@@ -157,14 +220,15 @@ function renderCandidates(report) {
   const list = (xs) => (arr(xs).length ? arr(xs).map((v) => fmtNum(v)).join(', ') : '\u2014');
   cands.forEach((c, i) => {
     if (!c) return;
-    const lb = arr(c.ljung_box).map((t) => `p(${t.lag}) = ${fmtNum(t.p_value, 3)}`).join('; ') || '\u2014';
+    const lbs = arr(c.ljung_box).map((t) => h('span', { class: 'nowrap', text: `p(${t.lag}) = ${fmtNum(t.p_value, 3)}` }));
+    const lb = lbs.length ? lbs.flatMap((e, j) => (j ? ['; ', e] : [e])) : ['\u2014'];
     const sel = i === index;
     tbody.appendChild(h('tr', { class: sel ? 'selected' : '', 'aria-selected': sel ? 'true' : 'false', 'data-candidate': c.name },
       h('td', null, c.name || `#${i + 1}`, sel ? h('span', { class: 'visually-hidden', text: ' (selected)' }) : null),
       h('td', { text: list(c.phi) }), h('td', { text: list(c.theta) }),
       h('td', { class: 'num', text: fmtNum(c.sigma2_nm2) }), h('td', { class: 'num', text: fmtFixed(c.loglik) }),
       h('td', { class: 'num', text: fmtFixed(c.aic) }), h('td', { class: 'num', text: fmtFixed(c.bic) }),
-      h('td', { text: lb }), h('td', { text: c.error ? String(c.error) : '' })));
+      h('td', null, ...lb), h('td', { text: c.error ? String(c.error) : '' })));
   });
   if (!cands.length) tbody.appendChild(h('tr', null, h('td', { colspan: 9, class: 'meta', text: 'No candidate models in this report.' })));
   const sel = selectionOf(report);
@@ -178,6 +242,7 @@ async function loadTrace(range) {
   const jobId = state.jobId;
   const f = fig('fig-trace', {
     xlabel: 'time (s)', ylabel: 'position (nm)', height: 320,
+    readout: { x: (v) => `t = ${fmtNum(v, 6)} s`, yunit: 'nm' },
     zoom: {
       onZoom: (t0, t1) => zoomTo(t0, t1),
       onReset: () => loadTrace(null),
@@ -215,16 +280,26 @@ function drawTrace() {
   const rate = pv.rate_hz;
   const per = pv.bucket_samples || 1;
   const demean = $('#trace-demean').checked;
-  const layer = (env, color, label) => {
+  const layer = (env, color, label, opacity) => {
     if (!env || !Array.isArray(env.min_nm)) return null;
     const off = demean && isNum(env.mean_nm) ? env.mean_nm : 0;
     const x = env.min_nm.map((_, i) => (pv.start + (i + 0.5) * per) / rate);
-    return { kind: 'envelope', x, lo: env.min_nm.map((v) => v - off), hi: env.max_nm.map((v) => v - off), color, label, opacity: 0.5 };
+    return { kind: 'envelope', x, lo: env.min_nm.map((v) => v - off), hi: env.max_nm.map((v) => v - off), color, label, opacity };
   };
+  // The compensated band is drawn opaque over a light raw band, so the two never mix into
+  // one grey.
   fig('fig-trace').setData([
-    layer(pv.raw, COLORS.before, 'raw'),
-    layer(pv.compensated, COLORS.after, 'compensated'),
+    layer(pv.raw, COLORS.before, demean ? 'raw (mean subtracted)' : 'raw', 0.35),
+    layer(pv.compensated, COLORS.after, demean ? 'compensated (mean subtracted)' : 'compensated', 0.85),
   ], [pv.start / rate, pv.end / rate]);
+  const offset = $('#trace-offset');
+  const rm = get(pv, 'raw.mean_nm');
+  const cm = get(pv, 'compensated.mean_nm');
+  const removed = get(state.report, 'preprocessing.mean_removed_nm');
+  offset.textContent = !demean && isNum(rm) && isNum(cm)
+    ? `Means kept: the raw trace sits at ${fmtNum(rm)} nm and the compensated one at ${fmtNum(cm)} nm, because the analysis removes the trace's mean` +
+      `${isNum(removed) ? ` (${fmtNum(removed)} nm)` : ''} before filtering; tick “subtract means” to overlay them.`
+    : '';
 }
 
 function zoomTo(t0, t1) {

@@ -40,24 +40,95 @@ function uploadError(text) {
   $('#upload-error').textContent = text || '';
 }
 
-/** Client-side checks before a byte is sent; the API's own messages cover the rest. */
-function checkUploadForm() {
+/** The form's label for each API parameter, as the messages should name them. */
+const LABELS = [
+  [/`column`|\bcolumn=/g, '\u201cColumn\u201d'],
+  [/\brate_hz\b/g, '\u201cSampling rate (Hz)\u201d'],
+  [/\bscale_nm_per_v\b/g, '\u201cCalibration (nm/V)\u201d'],
+  [/a form field format=csv\|f32\|f64\|npy\|json/g, 'a \u201cFormat\u201d'],
+];
+
+/** An API message in the form's words: its labels instead of parameter names, and a text
+ * file called a text file (the API names the parser: "the csv trace"). */
+function inFormWords(detail, fileName) {
+  let t = String(detail || '');
+  for (const [re, label] of LABELS) t = t.replace(re, label);
+  if (fileName && !/\.csv$/i.test(fileName)) t = t.replace(/^the csv trace\b/, `the text file ${fileName}`);
+  return t;
+}
+
+/** The form field an API problem is about: from its `reason` (the trace reader's error
+ * kind), else from the parameter its message names; the file itself otherwise. */
+function fieldOf(problem, detail) {
+  const reason = (problem && problem.reason) || '';
+  if (/^(missing-rate|rate-conflict)$/.test(reason)) return '#f-rate';
+  if (/^(unknown-column|ambiguous-column|column-clash)$/.test(reason)) return '#f-column';
+  if (reason === 'missing-scale') return '#f-scale';
+  if (reason === 'unknown-format') return '#f-format';
+  if (reason) return '#file';
+  if (/\brate_hz\b/.test(detail)) return '#f-rate';
+  if (/\bscale_nm_per_v\b/.test(detail)) return '#f-scale';
+  if (/`column`|'column'/.test(detail)) return '#f-column';
+  if (/format=|'format'/.test(detail)) return '#f-format';
+  return '#file';
+}
+
+/** Shows an error under the form, clears the progress it makes stale and moves the focus
+ * to the field at fault (marked aria-invalid). */
+function failAt(field, text) {
+  uploadError(text);
+  $('#progress-block').hidden = true;
+  for (const f of ['#file', '#f-rate', '#f-scale', '#f-column', '#f-format']) $(f).removeAttribute('aria-invalid');
+  if (!field) return;
+  const e = $(field);
+  e.setAttribute('aria-invalid', 'true');
+  e.setAttribute('aria-errormessage', 'upload-error');
+  e.focus();
+}
+
+/** Text formats are checked before sending: a trace has at least one row of numbers in
+ * its first 64 KiB (cells split at commas, semicolons or tabs, else at spaces); a file
+ * without one (notes, a log) is no trace, whatever digits its words contain. */
+const TEXT = /\.(csv|tsv|txt|dat)$/i;
+const NUMBER = /^[-+]?(\d+([.,]\d*)?|[.,]\d+)([eE][-+]?\d+)?$/;
+async function hasNumberRow(file) {
+  const head = await file.slice(0, 65536).text();
+  return head.split(/\r?\n/).some((line) => {
+    const t = line.trim();
+    if (!t || t.startsWith('#')) return false;
+    const cells = /[,;\t]/.test(t) ? t.split(/[,;\t]/) : t.split(/\s+/);
+    return cells.every((c) => NUMBER.test(c.trim()));
+  });
+}
+
+/** Where this trace's rate came from, for the results (kept in this tab). */
+function rememberRateSource(traceId, source) {
+  try {
+    const m = JSON.parse(sessionStorage.getItem('driftlab-rate-source') || '{}');
+    m[traceId] = source;
+    sessionStorage.setItem('driftlab-rate-source', JSON.stringify(m));
+  } catch (_) {
+    /* storage full or off: the results just do not say */
+  }
+}
+
+/** Client-side checks before a byte is sent: [field, message] of the first problem, or
+ * null; the API's own messages cover the rest. */
+async function checkUploadForm() {
   const file = $('#file').files[0];
-  if (!file) return 'Choose a trace file first (or drop one on the box).';
+  if (!file) return ['#file', 'Choose a trace file first (or drop one on the box).'];
   const rate = $('#f-rate').value.trim();
   if (rate !== '' && !(Number(rate) > 0)) {
-    $('#f-rate').setAttribute('aria-invalid', 'true');
-    return 'The sampling rate must be a positive number of Hz (or empty if the file carries it).';
+    return ['#f-rate', 'The sampling rate must be a positive number of Hz (or empty if the file carries it).'];
   }
-  $('#f-rate').removeAttribute('aria-invalid');
   if ($('#f-unit').value === 'v') {
     const s = Number($('#f-scale').value);
-    if (!(Number.isFinite(s) && s !== 0)) {
-      $('#f-scale').setAttribute('aria-invalid', 'true');
-      return 'A volt trace needs its calibration in nm/V.';
-    }
+    if (!(Number.isFinite(s) && s !== 0)) return ['#f-scale', 'A volt trace needs its calibration in nm/V.'];
   }
-  $('#f-scale').removeAttribute('aria-invalid');
+  const fmt = $('#f-format').value;
+  if ((fmt === 'csv' || (!fmt && TEXT.test(file.name))) && !(await hasNumberRow(file))) {
+    return ['#file', `No numbers found in ${file.name}: a trace file is a column of numbers (CSV/TSV text, raw float, .npy or JSON).`];
+  }
   return null;
 }
 
@@ -122,14 +193,17 @@ async function analyze(traceId) {
 
 /** Runs one upload/simulation + analysis with the form locked and Cancel enabled; an error
  * (or the cancel) is shown under the form. */
-async function busyRun(work) {
+async function busyRun(work, fileName) {
   uploadError('');
   setBusy(true);
   up.cancelled = false;
   try {
     await work();
   } catch (e) {
-    uploadError(up.cancelled ? 'Cancelled.' : e.message);
+    const refused = e.status >= 400 && e.status < 500;
+    if (up.cancelled) uploadError('Cancelled.');
+    else if (refused) failAt(fieldOf(e.problem, e.message), inFormWords(e.message, fileName));
+    else failAt(null, e.message);
   } finally {
     setBusy(false);
     up.jobId = null;
@@ -139,19 +213,23 @@ async function busyRun(work) {
 async function onUpload(ev) {
   ev.preventDefault();
   uploadError('');
-  const problem = checkUploadForm();
+  const problem = await checkUploadForm();
   if (problem) {
-    uploadError(problem);
+    failAt(...problem);
     return;
   }
+  failAt(null, '');
   const file = $('#file').files[0];
+  const typedRate = $('#f-rate').value.trim() !== '';
   await busyRun(async () => {
     setUploadProgress(0, 'starting');
     setJobProgress(0, 'waiting for the upload');
     const trace = await uploadTrace(file);
-    setUploadProgress(1, `stored: ${fmtInt(trace.samples)} samples at ${fmtNum(trace.rate_hz)} Hz`);
+    rememberRateSource(trace.id, typedRate ? 'rate as entered in the form'
+      : trace.format === 'json' ? 'rate from the file\u2019s rate_hz' : trace.format === 'csv' ? 'rate from the file\u2019s time column' : 'rate from the file');
+    setUploadProgress(1, `stored: ${fmtInt(trace.samples)} samples at ${fmtInt(trace.rate_hz)} Hz`);
     await analyze(trace.id);
-  });
+  }, file.name);
 }
 
 async function onCancel() {
@@ -175,6 +253,7 @@ async function onDemo() {
     setUploadProgress(null, 'simulating 10\u2076 samples of the paper preset on the server\u2026');
     setJobProgress(0, 'waiting for the simulation');
     const trace = await api.post('/v1/simulate', { preset: 'paper', samples: 1000000, seed: 2014 });
+    rememberRateSource(trace.id, 'rate of the simulation');
     setUploadProgress(1, `simulated: ${fmtInt(trace.samples)} samples at ${fmtNum(trace.rate_hz)} Hz`);
     await analyze(trace.id);
   });

@@ -1,4 +1,4 @@
-// Browser test of the driftlab dashboard (issue 6 acceptance).
+// Browser test of the driftlab dashboard.
 //
 // Starts the built `driftlab serve` on an ephemeral loopback port (--port 0) with a temporary
 // data directory, drives Debian's headless Chromium with playwright-core, and checks, against
@@ -8,8 +8,17 @@
 // drawn with data, the summary cards and the candidate table equal to the report at the
 // precision shown, the downloads and figure exports, the jobs list with a delete, the demo
 // button, the live view (at least one `stats` update over /v1/stream), that no request left
-// localhost and that the console stayed clean.
-// Writes docs/screenshots/{results,live}.png and tests/browser/out/metrics.json (page weight
+// localhost and that the console stayed clean. As a lab user meets the page: at 800 and
+// 1280 px nothing leaves the window horizontally; text and focus rings have their WCAG
+// contrast (from the computed styles, page_checks.mjs); every plot has a hover readout that
+// shows the report's value at a known point; log axes label in one notation; ACF/PACF lags
+// are in samples and seconds; table numbers do not wrap; raw and compensated colours are
+// told apart and the legend covers no data; the cards say in words what the compensation
+// did and warn about non-white residuals, a negligible reduction and a missing tau = 1 s
+// (on the 0.2 s reference series, tests/data/ref_series.csv); an error clears the progress
+// and focuses the field at fault, in the form's words.
+// Writes docs/screenshots/{results,live}.png (1280 px), {results,live}-800.png and
+// tests/browser/out/metrics.json (page weight
 // of the first load of /, time until a 1e6-sample job's results are drawn); the server's pid
 // goes to tests/browser/out/server.pid so run.sh can stop it if this process dies.
 //
@@ -25,6 +34,7 @@ import { tmpdir } from 'node:os';
 import path from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { chromium } from 'playwright-core';
+import { composite, deltaE, focusRing, installHelpers, lowContrast, overflow } from './page_checks.mjs';
 
 const HERE = path.dirname(fileURLToPath(import.meta.url));
 const ROOT = path.resolve(HERE, '../..');
@@ -173,6 +183,7 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       viewport: { width: 1280, height: 800 },
       acceptDownloads: true,
     });
+    await context.addInitScript(installHelpers);
 
     // Every request must stay on this server: record and refuse anything else.
     const outside = [];
@@ -207,6 +218,11 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       consoleErrors.push(m.text());
     });
     page.on('pageerror', (e) => consoleErrors.push(`page error: ${e.message}`));
+    // The last trace preview the page drew, to compare the trace's hover readout with.
+    let lastPreview = null;
+    page.on('response', (r) => {
+      if (r.url().includes('/preview?') && r.status() === 200) lastPreview = r.json().catch(() => null);
+    });
 
     await t.test('first load of /: page weight, everything from this server', async () => {
       const loads = [];
@@ -245,8 +261,14 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.equal(again.status, 304);
     });
 
-    /** The layout at 1280x800: nothing wider than the window, text at readable sizes. */
-    const checkLayout = async (view) => {
+    /** The layout at `width` x 800: nothing outside the window horizontally, text at
+     * readable sizes and with its contrast. */
+    const checkLayout = async (view, width = 1280) => {
+      if ((page.viewportSize() || {}).width !== width) {
+        await page.setViewportSize({ width, height: 800 });
+        // Two frames: the resize observers redraw the plots at the new width.
+        await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r))));
+      }
       const m = await page.evaluate(() => {
         const visible = (e) => {
           const r = e.getBoundingClientRect();
@@ -284,17 +306,45 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
           htmlMin, htmlAt, svgMin, svgAt,
         };
       });
-      assert.equal(m.innerWidth, 1280);
+      assert.equal(m.innerWidth, width);
       assert.equal(m.innerHeight, 800);
-      assert.ok(m.scrollWidth <= m.innerWidth, `${view}: no horizontal scrolling at 1280 px (${m.scrollWidth})`);
+      assert.ok(m.scrollWidth <= m.innerWidth, `${view}: no horizontal scrolling at ${width} px (${m.scrollWidth})`);
+      const o = await overflow(page);
+      assert.equal(o.count, 0, `${view} at ${width} px: outside the window: ${o.outside.join('; ')}`);
       assert.ok(m.htmlMin >= 12, `${view}: smallest text ${m.htmlMin}px (${m.htmlAt})`);
       if (m.svgMin !== Infinity) assert.ok(m.svgMin >= 11, `${view}: smallest plot label ${m.svgMin.toFixed(1)}px (${m.svgAt})`);
+      const c = await lowContrast(page);
+      assert.ok(c.checked > 10, `${view}: texts checked for contrast: ${c.checked}`);
+      assert.deepEqual(c.bad, [], `${view} at ${width} px: text below its contrast minimum`);
       metrics.layout = metrics.layout || {};
-      metrics.layout[view] = { smallest_text_px: m.htmlMin, smallest_plot_label_px: m.svgMin === Infinity ? null : Number(m.svgMin.toFixed(1)) };
+      metrics.layout[`${view}@${width}`] = {
+        smallest_text_px: m.htmlMin, smallest_plot_label_px: m.svgMin === Infinity ? null : Number(m.svgMin.toFixed(1)), texts_contrast_checked: c.checked,
+      };
+    };
+    /** The layout at 800 px, then back at 1280 px. */
+    const checkBothWidths = async (view) => {
+      await checkLayout(view, 800);
+      await checkLayout(view, 1280);
+    };
+
+    /** Tabs through the page n times; the focus ring of every stop (null past the end). */
+    const tabRings = async (n) => {
+      const rings = [];
+      for (let i = 0; i < n; i++) {
+        await page.keyboard.press('Tab');
+        rings.push(await focusRing(page));
+      }
+      return rings;
+    };
+    const assertRing = (r) => {
+      assert.ok(r.style !== 'none' && r.width >= 2, `focus visible on ${r.key}: ${JSON.stringify(r)}`);
+      assert.ok(r.ratio >= 3, `focus ring of ${r.key} at least 3:1 against its surroundings: ${JSON.stringify(r)}`);
     };
 
     await t.test('keyboard: every control of the upload view is reachable, focus is visible', async () => {
-      await checkLayout('upload');
+      await checkBothWidths('upload');
+      // The rate field starts empty: files with a time column (or rate_hz) carry their rate.
+      assert.equal(await page.inputValue('#f-rate'), '');
       // The submit button is on the first screen.
       const submit = await page.locator('#upload-submit').boundingBox();
       assert.ok(submit.y + submit.height <= 800, `upload button at y=${submit.y}`);
@@ -302,29 +352,13 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
         'a[href], button:not([disabled]), input:not([disabled]), select:not([disabled])'))
         .filter((e) => !e.closest('[hidden]') && !e.closest('.skip'))
         .map((e) => e.id || e.getAttribute('href') || e.textContent.trim()));
-      const reached = [];
       await page.evaluate(() => document.activeElement && document.activeElement.blur());
-      for (let i = 0; i < controls.length + 3; i++) {
-        await page.keyboard.press('Tab');
-        reached.push(await page.evaluate(() => {
-          const e = document.activeElement;
-          // A visually hidden file input shows its focus on the drop box around it.
-          const shown = e.id === 'file' ? document.querySelector('#drop') : e;
-          // Past the last control the focus leaves the page (the body has it).
-          if (e === document.body) return { key: 'body' };
-          return {
-            key: e.id || e.getAttribute('href') || e.textContent.trim(),
-            outline: getComputedStyle(shown).outlineStyle,
-            width: parseFloat(getComputedStyle(shown).outlineWidth),
-          };
-        }));
-      }
+      // Past the last control the focus leaves the page (null).
+      const reached = (await tabRings(controls.length + 3)).filter(Boolean);
       const keys = new Set(reached.map((r) => r.key));
       for (const c of controls) assert.ok(keys.has(c), `Tab reaches ${c}: ${JSON.stringify([...keys])}`);
-      for (const r of reached) {
-        if (r.key === 'body') continue;
-        assert.ok(r.outline !== 'none' && r.width >= 2, `focus visible on ${r.key}: ${JSON.stringify(r)}`);
-      }
+      for (const r of reached) assertRing(r);
+      metrics.focus_rings_checked = reached.length;
       // The navigation works from the keyboard.
       await page.focus('a[data-nav=jobs]');
       await page.keyboard.press('Enter');
@@ -341,16 +375,39 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
     assert.equal(rawRes.status, 200);
     const tracePath = path.join(work, 'bead-1e6.f64');
     writeFileSync(tracePath, Buffer.from(await rawRes.arrayBuffer()));
+    // The reference series: 0.2 s at 100 kHz with a time column, two data columns.
+    const refPath = path.join(work, 'ref_series.csv');
+    writeFileSync(refPath, readFileSync(path.join(ROOT, 'tests', 'data', 'ref_series.csv')));
 
-    await t.test('validation messages come from the API', async () => {
+    /** Submits the upload form and waits for its error; the error, the focused field and
+     * whether the progress panel is shown. */
+    const submitForError = async () => {
+      await page.evaluate(() => {
+        document.querySelector('#upload-error').textContent = '';
+      });
+      await page.click('#upload-submit');
+      await page.waitForFunction(() => document.querySelector('#upload-error').textContent.length > 0, null, { timeout: 60000 });
+      return page.evaluate(() => ({
+        error: document.querySelector('#upload-error').textContent,
+        focus: document.activeElement && document.activeElement.id,
+        invalid: document.activeElement && document.activeElement.getAttribute('aria-invalid'),
+        progress: !document.querySelector('#progress-block').hidden,
+      }));
+    };
+
+    await t.test('validation messages come from the API, in the form\'s words, at the field at fault', async () => {
       allowHttpErrors = true;
       await page.goto(base + '/#/', { waitUntil: 'networkidle' });
       await page.setInputFiles('#file', tracePath);
-      // A raw f64 file carries no rate: with the field cleared the API must refuse it.
+      // A raw f64 file carries no rate: with the field empty (as it starts) the API refuses it.
       await page.fill('#f-rate', '');
-      await page.click('#upload-submit');
-      await page.waitForFunction(() => document.querySelector('#upload-error').textContent.length > 0, null, { timeout: 60000 });
-      const shown = await page.textContent('#upload-error');
+      const missing = await submitForError();
+      const shown = missing.error;
+      // The upload's progress ("sent; the server is reading...") does not outlive the error,
+      // and the focus goes to the rate field.
+      assert.equal(missing.progress, false, 'no stale progress after the error');
+      assert.equal(missing.focus, 'f-rate');
+      assert.equal(missing.invalid, 'true');
       // The same request straight to the API gives the same detail.
       const form = new FormData();
       form.append('unit', 'nm');
@@ -359,13 +416,40 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.ok(direct.status >= 400 && direct.status < 500, `status ${direct.status}`);
       assert.match(direct.headers.get('content-type'), /problem\+json/);
       const detail = (await direct.json()).detail;
-      assert.equal(shown.trim(), detail.trim());
+      // The API's detail, with its parameter named by the form's label.
+      assert.match(detail, /rate_hz/);
+      assert.equal(shown.trim(), detail.trim().replace(/\brate_hz\b/g, '\u201cSampling rate (Hz)\u201d'));
+      assert.doesNotMatch(shown, /rate_hz/);
       // Client-side: a volt trace without its calibration is stopped before sending.
       await page.selectOption('#f-unit', 'v');
       await page.fill('#f-rate', '100000');
-      await page.click('#upload-submit');
-      assert.match(await page.textContent('#upload-error'), /calibration/);
+      const volt = await submitForError();
+      assert.match(volt.error, /calibration/);
+      assert.equal(volt.focus, 'f-scale');
       await page.selectOption('#f-unit', 'nm');
+      await page.fill('#f-rate', '');
+      // A text file without a single number is no trace: said before anything is sent.
+      const garbage = path.join(work, 'notes.txt');
+      writeFileSync(garbage, 'bead 3, left trap\nsee the lab book\n');
+      await page.setInputFiles('#file', garbage);
+      const none = await submitForError();
+      assert.match(none.error, /^No numbers found in notes\.txt/);
+      assert.equal(none.focus, 'file');
+      // A .txt the parser refuses is called a text file, not a "csv trace".
+      const ragged = path.join(work, 'ragged.txt');
+      writeFileSync(ragged, '1.0\n2.0\n3.0,4.0\n');
+      await page.setInputFiles('#file', ragged);
+      const rag = await submitForError();
+      assert.match(rag.error, /^the text file ragged\.txt cannot be read: line 3/);
+      assert.doesNotMatch(rag.error, /csv trace/);
+      assert.equal(rag.focus, 'file');
+      assert.equal(rag.progress, false);
+      // Several data columns: the message names the form's Column field, and focuses it.
+      await page.setInputFiles('#file', refPath);
+      const ambiguous = await submitForError();
+      assert.match(ambiguous.error, /\u201cColumn\u201d/);
+      assert.doesNotMatch(ambiguous.error, /`column`/);
+      assert.equal(ambiguous.focus, 'f-column');
       allowHttpErrors = false;
     });
 
@@ -451,6 +535,150 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.equal(await page.locator('#fig-trace path.series').count(), 2);
     });
 
+    await t.test('plots: colours told apart, legends beside the data, log axes in one notation, lags in samples and seconds', async () => {
+      // Raw and compensated bands differ clearly (CIE76 Delta E >= 20; 2.3 is a just
+      // noticeable difference), and where they overlap the compensated band on top keeps its
+      // own colour instead of mixing with the raw one into a third, greyish one.
+      const bands = await page.$$eval('#fig-trace path.series', (ps) => ps.map((p) => ({
+        fill: p.getAttribute('fill'), opacity: Number(p.getAttribute('fill-opacity')), label: p.dataset.series,
+      })));
+      const white = { r: 255, g: 255, b: 255 };
+      const raw = composite(bands[0].fill, bands[0].opacity, white);
+      const comp = composite(bands[1].fill, bands[1].opacity, white);
+      const both = composite(bands[1].fill, bands[1].opacity, raw);
+      for (const [a, b, what] of [[raw, comp, 'raw vs compensated'], [raw, both, 'raw vs overlap']]) {
+        assert.ok(deltaE(a, b) >= 20, `${what}: Delta E ${deltaE(a, b).toFixed(1)}`);
+      }
+      assert.ok(deltaE(comp, both) < 10, `the overlap reads as compensated: Delta E ${deltaE(comp, both).toFixed(1)}`);
+      assert.equal(bands[1].label.startsWith('compensated'), true, 'compensated drawn last, on top');
+      for (const id of ['fig-trace', 'fig-allan', 'fig-psd', 'fig-acf', 'fig-pacf']) {
+        const g = await page.evaluate((fid) => {
+          const svg = document.querySelector(`#${fid} svg`);
+          const [l, t, r, b] = svg.dataset.plot.split(' ').map(Number);
+          const legend = svg.querySelector('g.legend');
+          const lb = legend ? legend.getBBox() : null;
+          const swatches = legend ? Array.from(legend.querySelectorAll('line, rect, circle')).map((e) => e.getAttribute('stroke') || e.getAttribute('fill')) : [];
+          const label = (cls) => Array.from(svg.querySelectorAll(`text.tick-label.${cls}`)).map((e) => ({ text: e.textContent, power: !!e.querySelector('tspan') }));
+          const texts = Array.from(svg.querySelectorAll(':scope > text')).map((e) => e.textContent);
+          return { plot: { l, t, r, b }, legend: lb && { x: lb.x, y: lb.y, w: lb.width, h: lb.height }, swatches, x: label('x'), y: label('y'), xs: svg.dataset.xScale, ys: svg.dataset.yScale, texts };
+        }, id);
+        // The legend is above the plot area, never over the data.
+        assert.ok(g.legend, `${id} has a legend`);
+        assert.ok(g.legend.y + g.legend.h <= g.plot.t + 0.5, `${id}: legend ${JSON.stringify(g.legend)} clear of the plot area ${JSON.stringify(g.plot)}`);
+        // Swatches at least 3:1 against the white plot (WCAG 1.4.11).
+        for (const c of g.swatches) {
+          const n = parseInt(c.slice(1), 16);
+          const sw = { r: (n >> 16) & 255, g: (n >> 8) & 255, b: n & 255 };
+          const lum = (q) => ['r', 'g', 'b'].map((k) => q[k] / 255).map((v) => (v <= 0.04045 ? v / 12.92 : ((v + 0.055) / 1.055) ** 2.4))
+            .reduce((acc, v, i) => acc + v * [0.2126, 0.7152, 0.0722][i], 0);
+          const ratio = 1.05 / (lum(sw) + 0.05);
+          assert.ok(ratio >= 3, `${id}: legend swatch ${c} at ${ratio.toFixed(2)}:1`);
+        }
+        // Every log axis labels in one notation, with at least two labels.
+        for (const [axis, kind] of [['x', g.xs], ['y', g.ys]]) {
+          const labels = g[axis];
+          assert.ok(labels.length >= 2, `${id} ${axis}: ${JSON.stringify(labels)}`);
+          if (kind !== 'log') continue;
+          const plain = labels.every((q) => !q.power && /^\d+(\.\d+)?$/.test(q.text));
+          const power = labels.every((q) => q.power);
+          assert.ok(plain || power, `${id} ${axis}: one notation: ${JSON.stringify(labels)}`);
+        }
+        if (id === 'fig-allan') assert.ok(g.y.length >= 3, `Allan y labels: ${JSON.stringify(g.y)}`);
+        if (id === 'fig-acf' || id === 'fig-pacf') {
+          assert.ok(g.texts.includes('lag (samples; 1 sample = 10 \u00b5s)'), `${id} x label: ${JSON.stringify(g.texts)}`);
+        }
+      }
+    });
+
+    /** Hovers a plot at data point (x, y) and returns its readout: {x, lines}. */
+    const hoverAt = async (figId, x, y) => {
+      const at = await page.evaluate(([fid, xv, yv]) => {
+        const svg = document.querySelector(`#${fid} svg`);
+        svg.scrollIntoView({ block: 'center' });
+        const [l, t, r, b] = svg.dataset.plot.split(' ').map(Number);
+        const map = (v, kind, [lo, hi], p0, p1) => {
+          const f = kind === 'log' ? (Math.log10(v) - Math.log10(lo)) / (Math.log10(hi) - Math.log10(lo)) : (v - lo) / (hi - lo);
+          return p0 + f * (p1 - p0);
+        };
+        const px = map(xv, svg.dataset.xScale, svg.dataset.xDomain.split(' ').map(Number), l, r);
+        let py = yv === null ? (t + b) / 2 : map(yv, svg.dataset.yScale, svg.dataset.yDomain.split(' ').map(Number), b, t);
+        py = Math.min(b - 2, Math.max(t + 2, py));
+        const box = svg.getBoundingClientRect();
+        const k = box.width / Number(svg.getAttribute('width'));
+        return { cx: box.left + px * k, cy: box.top + py * k };
+      }, [figId, x, y]);
+      await page.mouse.move(at.cx - 3, at.cy);
+      await page.mouse.move(at.cx, at.cy);
+      await page.waitForSelector(`#${figId} .readout:not([hidden])`);
+      return page.evaluate((fid) => {
+        const r = document.querySelector(`#${fid} .readout`);
+        return { x: Number(r.dataset.x), lines: Array.from(r.children).map((d) => d.textContent) };
+      }, figId);
+    };
+    /** The numbers of a readout line after its label: "raw: 1.2 nm (interval 1 to 1.4)". */
+    const readoutNumbers = (line) => {
+      const body = line.includes(': ') ? line.slice(line.indexOf(': ') + 2) : line;
+      return (body.match(/[\u2212-]?\d+(?:\.\d+)?(?:e[-+]?\d+)?/g) || []).map((x) => x.replace('\u2212', '-'));
+    };
+    /** The index of the point a readout shows (exactly one of xs), near the one aimed at. */
+    const shownIndex = (xs, r, aimed, what) => {
+      const i = xs.indexOf(r.x);
+      assert.ok(i >= 0 && Math.abs(i - aimed) <= 1, `${what}: readout at x = ${r.x} (index ${i}), aimed at index ${aimed}`);
+      return i;
+    };
+
+    await t.test('every plot has a hover readout with the value at a known point', async () => {
+      // Allan deviation: tau, both deviations and their intervals.
+      const before = get(report, 'allan.before.points');
+      const after = get(report, 'allan.after.points');
+      const aim = before.findIndex((p, n) => n >= before.length / 2 && p.lower > 0);
+      const allan = await hoverAt('fig-allan', before[aim].tau_s, before[aim].deviation);
+      const i = shownIndex(before.map((p) => p.tau_s), allan, aim, 'Allan');
+      assert.match(allan.lines[0], /^\u03c4 = /);
+      const rawLine = allan.lines.find((l) => l.startsWith('raw: '));
+      assert.match(rawLine, / nm \(interval .* to .*\)$/);
+      const [d, lo, hi] = readoutNumbers(rawLine);
+      assertShown(d, before[i].deviation, 'Allan readout deviation');
+      assertShown(lo, before[i].lower, 'Allan readout lower');
+      assertShown(hi, before[i].upper, 'Allan readout upper');
+      const pa = after.find((p) => p.tau_s === before[i].tau_s);
+      assertShown(readoutNumbers(allan.lines.find((l) => l.startsWith('compensated: ')))[0], pa.deviation, 'Allan readout compensated');
+      // Residual PSD: frequency and density.
+      const psd = selected(report).residual_psd;
+      const pr = await hoverAt('fig-psd', psd.frequency_hz[4], psd.density_nm2_per_hz[4]);
+      const j = shownIndex(psd.frequency_hz, pr, 4, 'PSD');
+      assert.match(pr.lines[0], /^f = .* Hz$/);
+      assertShown(readoutNumbers(pr.lines[0])[0], psd.frequency_hz[j], 'PSD readout f');
+      assertShown(readoutNumbers(pr.lines[1])[0], psd.density_nm2_per_hz[j], 'PSD readout density');
+      assert.match(pr.lines[1], /nm\u00b2\/Hz$/);
+      // ACF and PACF: the lag in samples and seconds, and the value.
+      const cg = get(report, 'identification.correlogram');
+      for (const [id, key] of [['fig-acf', 'acf'], ['fig-pacf', 'pacf']]) {
+        const vals = cg[key];
+        // The report's convention: max_lag + 1 values start at lag 0, max_lag values at lag 1.
+        const first = vals.length === cg.max_lag + 1 ? 0 : 1;
+        const cr = await hoverAt(id, 3, vals[3 - first]);
+        assert.equal(cr.x, 3);
+        assert.equal(cr.lines[0], 'lag 3 samples = 30 \u00b5s');
+        const line = cr.lines.find((l) => l.startsWith(`${key.toUpperCase()}: `));
+        assertShown(readoutNumbers(line)[0], vals[3 - first], `${id} readout`);
+      }
+      // The trace: time and the min..max of both series in the bucket under the cursor.
+      const pv = await lastPreview;
+      const per = pv.bucket_samples || 1;
+      const times = pv.raw.min_nm.map((_, n) => (pv.start + (n + 0.5) * per) / pv.rate_hz);
+      const middle = Math.floor(times.length / 2);
+      const tr = await hoverAt('fig-trace', times[middle], null);
+      const k = shownIndex(times, tr, middle, 'trace');
+      assert.match(tr.lines[0], /^t = .* s$/);
+      for (const [label, env] of [['raw', pv.raw], ['compensated', pv.compensated]]) {
+        const [mn, mx] = readoutNumbers(tr.lines.find((l) => l.startsWith(label)));
+        assertShown(mn, env.min_nm[k] - env.mean_nm, `trace readout ${label} min`);
+        assertShown(mx, env.max_nm[k] - env.mean_nm, `trace readout ${label} max`);
+      }
+      await page.mouse.move(0, 0);
+    });
+
     await t.test('summary cards equal the report at the precision shown', async () => {
       await checkLayout('results');
       const cards = await page.evaluate(() => Array.from(document.querySelectorAll('#cards [data-field]')).map((e) => ({
@@ -489,6 +717,13 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       }
       assert.ok(compared >= required.length + 3, `compared ${compared} numbers`);
       metrics.card_numbers_compared = compared;
+      // The selected model's residuals fail Ljung-Box on this trace (fixed seed): the card
+      // warns, in words, not only the candidate table.
+      const lb = selected(report).ljung_box.filter((x) => isNum(x.p_value)).pop();
+      assert.ok(lb.p_value < 0.05, `Ljung-Box p = ${lb.p_value} on the simulated trace`);
+      const warning = await page.textContent('#cards [data-warning="residuals-not-white"]');
+      assert.match(warning, new RegExp(`^residuals not white: Ljung\u2013Box p = \\S+ at lag ${lb.lag} \\(below 0\\.05\\)`));
+      assertShown(/p = (\S+) at/.exec(warning)[1], lb.p_value, 'Ljung-Box p on the card');
       // The verdicts say what the report concluded.
       const badges = await page.$$eval('#cards .badge', (b) => b.map((e) => ({ cls: e.className, text: e.textContent })));
       assert.equal(badges.length, 3);
@@ -530,7 +765,24 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       });
     });
 
+    await t.test('numbers in the candidate table never wrap, at 1280 and 800 px', async () => {
+      const lines = () => page.$$eval('#candidates td.num, #candidates td .nowrap', (els) => els.map((e) => {
+        const range = document.createRange();
+        range.selectNodeContents(e);
+        const tops = new Set(Array.from(range.getClientRects()).filter((r) => r.width > 0).map((r) => Math.round(r.top)));
+        return { text: e.textContent, lines: tops.size };
+      }));
+      for (const width of [1280, 800]) {
+        await checkLayout('results', width);
+        const cells = await lines();
+        assert.ok(cells.length > 10, `cells checked: ${cells.length}`);
+        for (const c of cells) assert.equal(c.lines, 1, `at ${width} px "${c.text}" is on ${c.lines} lines`);
+      }
+      await page.setViewportSize({ width: 1280, height: 800 });
+    });
+
     await t.test('zooming the trace fetches finer data', async () => {
+      await page.locator('#fig-trace svg').scrollIntoViewIfNeeded();
       const before = await page.textContent('#trace-note');
       const box = await page.locator('#fig-trace svg').boundingBox();
       const wait = page.waitForResponse((r) => r.url().includes('/preview?') && r.url().includes('start='));
@@ -596,9 +848,73 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       }
     });
 
-    await t.test('screenshot of the results page', async () => {
+    await t.test('screenshots of the results page at 1280 and 800 px', async () => {
+      await page.mouse.move(0, 0);
       await page.evaluate(() => window.scrollTo(0, 0));
       await page.screenshot({ path: path.join(SHOTS, 'results.png'), fullPage: true });
+      await checkLayout('results', 800);
+      await page.evaluate(() => window.scrollTo(0, 0));
+      await page.screenshot({ path: path.join(SHOTS, 'results-800.png'), fullPage: true });
+      await checkLayout('results', 1280);
+    });
+
+    await t.test('results focus rings: the downloads, the plot tools and the plots themselves', async () => {
+      await page.focus('#trace-demean');
+      const rings = (await tabRings(20)).filter(Boolean);
+      assert.ok(rings.length >= 15, `stops: ${rings.length}`);
+      for (const r of rings) assertRing(r);
+    });
+
+    await t.test('a short trace: the cards explain the compensation, the residuals and the missing tau = 1 s', async () => {
+      // The 0.2 s reference series (time column t_s, so the rate comes from the file),
+      // through the form with the rate left empty.
+      await page.goto(base + '/#/', { waitUntil: 'networkidle' });
+      await page.setInputFiles('#file', refPath);
+      await page.fill('#f-column', 'z_nm');
+      await page.fill('#f-rate', '');
+      await page.click('#upload-submit');
+      await page.waitForFunction((old) => document.body.dataset.resultsReady && document.body.dataset.resultsReady !== old, jobId, { timeout: 120000 });
+      const refJob = await page.evaluate(() => document.body.dataset.resultsReady);
+      const ref = (await apiJson(base, 'GET', `/v1/jobs/${refJob}/result`)).json;
+      const rows = readFileSync(refPath, 'utf8').split('\n').filter((l) => /^\d/.test(l)).length;
+      assert.equal(ref.trace.samples, rows);
+      // Where the rate came from.
+      assert.match(await page.textContent('#cards [data-rate-source]'), /time column/);
+      // The compensation in words: the change of variance as a percentage.
+      const c = ref.compensation;
+      const change = (1 - c.variance_after_nm2 / c.variance_before_nm2) * 100;
+      const cardText = await page.$$eval('#cards .card', (cs) => cs.map((e) => e.textContent));
+      const variance = cardText.find((x) => /^Variance raw/.test(x));
+      const pct = /variance (?:changed|reduced|grew) by ([\d.]+) %/.exec(variance);
+      assert.ok(pct, `the variance card says what changed: ${variance}`);
+      assertShown(pct[1], Math.abs(change), 'variance change (%)');
+      const negligible = await page.$$('#cards [data-warning="negligible-reduction"]');
+      assert.equal(negligible.length, Math.abs(change) < 2 || change < 0 ? 1 : 0, `warning for a change of ${change} %`);
+      if (Math.abs(change) < 2) assert.match(variance, /removed almost nothing/);
+      // The selected model's Ljung-Box verdict, on the card (the longest lag with a p-value).
+      const sel = selected(ref);
+      const lb = sel.ljung_box.filter((x) => isNum(x.p_value)).pop();
+      const model = cardText.find((x) => /^Selected model/.test(x));
+      assert.match(model, new RegExp(`Ljung\u2013Box p = [\\d.e-]+ at lag ${lb.lag}`));
+      const warned = await page.$$('#cards [data-warning="residuals-not-white"]');
+      assert.equal(warned.length, lb.p_value < 0.05 ? 1 : 0, `Ljung-Box p = ${lb.p_value}`);
+      if (lb.p_value < 0.05) assert.match(model, /residuals not white/);
+      // No tau = 1 s in a 0.2 s trace: said, with the longest tau reached and the duration.
+      assert.equal(ref.allan.at_1s_before_nm, null);
+      const noTau = await page.textContent('#cards [data-warning="no-tau-1s"]');
+      const longest = Math.max(...ref.allan.before.points.map((p) => p.tau_s));
+      assert.match(noTau, /^not available: the longest \u03c4 computed is .* for this 200 ms trace; \u03c4 = 1 s needs a longer record$/);
+      assert.ok(longest < 1);
+      // With "subtract means" off, the offset between raw and compensated is explained.
+      assert.equal(await page.textContent('#trace-offset'), '');
+      await page.uncheck('#trace-demean');
+      const offset = await page.textContent('#trace-offset');
+      assert.match(offset, /^Means kept: the raw trace sits at .* nm and the compensated one at .* nm, because the analysis removes the trace's mean/);
+      await page.check('#trace-demean');
+      assert.equal(await page.textContent('#trace-offset'), '');
+      await checkLayout('results (short trace)', 800);
+      await checkLayout('results (short trace)', 1280);
+      metrics.short_trace = { variance_change_pct: change, ljung_box_p: lb.p_value, reduction_ratio: c.reduction_ratio };
     });
 
     await t.test('a partial report does not break the page', async () => {
@@ -625,15 +941,20 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
     await t.test('jobs list: state, sizes and timings; deleting a job and a trace', async () => {
       await page.goto(`${base}/#/jobs`);
       await page.waitForSelector(`#jobs-table tr[data-job="${jobId}"]`);
-      await checkLayout('jobs');
+      await checkBothWidths('jobs');
       const job = (await apiJson(base, 'GET', `/v1/jobs/${jobId}`)).json;
       const cells = await page.$$eval(`#jobs-table tr[data-job="${jobId}"] td`, (tds) => tds.map((td) => td.textContent.trim()));
-      assert.equal(cells[2], job.status);
-      assert.equal(cells[3], '1\u2009000\u2009000');
-      assert.equal(cells[4], '7.6 MiB');
-      const runMs = /^(\d+) ms$/.exec(cells[6]);
-      const runS = /^([\d.]+) s$/.exec(cells[6]);
-      assert.ok(runMs || runS, `run time shown: ${cells[6]}`);
+      // The job names its trace (the uploaded file).
+      assert.equal(cells[1], 'bead-1e6.f64');
+      assert.equal(cells[3], job.status);
+      assert.equal(cells[4], '1\u2009000\u2009000');
+      assert.equal(cells[5], '7.6 MiB');
+      const runMs = /^(\d+) ms$/.exec(cells[7]);
+      const runS = /^([\d.]+) s$/.exec(cells[7]);
+      assert.ok(runMs || runS, `run time shown: ${cells[7]}`);
+      // Rates with the thousands spacing used elsewhere.
+      const rates = await page.$$eval('#traces-table tbody tr td:nth-child(4)', (tds) => tds.map((td) => td.textContent));
+      assert.ok(rates.includes('100\u2009000 Hz'), JSON.stringify(rates));
       if (runMs) assertShown(runMs[1], job.run_s * 1000, 'run time (ms)');
       else assertShown(runS[1], job.run_s, 'run time (s)');
       // A finished job of a spare trace, deleted with its button (after the confirmation),
@@ -739,9 +1060,17 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       }
       await page.goto(`${base}/#/live`);
       await page.waitForSelector('#live-start:not([disabled])');
-      await page.fill('#live-samples', '1000000');
+      await page.fill('#live-samples', '2000000');
       await page.click('#live-start');
+      // During the warm-up the plots say so (not "press Start stream").
+      await page.waitForFunction(() => /warming up/.test(document.querySelector('#fig-live-trace svg').textContent), null, { timeout: 60000 });
+      // The simulated trace is stored, and the page says so.
+      await page.waitForFunction(() => /simulated trace is stored/.test(document.querySelector('#live-stored').textContent));
       await page.waitForFunction(() => Number(document.querySelector('#live-cards').dataset.statsCount) >= 1, null, { timeout: 90000 });
+      // The same card title as on the results page, whatever tau the stream has reached.
+      const titles = await page.$$eval('#live-cards h3', (hs) => hs.map((x) => x.textContent));
+      assert.ok(titles.includes('Allan deviation at \u03c4 = 1 s'), JSON.stringify(titles));
+      assert.ok(titles.includes('Variance raw \u2192 compensated'), JSON.stringify(titles));
       // Let the rolling plots fill for the screenshot.
       await page.waitForFunction(() => Number(document.querySelector('#live-cards').dataset.statsCount) >= 8, null, { timeout: 60000 });
       for (const id of ['fig-live-trace', 'fig-live-var', 'fig-live-allan']) {
@@ -749,9 +1078,18 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       }
       const vin = await page.getAttribute('#live-cards [data-field="stats.variance_in_nm2"]', 'data-value');
       assert.ok(Number(vin) > 0);
-      await checkLayout('live');
+      // The running Allan deviation has a readout too.
+      const tau = await page.evaluate(() => Number(document.querySelector('#fig-live-allan svg').dataset.xDomain.split(' ')[0]) * 3);
+      const ra = await hoverAt('fig-live-allan', tau, null);
+      assert.match(ra.lines[0], /^\u03c4 = [\d.]+ (\u00b5s|ms|s)$/);
+      assert.ok(ra.lines.some((l) => /^raw: \S+ nm$/.test(l)) && ra.lines.some((l) => /^compensated: \S+ nm$/.test(l)), JSON.stringify(ra.lines));
+      await page.mouse.move(0, 0);
+      await checkLayout('live', 800);
+      await page.screenshot({ path: path.join(SHOTS, 'live-800.png'), fullPage: true });
+      await checkLayout('live', 1280);
       await page.screenshot({ path: path.join(SHOTS, 'live.png'), fullPage: true });
-      await page.click('#live-stop');
+      // The stream may have ended on its own meanwhile; else stop it.
+      if (await page.isEnabled('#live-stop')) await page.click('#live-stop');
       await page.waitForFunction(() => /finished|closed/.test(document.querySelector('#live-status').textContent), null, { timeout: 30000 });
     });
 

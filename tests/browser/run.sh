@@ -12,7 +12,8 @@
 #   `cargo build --release --bin driftlab`.
 # The test starts the server itself on an ephemeral port (--port 0) with a temporary data
 # directory and stops it at the end; if the test process dies, the trap below stops it.
-# It writes docs/screenshots/{results,live}.png and tests/browser/out/metrics.json.
+# It writes docs/screenshots/{results,live}.png (1280 px) and {results,live}-800.png, and
+# tests/browser/out/metrics.json.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
