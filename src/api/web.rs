@@ -3,9 +3,9 @@
 //! Lab PCs are often offline, so everything the page loads comes from here: `web/index.html`,
 //! the page's ES modules (`web/app.js`, the entry point, and the modules it imports, among them
 //! `web/plot.js`, our own SVG plotting), `web/style.css` and a favicon, embedded with
-//! `include_bytes!`. Nothing is fetched from anywhere else, and the page's
-//! Content-Security-Policy (`default-src 'self'`) makes the browser refuse it if a change ever
-//! tried. The page names every module in a `modulepreload` link, so the browser fetches them
+//! `include_str!` (the page) and `include_bytes!` (the assets). Nothing is fetched from
+//! anywhere else, and the page's Content-Security-Policy (`default-src 'self'`) makes the
+//! browser refuse it if a change ever tried. The page names every module in a `modulepreload` link, so the browser fetches them
 //! in parallel instead of discovering them import by import.
 //!
 //! Caching (RFC 9111 / RFC 9110 sec. 8.8.3): the assets live under `/assets/<version>/`, where
