@@ -4,7 +4,7 @@
 //! All sample slices are positions in nanometres; rates are in Hz.
 //!
 //! Sign convention for MA terms throughout (the "+" form, as statsmodels and the paper's
-//! eq. 2 use; see `METHOD.md`):
+//! eq. 2 use; see `docs/method.md`):
 //! `x(k) = phi_1 x(k-1) + ... + phi_p x(k-p) + a(k) + theta_1 a(k-1) + ... + theta_q a(k-q)`.
 
 pub mod allan;
@@ -16,8 +16,10 @@ pub mod cpu;
 pub mod error;
 pub mod kalman;
 pub mod likelihood;
+pub mod ljung_box;
 pub mod model;
 pub mod moments;
+mod parallel;
 pub mod pipeline;
 pub mod selection;
 pub mod simulate;

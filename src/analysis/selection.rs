@@ -1,10 +1,10 @@
 //! Model identification and selection: fit every candidate, score it by an information
-//! criterion, check its residuals for whiteness, and pick one (METHOD.md steps 2-4).
+//! criterion, check its residuals for whiteness, and pick one (docs/method.md, steps 2-4).
 //!
 //! References: Akaike, "A new look at the statistical model identification", IEEE Trans.
 //! Automatic Control 19(6):716-723 (1974); Schwarz, "Estimating the dimension of a model",
-//! Ann. Statist. 6(2):461-464 (1978); Ljung & Box, "On a measure of lack of fit in time series
-//! models", Biometrika 65(2):297-303 (1978). Conventions as statsmodels 0.15:
+//! Ann. Statist. 6(2):461-464 (1978); the residual test is `analysis::ljung_box`.
+//! Conventions as statsmodels 0.15:
 //!
 //! - AR(p) candidates are fitted by Yule-Walker (biased autocovariance) or Burg, ARMA(p, q>0)
 //!   candidates by Hannan-Rissanen; each is then scored by the *exact* Gaussian
@@ -12,9 +12,7 @@
 //!   `analysis::likelihood`), not re-optimised.
 //! - `AIC = -2 llf + 2k`, `BIC = -2 llf + k ln N`, `k = p + q + 1` (sigma^2 counted, the mean
 //!   not: the series is demeaned beforehand, as statsmodels `trend='n'`).
-//! - Ljung-Box `Q(h) = N (N+2) sum_{k=1}^h r_k^2 / (N-k)` with `r_k` the biased ACF of the
-//!   demeaned one-step prediction errors, p-value from chi-squared with `h - (p+q)` degrees
-//!   of freedom (none when that is not positive).
+//! - Ljung-Box on the one-step prediction errors with `model_df = p + q`.
 //! - The MA sign is the "+" form: `x(k) = sum phi_i x(k-i) + a(k) + sum theta_j a(k-j)`.
 //!
 //! The paper warns that AIC tends to over-fit; [`SelectionOptions::parsimony_threshold`]
@@ -30,20 +28,17 @@
 //! first block, see `analysis::likelihood`), 4096 at a time, feed the exact likelihood, the
 //! Ljung-Box lag sums and the Welch segments while they are in cache
 //! (O(N (m + h) + N log L)).
-//! Threads (N >= 2^20 and two cores): two workers take jobs from a queue, the
-//! Hannan-Rissanen fits first (each queues its ARMA candidates when done), then the AR
-//! candidates, so one core fits the ARMA models while the other scores the AR ones; the
-//! calling thread collects the results and runs the progress callback. Memory: no
-//! series-length buffer at all; O(L + h + 4096) per job.
+//! Threads (N >= 2^20 and two cores): two workers take jobs from one queue
+//! (`analysis::parallel`), the Hannan-Rissanen fits first (each queues its ARMA candidates
+//! when done), then the AR candidates, so one core fits the ARMA models while the other
+//! scores the AR ones; the calling thread collects the results and runs the progress
+//! callback. Memory: no series-length buffer at all; O(L + h + 4096) per job.
 
-use std::collections::VecDeque;
 use std::fmt;
 use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Condvar, Mutex, mpsc};
 
 use serde::{Deserialize, Serialize};
-use statrs::distribution::{ChiSquared, ContinuousCDF};
 
 use super::ar::{burg_from_sums, is_invertible, is_stationary, yule_walker};
 use super::ar_residual_sums::ArResidualSums;
@@ -53,9 +48,12 @@ use super::arma::{
 };
 use super::correlation::{
     Correlogram, LagSumStream, correlogram_from_autocovariance, demeaned_lag_sums_checked,
-    demeaned_lag_sums_checked_with, sums_to_autocovariance, worker_count,
+    sums_to_autocovariance, worker_count,
 };
 use super::likelihood::gaussian_loglik_streamed;
+pub use super::ljung_box::{LjungBox, ljung_box};
+use super::ljung_box::{ljung_box_from_sums, ljung_box_max_lag};
+use super::parallel::{Queue, run_jobs};
 use super::spectrum::{
     DEFAULT_SEGMENT_LEN, MIN_SEGMENT_LEN, Overlap, PsdSummary, WelchStream, summarize_residual_psd,
 };
@@ -281,83 +279,6 @@ impl Default for SelectionOptions {
     }
 }
 
-/// Ljung-Box portmanteau test at one lag.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct LjungBox {
-    /// Number of autocorrelations summed, h.
-    pub lag: usize,
-    /// `Q(h)`; NaN when it cannot be computed (h = 0, h >= N, constant residuals).
-    #[schema(nullable)]
-    pub q: f64,
-    /// Degrees of freedom `h - model_df` (0 when not positive).
-    pub dof: usize,
-    /// Chi-squared survival probability of `q`; `None` when `dof = 0` or `q` is NaN.
-    pub p_value: Option<f64>,
-}
-
-/// Ljung-Box statistics of `residuals` at each lag in `lags`, with `model_df` (= p + q of the
-/// fitted model) subtracted from the degrees of freedom. O(N max(lags)).
-pub fn ljung_box(residuals: &[f64], lags: &[usize], model_df: usize) -> Vec<LjungBox> {
-    ljung_box_with(residuals, lags, model_df, worker_count(residuals.len()))
-}
-
-fn ljung_box_with(
-    residuals: &[f64],
-    lags: &[usize],
-    model_df: usize,
-    workers: usize,
-) -> Vec<LjungBox> {
-    let n = residuals.len();
-    let max_lag = ljung_box_max_lag(lags, n);
-    let sums = demeaned_lag_sums_checked_with(residuals, max_lag, workers)
-        .ok()
-        .map(|(_, s)| s);
-    ljung_box_from_sums(sums.as_deref(), n, lags, model_df)
-}
-
-/// The largest lag of `lags` that a series of `n` samples has.
-fn ljung_box_max_lag(lags: &[usize], n: usize) -> usize {
-    lags.iter().copied().filter(|&h| h < n).max().unwrap_or(0)
-}
-
-/// Ljung-Box statistics from the demeaned lag sums `S_0..S_max` of `n` residuals (`None` when
-/// they could not be computed: every Q is then NaN).
-fn ljung_box_from_sums(
-    sums: Option<&[f64]>,
-    n: usize,
-    lags: &[usize],
-    model_df: usize,
-) -> Vec<LjungBox> {
-    let acf = sums.map(|s| {
-        let c0 = s[0];
-        s.iter().map(|v| v / c0).collect::<Vec<f64>>()
-    });
-    let nf = n as f64;
-    lags.iter()
-        .map(|&h| {
-            let dof = h.saturating_sub(model_df);
-            let q = match &acf {
-                Some(r) if h >= 1 && h < n && h < r.len() => {
-                    let s: f64 = (1..=h).map(|k| r[k] * r[k] / (nf - k as f64)).sum();
-                    nf * (nf + 2.0) * s
-                }
-                _ => f64::NAN,
-            };
-            let p_value = if dof > 0 && q.is_finite() {
-                ChiSquared::new(dof as f64).ok().map(|c| c.sf(q))
-            } else {
-                None
-            };
-            LjungBox {
-                lag: h,
-                q,
-                dof,
-                p_value,
-            }
-        })
-        .collect()
-}
-
 /// One fitted and scored candidate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CandidateResult {
@@ -483,12 +404,12 @@ pub fn identify(
     let total = opts.candidates.len();
     let mut results: Vec<Option<CandidateResult>> = vec![None; total];
     let arma_jobs = arma_jobs(opts, &acov, n, &long_order);
-    let mut queue: VecDeque<Job> = (0..arma_jobs.len()).map(Job::Fit).collect();
+    let mut jobs: Vec<Job> = (0..arma_jobs.len()).map(Job::Fit).collect();
     for (i, c) in opts.candidates.iter().enumerate() {
         if c.q > 0 {
             continue;
         }
-        queue.push_back(match fit_ar(x, mean, &sums, &acov, c.p, opts.ar_method) {
+        jobs.push(match fit_ar(x, mean, &sums, &acov, c.p, opts.ar_method) {
             Ok((model, method)) => Job::Score {
                 index: i,
                 model,
@@ -504,61 +425,21 @@ pub fn identify(
         rate_hz,
         opts,
         arma_jobs: &arma_jobs,
-        state: Mutex::new(Queue {
-            jobs: queue,
-            fitting: 0,
-        }),
-        ready: Condvar::new(),
-        cancel: AtomicBool::new(false),
     };
     let mut done = 0usize;
-    let mut outcome: Result<(), AnalysisError> = Ok(());
-    let mut handle = |msg: Msg, results: &mut Vec<Option<CandidateResult>>| match msg {
-        Msg::Scored(i, r) => {
-            results[i] = Some(*r);
-            done += 1;
-            on_candidate(done, total)
-        }
-        Msg::Fatal(e) => Err(e),
-    };
-    let workers = worker_count(n);
-    if workers <= 1 {
-        while let Some(job) = work.next_job() {
-            for msg in work.run(job) {
-                if outcome.is_ok() {
-                    outcome = handle(msg, &mut results);
-                }
+    run_jobs(
+        jobs,
+        worker_count(n),
+        |job, queue| work.run(job, queue),
+        |msg: Msg| match msg {
+            Msg::Scored(i, r) => {
+                results[i] = Some(*r);
+                done += 1;
+                on_candidate(done, total)
             }
-            if outcome.is_err() {
-                break;
-            }
-        }
-    } else {
-        std::thread::scope(|s| {
-            let (tx, rx) = mpsc::channel::<Msg>();
-            for _ in 0..workers {
-                let tx = tx.clone();
-                let work = &work;
-                s.spawn(move || {
-                    while let Some(job) = work.next_job() {
-                        for msg in work.run(job) {
-                            // The receiver only goes away once cancelled.
-                            let _ = tx.send(msg);
-                        }
-                    }
-                });
-            }
-            drop(tx);
-            for msg in rx {
-                if let Err(e) = handle(msg, &mut results) {
-                    outcome = Err(e);
-                    work.stop();
-                    break;
-                }
-            }
-        });
-    }
-    outcome?;
+            Msg::Fatal(e) => Err(e),
+        },
+    )?;
     let results: Vec<CandidateResult> = results
         .into_iter()
         .zip(&opts.candidates)
@@ -646,13 +527,7 @@ enum Msg {
     Fatal(AnalysisError),
 }
 
-struct Queue {
-    jobs: VecDeque<Job>,
-    /// Fit and finish jobs running, which may still queue jobs.
-    fitting: usize,
-}
-
-/// The shared state of one identification: inputs, the job queue and the cancel flag.
+/// The inputs every job of one identification shares.
 struct Work<'a> {
     x: &'a [f64],
     /// The series' mean and its lag sums about it, `S_0..S_max_needed`.
@@ -661,41 +536,13 @@ struct Work<'a> {
     rate_hz: f64,
     opts: &'a SelectionOptions,
     arma_jobs: &'a [ArmaJob],
-    state: Mutex<Queue>,
-    ready: Condvar,
-    cancel: AtomicBool,
 }
 
 impl Work<'_> {
-    /// The next job, waiting while a fit may still queue some; `None` when all is done or
-    /// cancelled.
-    fn next_job(&self) -> Option<Job> {
-        // A poisoned lock means a worker panicked (a bug); stop taking jobs.
-        let mut q = self.state.lock().ok()?;
-        loop {
-            if self.cancel.load(Ordering::Relaxed) {
-                return None;
-            }
-            if let Some(job) = q.jobs.pop_front() {
-                if matches!(job, Job::Fit(_) | Job::Finish { .. }) {
-                    q.fitting += 1;
-                }
-                return Some(job);
-            }
-            if q.fitting == 0 {
-                return None;
-            }
-            q = self.ready.wait(q).ok()?;
-        }
-    }
-
-    fn stop(&self) {
-        self.cancel.store(true, Ordering::Relaxed);
-        let _guard = self.state.lock();
-        self.ready.notify_all();
-    }
-
-    fn run(&self, job: Job) -> Vec<Msg> {
+    /// Runs one job; the jobs it leads to go to the back of `queue`: a thread that is free
+    /// takes the remaining AR scores first, so the two threads finish the ARMA candidates
+    /// side by side.
+    fn run(&self, job: Job, queue: &Queue<Job>) -> Vec<Msg> {
         match job {
             Job::Failed(i, reason) => {
                 vec![Msg::Scored(
@@ -717,14 +564,15 @@ impl Work<'_> {
                     c,
                     model,
                     method,
-                    &self.cancel,
+                    queue.cancel_flag(),
                 ) {
                     Ok(r) => vec![Msg::Scored(index, Box::new(r))],
                     Err(e) => vec![Msg::Fatal(e)],
                 }
             }
             Job::Fit(j) => {
-                let (new_jobs, msgs) = match fit_step2(self.x, &self.arma_jobs[j], &self.cancel) {
+                let cancel = queue.cancel_flag();
+                let (new_jobs, msgs) = match fit_step2(self.x, &self.arma_jobs[j], cancel) {
                     Ok(fits) => (
                         fits.into_iter()
                             .map(|(index, fit)| match fit {
@@ -739,7 +587,7 @@ impl Work<'_> {
                     ),
                     Err(e) => (Vec::new(), vec![Msg::Fatal(e)]),
                 };
-                self.queue(new_jobs);
+                queue.push(new_jobs);
                 msgs
             }
             Job::Finish { index, fit } => {
@@ -751,21 +599,10 @@ impl Work<'_> {
                     },
                     Err(reason) => Job::Failed(index, reason),
                 };
-                self.queue(vec![job]);
+                queue.push([job]);
                 Vec::new()
             }
         }
-    }
-
-    /// Queues the jobs a fit or finish job produced and marks that job done. They go to the
-    /// back: a thread that is free takes the remaining AR scores first, so the two threads
-    /// finish the ARMA candidates side by side.
-    fn queue(&self, new_jobs: Vec<Job>) {
-        if let Ok(mut q) = self.state.lock() {
-            q.fitting -= 1;
-            q.jobs.extend(new_jobs);
-        }
-        self.ready.notify_all();
     }
 }
 
