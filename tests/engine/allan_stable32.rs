@@ -1,7 +1,13 @@
 //! Overlapping ADEV against Stable32 1.60 result tables (via the allantools test suite):
 //! deviation to 1e-4 relative (Stable32 prints 5 digits), term counts exactly, and the 68.3 %
-//! bounds to 1e-3 relative when computed with the table's alpha. The agreement of this
-//! module's own noise identification with the tables' alpha is reported (not asserted).
+//! bounds to 1e-3 relative when computed with the table's alpha. The module's own noise
+//! identification must give the table's alpha (Stable32's own identification) at every tau
+//! of the octave tables, whose bounds Stable32 computed with that alpha (34 taus): both
+//! follow the same published rules (the lag-1 autocorrelation method with at least 30
+//! points, else the B1 ratio with R(n); SP 1065 sec. 5.6). On the all-tau tables, which
+//! carry no bounds, the identification differs at 83 of 334 taus, all but two of them
+//! (pink frequency m = 280 and 326, 35 and 30 points) where fewer than 30 points leave the
+//! B1 ratio to decide; that difference is not explained yet, so it is printed, not asserted.
 
 use crate::allan_support;
 
@@ -101,6 +107,7 @@ fn run(
 fn stable32_tables() {
     let mut agree = 0;
     let mut total = 0;
+    let mut disagree = Vec::new();
     for case in CASES {
         let (rows, curve, own) = run(case);
         assert_eq!(
@@ -146,23 +153,39 @@ fn stable32_tables() {
                 );
             }
         }
-        let mut line = String::new();
-        if case.with_ci {
-            let mine: Vec<i32> = own.points.iter().map(|p| p.alpha).collect();
-            let theirs: Vec<i32> = rows.iter().map(|r| r.alpha).collect();
-            let n_agree = mine.iter().zip(&theirs).filter(|(a, b)| a == b).count();
-            agree += n_agree;
-            total += rows.len();
-            line = format!(
-                "; noise id agrees {n_agree}/{} (own {mine:?}, table {theirs:?})",
-                rows.len()
-            );
-        }
+        let mine: Vec<i32> = own.points.iter().map(|p| p.alpha).collect();
+        assert_eq!(
+            mine.len(),
+            rows.len(),
+            "{}: number of identified taus",
+            case.name
+        );
+        let theirs: Vec<i32> = rows.iter().map(|r| r.alpha).collect();
+        let n_agree = mine.iter().zip(&theirs).filter(|(a, b)| a == b).count();
+        agree += n_agree;
+        total += rows.len();
         eprintln!(
-            "{}: {} taus, worst dev {worst_dev:.1e}, worst bound {worst_ci:.1e}{line}",
+            "{}: {} taus, worst dev {worst_dev:.1e}, worst bound {worst_ci:.1e}; \
+             noise id agrees {n_agree}/{}",
             case.name,
+            rows.len(),
             rows.len()
+        );
+        if !case.with_ci {
+            continue;
+        }
+        disagree.extend(
+            rows.iter()
+                .zip(&mine)
+                .filter(|(r, a)| r.alpha != **a)
+                .map(|(r, a)| format!("{} m = {}: own {a}, table {}", case.name, r.af, r.alpha)),
         );
     }
     eprintln!("noise identification agrees with Stable32 at {agree} of {total} taus");
+    assert!(
+        disagree.is_empty(),
+        "noise identification differs from Stable32 on the octave tables at {} taus: \
+         {disagree:?}",
+        disagree.len()
+    );
 }
