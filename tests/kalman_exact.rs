@@ -139,25 +139,25 @@ fn stationary_covariance_solves_the_lyapunov_equation() {
         let gamma0 = arma_autocov(&model.phi, &model.theta, model.sigma2, 0, 6000)[0];
         assert_rel(
             &format!("P0[0][0] = gamma(0) {}", model.name()),
-            p[0][0],
+            p[(0, 0)],
             gamma0,
             1e-12,
             0.0,
         );
-        let scale = p.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+        let scale = p.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         for i in 0..m {
             for j in 0..m {
                 let tpt: f64 = (0..m)
                     .flat_map(|k| (0..m).map(move |l| (k, l)))
-                    .map(|(k, l)| t[i][k] * p[k][l] * t[j][l])
+                    .map(|(k, l)| t[(i, k)] * p[(k, l)] * t[(j, l)])
                     .sum();
-                let res = (tpt + q[i][j] - p[i][j]).abs() / scale;
+                let res = (tpt + q[(i, j)] - p[(i, j)]).abs() / scale;
                 assert!(
                     res < 1e-13,
                     "{} Lyapunov residual {res:e} at ({i},{j})",
                     model.name()
                 );
-                assert_eq!(p[i][j], p[j][i]);
+                assert_eq!(p[(i, j)], p[(j, i)]);
             }
         }
     }

@@ -34,23 +34,31 @@ fn state_space_matrices_and_stationary_prior() {
     let (_, kh, ss) = setup();
     assert_eq!(ss.form, Form::Harvey);
     assert_eq!(ss.dim, 2);
-    for (a, b) in ss.transition.iter().zip(matrix(&kh["T"])) {
+    for (a, b) in rows(&ss.transition).iter().zip(matrix(&kh["T"])) {
         assert_all_rel("T", a, &b, 1e-15, 1e-300);
     }
-    let loading: Vec<f64> = ss.noise_loading.iter().map(|r| r[0]).collect();
+    let loading: Vec<f64> = ss.noise_loading.column(0).iter().copied().collect();
     assert_all_rel("R_select", &loading, &f64s(&kh["R_select"]), 1e-15, 1e-300);
-    assert_all_rel("Z", &ss.observation, &f64s(&kh["Z"]), 0.0, 1e-300);
-    for (a, b) in ss.state_noise_covariance.iter().zip(matrix(&kh["Q"])) {
+    assert_all_rel("Z", ss.observation.as_slice(), &f64s(&kh["Z"]), 0.0, 1e-300);
+    for (a, b) in rows(&ss.state_noise_covariance)
+        .iter()
+        .zip(matrix(&kh["Q"]))
+    {
         assert_all_rel("Q", a, &b, 1e-14, 1e-300);
     }
-    for (a, b) in ss
-        .initial_covariance
+    for (a, b) in rows(&ss.initial_covariance)
         .iter()
         .zip(matrix(&kh["P0_stationary"]))
     {
         assert_all_rel("P0_stationary", a, &b, 1e-12, 1e-300);
     }
-    assert_all_rel("a0", &ss.initial_state, &f64s(&kh["a0"]), 0.0, 1e-300);
+    assert_all_rel(
+        "a0",
+        ss.initial_state.as_slice(),
+        &f64s(&kh["a0"]),
+        0.0,
+        1e-300,
+    );
     assert_eq!(ss.measurement_variance, num(&kh["H"]));
 }
 

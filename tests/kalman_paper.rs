@@ -31,19 +31,25 @@ fn paper_matrices() {
     let r = MeasurementNoise::SigmaA2.resolve(&[], &model).expect("R");
     let ss = StateSpace::paper(&model, 10.0, r).expect("paper");
     assert_eq!(ss.form, Form::Paper);
-    for (a, b) in ss.transition.iter().zip(matrix(&kp["A"])) {
+    for (a, b) in rows(&ss.transition).iter().zip(matrix(&kp["A"])) {
         assert_all_rel("A", a, &b, 0.0, 1e-300);
     }
-    for (a, b) in ss.state_noise_covariance.iter().zip(matrix(&kp["Q"])) {
+    for (a, b) in rows(&ss.state_noise_covariance)
+        .iter()
+        .zip(matrix(&kp["Q"]))
+    {
         assert_all_rel("Q", a, &b, 1e-14, 1e-300);
     }
     assert_rel("R", ss.measurement_variance, num(&kp["R"]), 0.0, 0.0);
     // B = [[1, theta], [0, 0]] and the prior at k = 0 is A I A' + Q.
-    assert_eq!(ss.noise_loading, vec![vec![1.0, 0.1592], vec![0.0, 0.0]]);
+    assert_eq!(
+        rows(&ss.noise_loading),
+        vec![vec![1.0, 0.1592], vec![0.0, 0.0]]
+    );
     let (p1, p2) = (model.phi[0], model.phi[1]);
     let q00 = 10.0 * model.sigma2 * (1.0 + 0.1592f64.powi(2));
     let want = [[p1 * p1 + p2 * p2 + q00, p1], [p1, 1.0]];
-    for (got, want) in ss.initial_covariance.iter().zip(&want) {
+    for (got, want) in rows(&ss.initial_covariance).iter().zip(&want) {
         assert_all_rel("P(0|-1)", got, want, 1e-15, 1e-300);
     }
 }
@@ -112,14 +118,14 @@ fn paper_form_general_orders() {
     let ss = StateSpace::paper(&ar3, 10.0, 1.0).expect("paper AR(3)");
     assert_eq!(ss.dim, 3);
     assert_eq!(
-        ss.transition,
+        rows(&ss.transition),
         vec![
             vec![0.9, -0.13, 0.02],
             vec![1.0, 0.0, 0.0],
             vec![0.0, 1.0, 0.0]
         ]
     );
-    assert_eq!(ss.state_noise_covariance[0][0], 20.0);
+    assert_eq!(ss.state_noise_covariance[(0, 0)], 20.0);
     let arma12 = ArmaModel {
         phi: vec![0.5],
         theta: vec![0.3, 0.2],
@@ -127,10 +133,10 @@ fn paper_form_general_orders() {
     };
     let ss = StateSpace::paper(&arma12, 10.0, 1.0).expect("paper ARMA(1,2)");
     assert_eq!(ss.dim, 3);
-    assert_eq!(ss.noise_loading[0], vec![1.0, 0.3, 0.2]);
+    assert_eq!(rows(&ss.noise_loading)[0], vec![1.0, 0.3, 0.2]);
     assert_rel(
         "Q00",
-        ss.state_noise_covariance[0][0],
+        ss.state_noise_covariance[(0, 0)],
         10.0 * (1.0 + 0.09 + 0.04),
         1e-15,
         0.0,

@@ -8,6 +8,7 @@ use driftlab::analysis::ArmaModel;
 use driftlab::analysis::kalman::{KalmanFilter, KalmanOptions, filter};
 use driftlab::analysis::state_space::StateSpace;
 use kalman_support::*;
+use nalgebra::DMatrix;
 
 fn paper_model() -> ArmaModel {
     ArmaModel {
@@ -23,8 +24,8 @@ fn spaces() -> Vec<StateSpace> {
     // The same model in another state basis: dense transition, observation [1, -0.5].
     let dense = transformed(
         &harvey,
-        &[vec![1.0, 0.5], vec![0.0, 1.0]],
-        &[vec![1.0, -0.5], vec![0.0, 1.0]],
+        &DMatrix::from_row_slice(2, 2, &[1.0, 0.5, 0.0, 1.0]),
+        &DMatrix::from_row_slice(2, 2, &[1.0, -0.5, 0.0, 1.0]),
     );
     vec![
         dense,
@@ -215,10 +216,10 @@ fn rejects_inconsistent_input() {
             .is_err()
     );
     let mut bad = ss.clone();
-    bad.transition[0].pop();
+    bad.transition = bad.transition.remove_column(1);
     assert!(KalmanFilter::new(&bad, &KalmanOptions::default()).is_err());
     let mut bad = ss.clone();
-    bad.initial_covariance[1][1] = f64::NAN;
+    bad.initial_covariance[(1, 1)] = f64::NAN;
     assert!(KalmanFilter::new(&bad, &KalmanOptions::default()).is_err());
     let mut bad = ss.clone();
     bad.measurement_variance = -1.0;
@@ -230,8 +231,8 @@ fn rejects_inconsistent_input() {
     assert!(KalmanFilter::new(&ss, &opts).is_err());
     // A degenerate space (no noise anywhere) is reported, not filtered into NaNs.
     let mut dead = ss.clone();
-    dead.state_noise_covariance = vec![vec![0.0; 2]; 2];
-    dead.initial_covariance = vec![vec![0.0; 2]; 2];
+    dead.state_noise_covariance = nalgebra::DMatrix::zeros(2, 2);
+    dead.initial_covariance = nalgebra::DMatrix::zeros(2, 2);
     dead.measurement_variance = 0.0;
     assert!(filter(&dead, &[1.0, 2.0], &KalmanOptions::default(), None).is_err());
     // Empty input is fine.
@@ -240,27 +241,12 @@ fn rejects_inconsistent_input() {
 }
 
 /// `S A S^-1` etc. for a state space written in another basis `s~ = S s`.
-fn transformed(ss: &StateSpace, s: &[Vec<f64>], s_inv: &[Vec<f64>]) -> StateSpace {
-    let m = ss.dim;
-    let mul = |a: &[Vec<f64>], b: &[Vec<f64>]| -> Vec<Vec<f64>> {
-        (0..m)
-            .map(|i| {
-                (0..m)
-                    .map(|j| (0..m).map(|k| a[i][k] * b[k][j]).sum())
-                    .collect()
-            })
-            .collect()
-    };
-    let tr = |a: &[Vec<f64>]| -> Vec<Vec<f64>> {
-        (0..m).map(|i| (0..m).map(|j| a[j][i]).collect()).collect()
-    };
+fn transformed(ss: &StateSpace, s: &DMatrix<f64>, s_inv: &DMatrix<f64>) -> StateSpace {
     let mut out = ss.clone();
-    out.transition = mul(&mul(s, &ss.transition), s_inv);
-    out.state_noise_covariance = mul(&mul(s, &ss.state_noise_covariance), &tr(s));
-    out.initial_covariance = mul(&mul(s, &ss.initial_covariance), &tr(s));
-    out.observation = (0..m)
-        .map(|j| (0..m).map(|k| ss.observation[k] * s_inv[k][j]).sum())
-        .collect();
+    out.transition = s * &ss.transition * s_inv;
+    out.state_noise_covariance = s * &ss.state_noise_covariance * s.transpose();
+    out.initial_covariance = s * &ss.initial_covariance * s.transpose();
+    out.observation = s_inv.tr_mul(&ss.observation);
     out
 }
 
@@ -272,15 +258,11 @@ fn a_change_of_state_basis_leaves_the_output_unchanged() {
     let z = series().z_nm;
     for ss in [spaces()[1].clone(), spaces()[5].clone()] {
         let m = ss.dim;
-        let mut s = vec![vec![0.0; m]; m];
-        let mut s_inv = vec![vec![0.0; m]; m];
-        for i in 0..m {
-            s[i][i] = 1.0;
-            s_inv[i][i] = 1.0;
-        }
+        let mut s = DMatrix::identity(m, m);
+        let mut s_inv = DMatrix::identity(m, m);
         // S = I + 0.5 E_{01}: S^-1 = I - 0.5 E_{01}, and C S^-1 = [1, -0.5, 0, ..].
-        s[0][1] = 0.5;
-        s_inv[0][1] = -0.5;
+        s[(0, 1)] = 0.5;
+        s_inv[(0, 1)] = -0.5;
         let other = transformed(&ss, &s, &s_inv);
         assert_eq!(other.observation[1], -0.5);
         let (mut i1, mut i2) = (Vec::new(), Vec::new());

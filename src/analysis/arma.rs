@@ -28,16 +28,18 @@
 //! O(M) memory. Step 3 is one more streaming pass (Z, V, W generated block by block; for the
 //! low orders of the paper's candidates the two all-pole recursions Z and V run interleaved in
 //! one loop, so their latency chains overlap). The
-//! small systems are solved by Cholesky in f64. [`long_ar_residuals`] and
+//! small systems are solved by nalgebra's Cholesky decomposition in f64. [`long_ar_residuals`] and
 //! [`hannan_rissanen_from_residuals`] offer the same computation with a stored residual
 //! series (N - L values) for callers that want the residuals.
 
+use nalgebra::{DMatrix, DVector};
 use realfft::RealFftPlanner;
 use realfft::num_complex::Complex;
 use serde::{Deserialize, Serialize};
 
 use super::ar::{is_invertible, is_stationary, prediction_errors, yule_walker};
 use super::correlation::{accurate_mean, demeaned_autocovariance_checked, worker_count};
+use super::cpu;
 use super::{AnalysisError, ArmaModel};
 
 /// Largest AR order accepted.
@@ -662,71 +664,37 @@ fn conditional_least_squares(
 /// Rows per block: the block's columns stay in cache while all their products are summed.
 const FOLD_ROWS: usize = 4096;
 
-/// Accumulated `X'X` (row-major k x k), `X'y`, `y'y` and the row count.
+/// Accumulated `X'X`, `X'y`, `y'y` and the row count.
 #[derive(Debug, Clone)]
 struct NormalEquations {
-    k: usize,
-    xtx: Vec<f64>,
-    xty: Vec<f64>,
+    xtx: DMatrix<f64>,
+    xty: DVector<f64>,
     yty: f64,
     rows: usize,
 }
 
 impl NormalEquations {
-    /// Least-squares coefficients by Cholesky; `None` if `X'X` is not positive definite.
+    /// Least-squares coefficients by Cholesky; `None` if `X'X` is not positive definite to
+    /// working precision.
     fn solve(&self) -> Option<Vec<f64>> {
-        let k = self.k;
-        let mut l = vec![0.0; k * k];
-        for i in 0..k {
-            for j in 0..=i {
-                let mut s = self.xtx[i * k + j];
-                for r in 0..j {
-                    s -= l[i * k + r] * l[j * k + r];
-                }
-                if i == j {
-                    // Relative pivot test: a pivot lost to rounding means collinear columns.
-                    if s.is_nan() || s <= 1e-13 * self.xtx[i * k + i] {
-                        return None;
-                    }
-                    l[i * k + i] = s.sqrt();
-                } else {
-                    l[i * k + j] = s / l[j * k + j];
-                }
-            }
+        let chol = self.xtx.clone().cholesky()?;
+        // Relative pivot test: a pivot lost to rounding means collinear columns.
+        let l = chol.l_dirty();
+        let collinear = (0..self.xtx.nrows()).any(|i| {
+            let pivot = l[(i, i)] * l[(i, i)];
+            pivot.is_nan() || pivot <= 1e-13 * self.xtx[(i, i)]
+        });
+        if collinear {
+            return None;
         }
-        let mut z = vec![0.0; k];
-        for i in 0..k {
-            let mut s = self.xty[i];
-            for r in 0..i {
-                s -= l[i * k + r] * z[r];
-            }
-            z[i] = s / l[i * k + i];
-        }
-        let mut b = vec![0.0; k];
-        for i in (0..k).rev() {
-            let mut s = z[i];
-            for r in i + 1..k {
-                s -= l[r * k + i] * b[r];
-            }
-            b[i] = s / l[i * k + i];
-        }
-        Some(b)
+        Some(chol.solve(&self.xty).as_slice().to_vec())
     }
 
     /// Sum of squared residuals `y'y - 2 b'X'y + b'X'X b` at coefficients `b`.
     fn ssr(&self, b: &[f64]) -> f64 {
-        let k = self.k;
-        let mut quad = 0.0;
-        let mut lin = 0.0;
-        for i in 0..k {
-            lin += b[i] * self.xty[i];
-            let row: f64 = self.xtx[i * k..(i + 1) * k]
-                .iter()
-                .zip(b)
-                .map(|(g, bj)| g * bj)
-                .sum();
-            quad += b[i] * row;
-        }
+        let b = DVector::from_column_slice(b);
+        let quad = b.dot(&(&self.xtx * &b));
+        let lin = b.dot(&self.xty);
         (self.yty - 2.0 * lin + quad).max(0.0)
     }
 }
@@ -786,17 +754,13 @@ impl GramAccumulator {
         self.rows += other.rows;
     }
 
-    fn finish(mut self) -> NormalEquations {
+    fn finish(self) -> NormalEquations {
         let k = self.k;
-        for a in 0..k {
-            for b in 0..a {
-                self.xtx[a * k + b] = self.xtx[b * k + a];
-            }
-        }
+        // The upper triangle holds the sums; the lower is its mirror.
+        let xtx = DMatrix::from_fn(k, k, |a, b| self.xtx[a.min(b) * k + a.max(b)]);
         NormalEquations {
-            k,
-            xtx: self.xtx,
-            xty: self.xty,
+            xtx,
+            xty: DVector::from_vec(self.xty),
             yty: self.yty,
             rows: self.rows,
         }
@@ -900,7 +864,7 @@ fn iir(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
 fn iir_n<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("fma") {
+        if cpu::features().fma {
             // SAFETY: the CPU supports FMA (checked just above).
             unsafe { iir_fma::<ORD>(c, input, out, h) };
             return;
@@ -962,7 +926,7 @@ fn iir_pair_n<const Q: usize, const P: usize>(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("fma") {
+        if cpu::features().fma {
             // SAFETY: the CPU supports FMA (checked just above).
             unsafe { iir_pair_fma::<Q, P>(cz, cv, u, zb, vb, h) };
             return;
@@ -1056,8 +1020,7 @@ fn gram_c<const C: usize>(cols: &[&[f64]], out: &mut [f64]) {
     let cols: &[&[f64]; C] = cols.try_into().expect("column count matches C");
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if cpu::features().avx2_fma {
             // SAFETY: the CPU supports the enabled target features (checked just above).
             unsafe { gram_avx2::<C>(cols, out) };
             return;
@@ -1107,5 +1070,101 @@ fn gram_kernel<const C: usize, const FMA: bool>(cols: &[&[f64]; C], out: &mut [f
             }
             out[a * C + b] = s;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic, non-trivial input.
+    fn signal(n: usize) -> Vec<f64> {
+        (0..n)
+            .map(|t| ((t as f64) * 0.37).sin() * 40.0 + ((t * 7 % 13) as f64) - 6.0)
+            .collect()
+    }
+
+    fn max_abs(v: &[f64]) -> f64 {
+        v.iter().fold(0.0f64, |a, x| a.max(x.abs()))
+    }
+
+    // Twin test: the dispatched all-pole filters (the FMA kernels where the CPU has FMA and
+    // DRIFTLAB_PORTABLE is unset) against the portable kernel. Fused and separate rounding
+    // differ by an ulp per step; the filters are stable, so the outputs agree to 1e-12 of
+    // their magnitude (bit for bit when the portable path is forced).
+    #[test]
+    fn all_pole_filters_match_their_portable_twin() {
+        const H: usize = 8;
+        let u = signal(3000);
+        let (cz, cv) = ([-0.1592, 0.05, -0.02], [0.7358, 0.01263, -0.05]);
+        for (q, p) in [(1, 1), (1, 2), (1, 3), (2, 1), (2, 2), (3, 3)] {
+            let (mut zb, mut vb) = (vec![0.0; H + u.len()], vec![0.0; H + u.len()]);
+            iir_pair(&cz[..q], &cv[..p], &u, &mut zb, &mut vb, H);
+            let mut z_ref = vec![0.0; H + u.len()];
+            let mut v_ref = vec![0.0; H + u.len()];
+            portable_iir(&cz[..q], &u, &mut z_ref, H);
+            let z_in = z_ref[H..].to_vec();
+            portable_iir(&cv[..p], &z_in, &mut v_ref, H);
+            for (got, want) in [(&zb, &z_ref), (&vb, &v_ref)] {
+                let scale = max_abs(want);
+                for (a, b) in got.iter().zip(want.iter()) {
+                    assert!((a - b).abs() <= 1e-12 * scale, "q {q} p {p}: {a} vs {b}");
+                }
+            }
+            if cpu::features() == cpu::Features::default() {
+                assert_eq!(zb, z_ref);
+                assert_eq!(vb, v_ref);
+            }
+        }
+    }
+
+    fn portable_iir(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
+        match c.len() {
+            1 => iir_kernel::<1, false>(c, input, out, h),
+            2 => iir_kernel::<2, false>(c, input, out, h),
+            3 => iir_kernel::<3, false>(c, input, out, h),
+            _ => unreachable!("orders 1..=3 in this test"),
+        }
+    }
+
+    // Twin test: the dispatched Gram sums (AVX2 + FMA where available) against the portable
+    // kernel, within 1e-13 of the sum of the absolute products (bit for bit when the
+    // portable path is forced).
+    #[test]
+    fn gram_sums_match_their_portable_twin() {
+        let x = signal(4096 + 11);
+        let cols: Vec<&[f64]> = (0..5).map(|j| &x[j..j + 4096]).collect();
+        let mut got = [0.0; 25];
+        gram_block(&cols, &mut got);
+        let cols5: &[&[f64]; 5] = cols.as_slice().try_into().expect("five columns");
+        let mut want = [0.0; 25];
+        gram_kernel::<5, false>(cols5, &mut want);
+        for a in 0..5 {
+            for b in a..5 {
+                let bound: f64 = cols[a].iter().zip(cols[b]).map(|(u, v)| (u * v).abs()).sum();
+                let (g, w) = (got[a * 5 + b], want[a * 5 + b]);
+                assert!((g - w).abs() <= 1e-13 * bound, "({a},{b}): {g} vs {w}");
+                if cpu::features() == cpu::Features::default() {
+                    assert_eq!(g.to_bits(), w.to_bits());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn least_squares_by_cholesky_recovers_exact_coefficients_and_rejects_collinear_columns() {
+        // y = 2 a - 0.5 b exactly: the solve returns the coefficients and a zero SSR.
+        let a: Vec<f64> = signal(500);
+        let b: Vec<f64> = (0..500).map(|t| ((t as f64) * 0.11).cos() * 3.0).collect();
+        let y: Vec<f64> = a.iter().zip(&b).map(|(u, v)| 2.0 * u - 0.5 * v).collect();
+        let mut acc = GramAccumulator::new(2);
+        acc.add_block(&[&a, &b], &y);
+        let ne = acc.finish();
+        let beta = ne.solve().expect("full rank");
+        assert!((beta[0] - 2.0).abs() < 1e-12 && (beta[1] + 0.5).abs() < 1e-12);
+        assert!(ne.ssr(&beta) <= 1e-9 * ne.yty);
+        let mut acc = GramAccumulator::new(2);
+        acc.add_block(&[&a, &a], &y);
+        assert!(acc.finish().solve().is_none());
     }
 }

@@ -11,18 +11,20 @@
 //! This is the [`KalmanFilter`] on that state space, asked for innovations only: the
 //! covariance recursion runs until the gain has converged (tolerance
 //! [`DEFAULT_CONVERGENCE_TOLERANCE`](super::kalman::DEFAULT_CONVERGENCE_TOLERANCE)), after
-//! which `F` is constant and each sample costs O(m) in the filter's steady-state loop
-//! (`m = max(p, q + 1)`, fixed-size arrays for m <= 8).
+//! which `F` is constant and each sample is one step of the filter's steady-state loop
+//! (`m = max(p, q + 1)`).
 //! For a pure AR(p) model the steady state is exact from sample p on: the prediction error
 //! is the FIR `v_t = x_t - sum_i phi_i x_{t-i}` with the constant variance F. So the filter
-//! runs on the first block of 4096 samples only (where its gain converges), and the rest
-//! is that FIR, vectorised and free of the state recursion's latency, its squares summed
-//! with the filter's steady F: about 0.4 ns instead of 2-3.5 ns per sample. The numbers agree
-//! with the filter's to rounding (the same model, the same F); a non-finite sample is
-//! counted as the filter counts it.
-//! Cost: O(N m) time after a transient of typically tens of samples; memory: the residual
-//! buffer (N values, caller-owned, capacity reused) and O(m^2), or, for the streamed form
-//! used by model selection, one block of 4096 prediction errors instead of the buffer.
+//! runs on the first block of 4096 samples only (where its gain converges), and the rest is
+//! that FIR, which has no sample-to-sample dependency, its squares summed with the filter's
+//! steady F. The numbers agree with the filter's to rounding (the same model, the same F); a
+//! non-finite sample is counted as the filter counts it.
+//!
+//! Contract: [`gaussian_loglik`] and [`gaussian_loglik_streamed`] return the same value for
+//! the same input. Complexity: O(N m^2) time after a transient of typically tens of samples
+//! (O(N p) for a pure AR); memory the residual buffer (N values, caller-owned, capacity
+//! reused) and O(m^2), or, in the streamed form used by model selection, one block of 4096
+//! prediction errors instead of the buffer.
 
 use super::ar::prediction_errors;
 use super::kalman::{KalmanFilter, KalmanOptions};

@@ -1,7 +1,12 @@
 //! The ARMA model type shared by estimation, selection, the state space and simulation.
 //!
-//! Convention (the "+" MA form, statsmodels' and the paper's eq. 2):
+//! Reference: Box, Jenkins, Reinsel & Ljung, *Time Series Analysis* (5th ed., 2015), ch. 3;
+//! the convention is the "+" MA form of statsmodels and of the paper's eq. 2:
 //! `x(k) = sum_i phi_i x(k-i) + a(k) + sum_j theta_j a(k-j)`, `a(k) ~ N(0, sigma2)` white.
+//!
+//! Contract: a plain value type; it checks nothing (stationarity, invertibility and a
+//! positive `sigma2` are checked where a model is used, e.g. `state_space`). Every method is
+//! O(1) but [`ArmaModel::name`], which formats a short string.
 
 use serde::{Deserialize, Serialize};
 

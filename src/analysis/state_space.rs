@@ -25,16 +25,18 @@
 //!   0 with covariance `A A' + B Q B'`. This is not a correct ARMA state space (the theta
 //!   column acts on a fresh noise term); it is offered to reproduce the paper.
 //!
-//! The Lyapunov equation is solved exactly: by Gaussian elimination on the vectorised system
-//! `(I - T (x) T) vec P = vec Q` for `m <= 8` (O(m^6), at most 64 unknowns), by the doubling
-//! iteration `P <- P + A P A', A <- A A` to machine precision above that (O(m^3 log)).
-//! Stationarity is checked first with the Schur-Cohn step-down recursion (the AR polynomial's
-//! reflection coefficients must all lie strictly inside (-1, 1)).
+//! The Lyapunov equation is solved exactly: by LU decomposition with partial pivoting
+//! (nalgebra) of the vectorised system `(I - T (x) T) vec P = vec Q` for `m <= 8` (O(m^6), at
+//! most 64 unknowns), by the doubling iteration `P <- P + A P A', A <- A A` to machine
+//! precision above that (O(m^3) per doubling, O(log) doublings). Stationarity is checked first
+//! with the Schur-Cohn step-down recursion (the AR polynomial's reflection coefficients must
+//! all lie strictly inside (-1, 1)).
+//!
+//! Representation: the matrices are nalgebra `DMatrix`/`DVector`; in JSON (and the OpenAPI
+//! schema) a matrix is an array of rows (row-major nested arrays) and a vector a flat array.
 //! Memory: a few m x m matrices.
 
-// Matrix code indexes rows and columns explicitly; iterator chains would hide the formulas.
-#![allow(clippy::needless_range_loop)]
-
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::{AnalysisError, ArmaModel};
@@ -62,19 +64,31 @@ pub struct StateSpace {
     /// State dimension m.
     pub dim: usize,
     /// Transition matrix T (the paper's A), m x m, row-major.
-    pub transition: Vec<Vec<f64>>,
+    #[serde(with = "json::matrix")]
+    #[schema(value_type = [[f64]])]
+    pub transition: DMatrix<f64>,
     /// Noise loading B (Harvey: the m x 1 column `[1, theta_1, ..]'`; paper: the m x m `B`).
-    pub noise_loading: Vec<Vec<f64>>,
+    #[serde(with = "json::matrix")]
+    #[schema(value_type = [[f64]])]
+    pub noise_loading: DMatrix<f64>,
     /// State noise covariance `B Q B'` as used in the recursion, in nm^2, m x m.
-    pub state_noise_covariance: Vec<Vec<f64>>,
+    #[serde(with = "json::matrix")]
+    #[schema(value_type = [[f64]])]
+    pub state_noise_covariance: DMatrix<f64>,
     /// Observation row C, length m.
-    pub observation: Vec<f64>,
+    #[serde(with = "json::vector")]
+    #[schema(value_type = [f64])]
+    pub observation: DVector<f64>,
     /// Measurement noise variance R in nm^2.
     pub measurement_variance: f64,
     /// Prior mean of the state at k = 0, `s(0|-1)`, in nm.
-    pub initial_state: Vec<f64>,
+    #[serde(with = "json::vector")]
+    #[schema(value_type = [f64])]
+    pub initial_state: DVector<f64>,
     /// Prior covariance of the state at k = 0, `P(0|-1)`, in nm^2, m x m.
-    pub initial_covariance: Vec<Vec<f64>>,
+    #[serde(with = "json::matrix")]
+    #[schema(value_type = [[f64]])]
+    pub initial_covariance: DMatrix<f64>,
 }
 
 /// How the measurement noise variance R of the filter is chosen.
@@ -188,15 +202,13 @@ fn estimate_white_noise(x: &[f64], model: &ArmaModel) -> Result<f64, AnalysisErr
 /// in the Harvey form `Cov(s(k+h), s(k)) = T^h P`, so `gamma(h) = (T^h P)[0][0]`.
 fn model_autocorrelation(model: &ArmaModel, lags: usize) -> Result<Vec<f64>, AnalysisError> {
     let ss = StateSpace::harvey(model, 0.0)?;
-    let m = ss.dim;
-    let mut cur: Vec<Vec<f64>> = ss.initial_covariance.clone();
-    let g0 = cur[0][0];
+    let mut cur = ss.initial_covariance;
+    let g0 = cur[(0, 0)];
     let mut rho = Vec::with_capacity(lags + 1);
     rho.push(1.0);
     for _ in 0..lags {
-        let next = mat_mul(&ss.transition, &cur, m);
-        rho.push(next[0][0] / g0);
-        cur = next;
+        cur = &ss.transition * cur;
+        rho.push(cur[(0, 0)] / g0);
     }
     Ok(rho)
 }
@@ -212,29 +224,17 @@ impl StateSpace {
         check_measurement_variance(measurement_variance)?;
         let (p, q) = (model.p(), model.q());
         let m = p.max(q + 1);
-        let mut t = zeros(m);
-        for (i, row) in t.iter_mut().enumerate() {
-            if i < p {
-                row[0] = model.phi[i];
-            }
-            if i + 1 < m {
-                row[i + 1] = 1.0;
-            }
-        }
-        let loading: Vec<f64> = (0..m)
-            .map(|i| {
-                if i == 0 {
-                    1.0
-                } else {
-                    model.theta.get(i - 1).copied().unwrap_or(0.0)
-                }
-            })
-            .collect();
-        let qm: Vec<Vec<f64>> = loading
-            .iter()
-            .map(|&a| loading.iter().map(|&b| model.sigma2 * a * b).collect())
-            .collect();
-        let p0 = solve_lyapunov(&t, &qm, m).map_err(|reason| AnalysisError::UnusableModel {
+        let t = DMatrix::from_fn(m, m, |i, j| match j {
+            0 if i < p => model.phi[i],
+            _ if j == i + 1 => 1.0,
+            _ => 0.0,
+        });
+        let loading = DVector::from_fn(m, |i, _| match i {
+            0 => 1.0,
+            _ => model.theta.get(i - 1).copied().unwrap_or(0.0),
+        });
+        let qm = DMatrix::from_fn(m, m, |i, j| model.sigma2 * loading[i] * loading[j]);
+        let p0 = solve_lyapunov(&t, &qm).map_err(|reason| AnalysisError::UnusableModel {
             model: model.name(),
             reason,
         })?;
@@ -242,11 +242,11 @@ impl StateSpace {
             form: Form::Harvey,
             dim: m,
             transition: t,
-            noise_loading: loading.iter().map(|&v| vec![v]).collect(),
+            noise_loading: DMatrix::from_column_slice(m, 1, loading.as_slice()),
             state_noise_covariance: qm,
-            observation: unit_row(m),
+            observation: unit_vector(m),
             measurement_variance,
-            initial_state: vec![0.0; m],
+            initial_state: DVector::zeros(m),
             initial_covariance: p0,
         })
     }
@@ -269,41 +269,28 @@ impl StateSpace {
         }
         let (p, q) = (model.p(), model.q());
         let m = p.max(q + 1).max(2);
-        let mut a = zeros(m);
-        for (j, &phi) in model.phi.iter().enumerate() {
-            a[0][j] = phi;
-        }
-        for i in 1..m {
-            a[i][i - 1] = 1.0;
-        }
-        let mut b = zeros(m);
-        b[0][0] = 1.0;
-        for (j, &theta) in model.theta.iter().enumerate() {
-            b[0][j + 1] = theta;
-        }
+        let a = DMatrix::from_fn(m, m, |i, j| match i {
+            0 => model.phi.get(j).copied().unwrap_or(0.0),
+            _ if j + 1 == i => 1.0,
+            _ => 0.0,
+        });
+        let b = DMatrix::from_fn(m, m, |i, j| match (i, j) {
+            (0, 0) => 1.0,
+            (0, _) => model.theta.get(j - 1).copied().unwrap_or(0.0),
+            _ => 0.0,
+        });
         let scale = q_scale * model.sigma2;
-        let bqb: Vec<Vec<f64>> = (0..m)
-            .map(|i| {
-                (0..m)
-                    .map(|j| scale * (0..m).map(|k| b[i][k] * b[j][k]).sum::<f64>())
-                    .collect()
-            })
-            .collect();
-        let mut p0 = zeros(m);
-        for i in 0..m {
-            for j in 0..m {
-                p0[i][j] = (0..m).map(|k| a[i][k] * a[j][k]).sum::<f64>() + bqb[i][j];
-            }
-        }
+        let bqb = (&b * b.transpose()).map(|v| scale * v);
+        let p0 = &a * a.transpose() + &bqb;
         Ok(StateSpace {
             form: Form::Paper,
             dim: m,
             transition: a,
             noise_loading: b,
             state_noise_covariance: bqb,
-            observation: unit_row(m),
+            observation: unit_vector(m),
             measurement_variance,
-            initial_state: vec![0.0; m],
+            initial_state: DVector::zeros(m),
             initial_covariance: p0,
         })
     }
@@ -364,24 +351,8 @@ fn check_measurement_variance(r: f64) -> Result<(), AnalysisError> {
     }
 }
 
-fn zeros(m: usize) -> Vec<Vec<f64>> {
-    vec![vec![0.0; m]; m]
-}
-
-fn unit_row(m: usize) -> Vec<f64> {
-    let mut c = vec![0.0; m];
-    c[0] = 1.0;
-    c
-}
-
-fn mat_mul(a: &[Vec<f64>], b: &[Vec<f64>], m: usize) -> Vec<Vec<f64>> {
-    (0..m)
-        .map(|i| {
-            (0..m)
-                .map(|j| (0..m).map(|k| a[i][k] * b[k][j]).sum())
-                .collect()
-        })
-        .collect()
+fn unit_vector(m: usize) -> DVector<f64> {
+    DVector::from_fn(m, |i, _| if i == 0 { 1.0 } else { 0.0 })
 }
 
 /// Largest dimension solved by the Kronecker system; above it the doubling iteration runs.
@@ -389,24 +360,15 @@ const KRONECKER_MAX_DIM: usize = 8;
 
 /// Solves `P = T P T' + Q` for a stable T. Returns a message if the solution is not a finite
 /// covariance (T not stable to working precision).
-pub(crate) fn solve_lyapunov(
-    t: &[Vec<f64>],
-    q: &[Vec<f64>],
-    m: usize,
-) -> Result<Vec<Vec<f64>>, String> {
-    let mut p = if m <= KRONECKER_MAX_DIM {
-        lyapunov_kronecker(t, q, m)?
+pub(crate) fn solve_lyapunov(t: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, String> {
+    let m = t.nrows();
+    let p = if m <= KRONECKER_MAX_DIM {
+        lyapunov_kronecker(t, q)?
     } else {
-        lyapunov_doubling(t, q, m)?
+        lyapunov_doubling(t, q)?
     };
-    for i in 0..m {
-        for j in 0..i {
-            let s = 0.5 * (p[i][j] + p[j][i]);
-            p[i][j] = s;
-            p[j][i] = s;
-        }
-    }
-    if p.iter().flatten().any(|v| !v.is_finite()) || (0..m).any(|i| p[i][i] < 0.0) {
+    let p = (&p + p.transpose()).map(|v| 0.5 * v);
+    if p.iter().any(|v| !v.is_finite()) || p.diagonal().iter().any(|&v| v < 0.0) {
         return Err(
             "the stationary covariance is not finite and non-negative; the model is \
                     too close to non-stationary"
@@ -416,89 +378,100 @@ pub(crate) fn solve_lyapunov(
     Ok(p)
 }
 
-/// `(I - T (x) T) vec P = vec Q`, row-major vec: unknown `i m + j` is `P[i][j]`, and
-/// `(T P T')[i][j] = sum_{k,l} T[i][k] T[j][l] P[k][l]`.
-fn lyapunov_kronecker(t: &[Vec<f64>], q: &[Vec<f64>], m: usize) -> Result<Vec<Vec<f64>>, String> {
+/// `(I - T (x) T) vec P = vec Q` with the column-major `vec` (nalgebra's storage order), for
+/// which `vec(T P T') = (T (x) T) vec P`.
+fn lyapunov_kronecker(t: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, String> {
+    let m = t.nrows();
     let n = m * m;
-    let mut a = vec![0.0; n * n];
-    let mut rhs = vec![0.0; n];
-    for i in 0..m {
-        for j in 0..m {
-            let r = i * m + j;
-            rhs[r] = q[i][j];
-            for k in 0..m {
-                for l in 0..m {
-                    a[r * n + k * m + l] = -t[i][k] * t[j][l];
-                }
-            }
-            a[r * n + r] += 1.0;
-        }
-    }
-    // Gaussian elimination with partial pivoting.
-    for col in 0..n {
-        let piv = (col..n)
-            .max_by(|&x, &y| a[x * n + col].abs().total_cmp(&a[y * n + col].abs()))
-            .unwrap_or(col);
-        let pv = a[piv * n + col];
-        if pv.abs() <= f64::EPSILON * 1e-3 || !pv.is_finite() {
-            return Err(
-                "the Lyapunov system is singular: the transition has a unit-modulus \
-                        eigenvalue"
-                    .into(),
-            );
-        }
-        if piv != col {
-            for c in 0..n {
-                a.swap(piv * n + c, col * n + c);
-            }
-            rhs.swap(piv, col);
-        }
-        for r in col + 1..n {
-            let f = a[r * n + col] / pv;
-            if f != 0.0 {
-                for c in col..n {
-                    a[r * n + c] -= f * a[col * n + c];
-                }
-                rhs[r] -= f * rhs[col];
-            }
-        }
-    }
-    let mut x = vec![0.0; n];
-    for r in (0..n).rev() {
-        let s: f64 = (r + 1..n).map(|c| a[r * n + c] * x[c]).sum();
-        x[r] = (rhs[r] - s) / a[r * n + r];
-    }
-    Ok((0..m).map(|i| x[i * m..(i + 1) * m].to_vec()).collect())
+    let system = DMatrix::identity(n, n) - t.kronecker(t);
+    let lu = system.lu();
+    // A pivot lost to rounding means a unit-modulus eigenvalue of T: the solution would be
+    // rounding noise, not a covariance.
+    let singular = lu
+        .u()
+        .diagonal()
+        .iter()
+        .any(|v| !v.is_finite() || v.abs() <= f64::EPSILON * 1e-3);
+    let x = if singular {
+        None
+    } else {
+        lu.solve(&DVector::from_column_slice(q.as_slice()))
+    };
+    x.map(|x| DMatrix::from_column_slice(m, m, x.as_slice()))
+        .ok_or_else(|| {
+            "the Lyapunov system is singular: the transition has a unit-modulus eigenvalue".into()
+        })
 }
 
 /// Doubling: after k steps `P = sum_{h < 2^k} T^h Q T'^h`; stops when the added term no
 /// longer changes P in the last bit.
-fn lyapunov_doubling(t: &[Vec<f64>], q: &[Vec<f64>], m: usize) -> Result<Vec<Vec<f64>>, String> {
-    let mut a = t.to_vec();
-    let mut p = q.to_vec();
+fn lyapunov_doubling(t: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, String> {
+    let mut a = t.clone();
+    let mut p = q.clone();
     for _ in 0..100 {
-        let ap = mat_mul(&a, &p, m);
-        let mut delta_max = 0.0f64;
-        let mut p_max = 0.0f64;
-        for i in 0..m {
-            for j in 0..m {
-                let d: f64 = (0..m).map(|k| ap[i][k] * a[j][k]).sum();
-                p[i][j] += d;
-                delta_max = delta_max.max(d.abs());
-                p_max = p_max.max(p[i][j].abs());
-            }
-        }
+        let d = &a * &p * a.transpose();
+        p += &d;
+        let p_max = p.amax();
         if !p_max.is_finite() {
             break;
         }
-        if delta_max <= f64::EPSILON * 1e-2 * p_max {
+        if d.amax() <= f64::EPSILON * 1e-2 * p_max {
             return Ok(p);
         }
-        a = mat_mul(&a, &a, m);
+        a = &a * &a;
     }
     Err(
         "the doubling iteration for the stationary covariance did not converge; the model is \
          too close to non-stationary"
             .into(),
     )
+}
+
+/// The JSON form of the state space's matrices and vectors: a matrix is an array of its rows,
+/// a vector a flat array, as in the report and the OpenAPI schema.
+mod json {
+    pub(super) mod matrix {
+        use nalgebra::DMatrix;
+        use serde::de::Error;
+        use serde::ser::SerializeSeq;
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub(crate) fn serialize<S: Serializer>(m: &DMatrix<f64>, s: S) -> Result<S::Ok, S::Error> {
+            let mut seq = s.serialize_seq(Some(m.nrows()))?;
+            for row in m.row_iter() {
+                seq.serialize_element(&row.iter().collect::<Vec<_>>())?;
+            }
+            seq.end()
+        }
+
+        #[derive(Deserialize)]
+        #[serde(transparent)]
+        struct Row(Vec<f64>);
+
+        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(
+            d: D,
+        ) -> Result<DMatrix<f64>, D::Error> {
+            let rows = Vec::<Row>::deserialize(d)?;
+            let ncols = rows.first().map_or(0, |r| r.0.len());
+            if rows.iter().any(|r| r.0.len() != ncols) {
+                return Err(D::Error::custom("matrix rows have different lengths"));
+            }
+            Ok(DMatrix::from_fn(rows.len(), ncols, |i, j| rows[i].0[j]))
+        }
+    }
+
+    pub(super) mod vector {
+        use nalgebra::DVector;
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub(crate) fn serialize<S: Serializer>(v: &DVector<f64>, s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq(v.iter())
+        }
+
+        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(
+            d: D,
+        ) -> Result<DVector<f64>, D::Error> {
+            Vec::<f64>::deserialize(d).map(DVector::from_vec)
+        }
+    }
 }

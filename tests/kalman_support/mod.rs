@@ -60,6 +60,11 @@ pub fn matrix(v: &Value) -> Vec<Vec<f64>> {
     v.as_array().expect("array").iter().map(f64s).collect()
 }
 
+/// The rows of a state-space matrix, to compare with the reference's nested arrays.
+pub fn rows(m: &nalgebra::DMatrix<f64>) -> Vec<Vec<f64>> {
+    m.row_iter().map(|r| r.iter().copied().collect()).collect()
+}
+
 pub fn num(v: &Value) -> f64 {
     v.as_f64().expect("number")
 }
