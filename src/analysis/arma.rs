@@ -28,7 +28,10 @@
 //! O(M) memory. Step 3 is one more streaming pass (Z, V, W generated block by block; for the
 //! low orders of the paper's candidates the two all-pole recursions Z and V run interleaved in
 //! one loop, so their latency chains overlap). The
-//! small systems are solved by nalgebra's Cholesky decomposition in f64. [`long_ar_residuals`] and
+//! small systems are solved by nalgebra's Cholesky decomposition in f64. The all-pole filters
+//! and the Gram sums use fused multiply-adds where [`cpu::features`] allows
+//! (`DRIFTLAB_PORTABLE=1` forces their portable twins, which agree to rounding; the unit
+//! tests hold each kernel to its twin). [`long_ar_residuals`] and
 //! [`hannan_rissanen_from_residuals`] offer the same computation with a stored residual
 //! series (N - L values) for callers that want the residuals.
 
@@ -873,8 +876,7 @@ fn iir_n<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) 
     iir_kernel::<ORD, false>(c, input, out, h);
 }
 
-/// With fused multiply-adds the serial dependency per sample is one FMA instead of a
-/// multiply and an add.
+/// Fused multiply-adds shorten the serial dependency from one output to the next.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "fma")]
 fn iir_fma<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
@@ -996,7 +998,7 @@ fn iir_pair_kernel<const Q: usize, const P: usize, const FMA: bool>(
 
 /// Upper triangle of the Gram matrix of `cols` (equal lengths, at most 13 columns):
 /// `out[a * C + b] = sum_i cols[a][i] cols[b][i]` for `a <= b`. One sweep loads every column
-/// once per row and forms all products (far fewer loads than separate dot products);
+/// once per row and forms all products (fewer loads than separate dot products);
 /// AVX2+FMA when the CPU has it.
 fn gram_block(cols: &[&[f64]], out: &mut [f64]) {
     match cols.len() {
@@ -1141,7 +1143,11 @@ mod tests {
         gram_kernel::<5, false>(cols5, &mut want);
         for a in 0..5 {
             for b in a..5 {
-                let bound: f64 = cols[a].iter().zip(cols[b]).map(|(u, v)| (u * v).abs()).sum();
+                let bound: f64 = cols[a]
+                    .iter()
+                    .zip(cols[b])
+                    .map(|(u, v)| (u * v).abs())
+                    .sum();
                 let (g, w) = (got[a * 5 + b], want[a * 5 + b]);
                 assert!((g - w).abs() <= 1e-13 * bound, "({a},{b}): {g} vs {w}");
                 if cpu::features() == cpu::Features::default() {

@@ -6,14 +6,20 @@
 //! filtered values and innovations asked for, adds the squared innovations to the running
 //! sum, and leaves the state as a single call over the concatenated input would (chunked
 //! input gives the batch output bit for bit).
+//!
+//! For m <= 8 the loop runs on fixed-size arrays, specialised to the sparsity of `A` found
+//! when the steady state is entered ([`Structure`]: the Harvey form's observer pattern, the
+//! paper's companion pattern, or dense), so structural zeros and ones cost nothing. The loop
+//! is bound by the dependency from one sample's state to the next, so the component `s_0`,
+//! the only short feedback loop, is carried ahead of the others. Above m = 8 a dense loop
+//! over slices runs. The specialisation is kept because the full pipeline depends on it (the
+//! A/B in BENCHMARKS.md, "A/B: linear-algebra core").
 //! Complexity: O(m^2) per sample, O(m^2) memory, no allocation per sample.
 
 // Matrix code indexes rows and columns explicitly; iterator chains would hide the formulas.
 #![allow(clippy::needless_range_loop)]
 
 use nalgebra::{DMatrix, DVector};
-
-use crate::analysis::cpu;
 
 /// Coefficients of the steady-state recursion.
 #[derive(Debug, Clone)]
@@ -26,11 +32,6 @@ pub(super) struct SteadyState {
     /// `C K`.
     ck: f64,
     structure: Structure,
-    /// The recursion on the prediction for m = 2, when the CPU fuses multiply-adds.
-    two: Option<TwoState>,
-    /// `(s_0, y)` of the last sample of a [`TwoState`] stretch, from which the next chunk
-    /// continues it exactly as one call would.
-    two_carry: Option<(f64, f64)>,
     /// Scratch of the dense loop.
     next: Vec<f64>,
 }
@@ -40,20 +41,14 @@ impl SteadyState {
         let m = c.len();
         let a_rows: Vec<f64> = (0..m * m).map(|k| a[(k / m, k % m)]).collect();
         let structure = Structure::detect(&a_rows, c.as_slice(), m);
-        let mut st = SteadyState {
+        SteadyState {
             a: a_rows,
             b: b.as_slice().to_vec(),
             c: c.as_slice().to_vec(),
             ck,
             structure,
-            two: None,
-            two_carry: None,
             next: vec![0.0; m],
-        };
-        if cpu::features().fma {
-            st.two = TwoState::new(&st);
         }
-        st
     }
 
     /// Filters `y` from the state `s` (see the module doc); returns the samples filtered.
@@ -67,31 +62,7 @@ impl SteadyState {
     ) -> usize {
         match s.len() {
             1 => self.fixed::<1, WF, WV>(s, ssq, y, f, v),
-            2 => match self.two {
-                Some(two) => {
-                    let mut st = [s[0], s[1]];
-                    // SAFETY: `two` is set only when `cpu::features()` reports FMA, the
-                    // function's only requirement.
-                    #[cfg(target_arch = "x86_64")]
-                    let n = unsafe {
-                        steady_loop_two_fma::<WF, WV>(
-                            &two,
-                            &mut st,
-                            &mut self.two_carry,
-                            ssq,
-                            y,
-                            f,
-                            v,
-                        )
-                    };
-                    #[cfg(not(target_arch = "x86_64"))]
-                    let n =
-                        steady_loop_two::<WF, WV>(&two, &mut st, &mut self.two_carry, ssq, y, f, v);
-                    s.copy_from_slice(&st);
-                    n
-                }
-                None => self.fixed::<2, WF, WV>(s, ssq, y, f, v),
-            },
+            2 => self.fixed::<2, WF, WV>(s, ssq, y, f, v),
             3 => self.fixed::<3, WF, WV>(s, ssq, y, f, v),
             4 => self.fixed::<4, WF, WV>(s, ssq, y, f, v),
             5 => self.fixed::<5, WF, WV>(s, ssq, y, f, v),
@@ -210,7 +181,7 @@ fn dot_fixed<const M: usize>(a: &[f64; M], b: &[f64; M]) -> f64 {
 /// With `C = e_1` only the first column of `A` differs from `T`, so the two ARMA forms keep
 /// their pattern. Skipping the structural zeros and ones matters because the loop is bound
 /// by the latency of the dependency chain from one sample to the next, not by arithmetic: a
-/// term `0 * s_j` still puts a multiply and an add on that chain.
+/// term `0 * s_j` still lengthens that chain.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Structure {
     /// `C = e_1`, `A[i][j] = [j == i + 1]` for `j >= 1` (the Harvey form):
@@ -331,8 +302,8 @@ struct DenseStep<const M: usize> {
 impl<const M: usize> DenseStep<M> {
     #[inline(always)]
     fn row(&self, i: usize, s: &[f64; M], y: f64) -> f64 {
-        // The diagonal term joins last, so each component's own loop is one multiply and
-        // one add long.
+        // The diagonal term joins last, so each component's own feedback loop is as short
+        // as it can be.
         let mut acc = self.b[i] * y;
         for j in 0..M {
             if j != i {
@@ -368,8 +339,8 @@ impl<const M: usize> Recurrence<M> for DenseStep<M> {
 ///
 /// The loop is bound by the latency from one sample's state to the next, not by arithmetic.
 /// Computing all components of the next state side by side invites the compiler to pack
-/// them into vector registers, and the shuffles that needs lengthen the s_0 feedback loop
-/// (measured 4.3 vs 3.2 ns per sample for m = 2). So components 1.. of state k are computed
+/// them into vector registers, and the shuffles that needs lengthen the s_0 feedback loop.
+/// So components 1.. of state k are computed
 /// at the start of step k, from state k-1 and y(k-1), and only s_0 is carried ahead: the
 /// same operations in the same order, hence the same numbers, with nothing to pack.
 /// Kept out of line so that each instantiation is register-allocated on its own.
@@ -421,127 +392,6 @@ fn steady_loop<const M: usize, const WF: bool, const WV: bool, R: Recurrence<M>>
         cur[1..].copy_from_slice(&r[1..]);
         *s = cur;
     }
-    *ssq = sum;
-    done
-}
-
-/// The steady state of a two-dimensional state with `C = e_1` and `A[1][1] = 0` (the
-/// Observer and Companion structures at m = 2: ARMA(1,1), ARMA(2,1), AR(2) in the Harvey
-/// form and every model in the paper's form), as one recursion on the predicted
-/// observation `s_0`:
-/// `s_1(k+1) = b_1 y(k) + A_10 s_0(k)` and `s_0(k+1) = b_0 y(k) + A_01 s_1(k) + A_00 s_0(k)`
-/// give `s_0(k+1) = A_00 s_0(k) + w(k)` with
-/// `w(k) = A_01 A_10 s_0(k-1) + (b_0 y(k) + A_01 b_1 y(k-1))`.
-///
-/// Why: the loop is bound by the chain from one `s_0` to the next. Through the two-state
-/// form that chain is a multiply and an add per sample plus, every second sample, the path
-/// through `s_1`; here it is one fused multiply-add per sample, as `w(k)` depends only on
-/// `s_0(k-1)` and the inputs. Measured (`cargo bench --bench kalman`, 4096-sample blocks
-/// from cache, ARMA(2,1)): 0.020 s instead of 0.033-0.038 s (paper form) and 0.027-0.029 s
-/// (Harvey form) per 1e7 samples. The products `A_01 A_10` and `A_01 b_1` are rounded
-/// once, so the values differ from the two-state loop's in the last bits only.
-#[derive(Debug, Clone, Copy)]
-struct TwoState {
-    a00: f64,
-    a01: f64,
-    a10: f64,
-    b0: f64,
-    b1: f64,
-    /// `A_01 A_10` and `A_01 b_1`.
-    a01_a10: f64,
-    a01_b1: f64,
-    ck: f64,
-}
-
-impl TwoState {
-    fn new(st: &SteadyState) -> Option<Self> {
-        let two = st.a.len() == 4 && st.a[3] == 0.0 && st.structure != Structure::Dense;
-        two.then(|| Self {
-            a00: st.a[0],
-            a01: st.a[1],
-            a10: st.a[2],
-            b0: st.b[0],
-            b1: st.b[1],
-            a01_a10: st.a[1] * st.a[2],
-            a01_b1: st.a[1] * st.b[1],
-            ck: st.ck,
-        })
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "fma")]
-fn steady_loop_two_fma<const WF: bool, const WV: bool>(
-    two: &TwoState,
-    s: &mut [f64; 2],
-    carry: &mut Option<(f64, f64)>,
-    ssq: &mut f64,
-    y: &[f64],
-    out_f: &mut [f64],
-    out_v: &mut [f64],
-) -> usize {
-    steady_loop_two::<WF, WV>(two, s, carry, ssq, y, out_f, out_v)
-}
-
-/// [`steady_loop`] for a [`TwoState`] recursion: writes the filtered values (if `WF`) and
-/// innovations (if `WV`), adds the squared innovations to `ssq`, stops before a non-finite
-/// sample and returns how many samples it filtered; `s` is the state before the first
-/// sample and after the last. `carry`, the last `(s_0, y)` of the previous call of the same
-/// stretch, makes `w` of the first sample the one a single call would have formed, so
-/// chunked input gives the batch output bit for bit.
-#[inline(always)]
-fn steady_loop_two<const WF: bool, const WV: bool>(
-    two: &TwoState,
-    s: &mut [f64; 2],
-    carry: &mut Option<(f64, f64)>,
-    ssq: &mut f64,
-    y: &[f64],
-    out_f: &mut [f64],
-    out_v: &mut [f64],
-) -> usize {
-    let n = y.len();
-    if n == 0 || !y[0].is_finite() {
-        return 0;
-    }
-    let out_f = if WF { &mut out_f[..n] } else { out_f };
-    let out_v = if WV { &mut out_v[..n] } else { out_v };
-    let mut sum = *ssq;
-    let mut s0 = s[0];
-    let mut w = match *carry {
-        Some((s0_prev, y_prev)) => two
-            .a01_a10
-            .mul_add(s0_prev, two.b0.mul_add(y[0], two.a01_b1 * y_prev)),
-        // The stretch's first sample: from the state's own s_1.
-        None => two.a01.mul_add(s[1], two.b0 * y[0]),
-    };
-    let (mut last_y, mut last_s0) = (0.0, 0.0);
-    let mut done = 0;
-    for k in 0..n {
-        let yk = y[k];
-        if !yk.is_finite() {
-            break;
-        }
-        let v = yk - s0;
-        if WF {
-            out_f[k] = two.ck.mul_add(v, s0);
-        }
-        if WV {
-            out_v[k] = v;
-        }
-        sum = v.mul_add(v, sum);
-        let next = two.a00.mul_add(s0, w);
-        // A non-finite y(k+1) only reaches w(k+1), which is not used: the loop stops there.
-        let y_next = if k + 1 < n { y[k + 1] } else { 0.0 };
-        w = two
-            .a01_a10
-            .mul_add(s0, two.b0.mul_add(y_next, two.a01_b1 * yk));
-        (last_y, last_s0) = (yk, s0);
-        s0 = next;
-        done = k + 1;
-    }
-    s[0] = s0;
-    s[1] = two.b1.mul_add(last_y, two.a10 * last_s0);
-    *carry = Some((last_s0, last_y));
     *ssq = sum;
     done
 }
