@@ -29,9 +29,10 @@
 //! low orders of the paper's candidates the two all-pole recursions Z and V run interleaved in
 //! one loop, so their latency chains overlap). The
 //! small systems are solved by nalgebra's Cholesky decomposition in f64. The all-pole filters
-//! and the Gram sums use fused multiply-adds where [`cpu::features`] allows
-//! (`DRIFTLAB_PORTABLE=1` forces their portable twins, which agree to rounding; the unit
-//! tests hold each kernel to its twin). [`long_ar_residuals`] and
+//! and the Gram sums round with fused multiply-adds on every CPU; where [`cpu::features`]
+//! allows they are compiled with the FMA (and AVX2) instructions, otherwise the same code
+//! calls the software `fma` (`DRIFTLAB_PORTABLE=1` forces that twin). Both give the same
+//! bits; the unit tests hold each kernel to its twin. [`long_ar_residuals`] and
 //! [`hannan_rissanen_from_residuals`] offer the same computation with a stored residual
 //! series (N - L values) for callers that want the residuals.
 
@@ -873,28 +874,24 @@ fn iir_n<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) 
             return;
         }
     }
-    iir_kernel::<ORD, false>(c, input, out, h);
+    iir_kernel::<ORD>(c, input, out, h);
 }
 
-/// Fused multiply-adds shorten the serial dependency from one output to the next.
+/// [`iir_kernel`] compiled with the FMA instruction: the same operations, so the same bits,
+/// but `f64::mul_add` is one instruction instead of a call.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "fma")]
 fn iir_fma<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
-    iir_kernel::<ORD, true>(c, input, out, h);
+    iir_kernel::<ORD>(c, input, out, h);
 }
 
 #[inline(always)]
-fn iir_kernel<const ORD: usize, const FMA: bool>(
-    c: &[f64],
-    input: &[f64],
-    out: &mut [f64],
-    h: usize,
-) {
+fn iir_kernel<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
     let coef: [f64; ORD] = std::array::from_fn(|j| c[j]);
     // state[j] = the output j + 1 steps back
     let mut state: [f64; ORD] = std::array::from_fn(|j| out[h - 1 - j]);
     for (o, &v) in out[h..h + input.len()].iter_mut().zip(input) {
-        *o = all_pole_step::<ORD, FMA>(&coef, &mut state, v);
+        *o = all_pole_step::<ORD>(&coef, &mut state, v);
     }
 }
 
@@ -934,7 +931,7 @@ fn iir_pair_n<const Q: usize, const P: usize>(
             return;
         }
     }
-    iir_pair_kernel::<Q, P, false>(cz, cv, u, zb, vb, h);
+    iir_pair_kernel::<Q, P>(cz, cv, u, zb, vb, h);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -947,24 +944,17 @@ fn iir_pair_fma<const Q: usize, const P: usize>(
     vb: &mut [f64],
     h: usize,
 ) {
-    iir_pair_kernel::<Q, P, true>(cz, cv, u, zb, vb, h);
+    iir_pair_kernel::<Q, P>(cz, cv, u, zb, vb, h);
 }
 
 /// One all-pole step, as [`iir_kernel`] forms it: `y = v + sum_j coef_j state_j`, summed from
-/// the oldest term, then the state shifted.
+/// the oldest term with fused multiply-adds (in software where the CPU has no FMA, so every
+/// CPU gives the same bits), then the state shifted.
 #[inline(always)]
-fn all_pole_step<const ORD: usize, const FMA: bool>(
-    coef: &[f64; ORD],
-    state: &mut [f64; ORD],
-    v: f64,
-) -> f64 {
+fn all_pole_step<const ORD: usize>(coef: &[f64; ORD], state: &mut [f64; ORD], v: f64) -> f64 {
     let mut y = v;
     for j in (0..ORD).rev() {
-        y = if FMA {
-            coef[j].mul_add(state[j], y)
-        } else {
-            y + coef[j] * state[j]
-        };
+        y = coef[j].mul_add(state[j], y);
     }
     for j in (1..ORD).rev() {
         state[j] = state[j - 1];
@@ -976,7 +966,7 @@ fn all_pole_step<const ORD: usize, const FMA: bool>(
 }
 
 #[inline(always)]
-fn iir_pair_kernel<const Q: usize, const P: usize, const FMA: bool>(
+fn iir_pair_kernel<const Q: usize, const P: usize>(
     cz: &[f64],
     cv: &[f64],
     u: &[f64],
@@ -990,9 +980,9 @@ fn iir_pair_kernel<const Q: usize, const P: usize, const FMA: bool>(
     let mut state_z: [f64; Q] = std::array::from_fn(|j| zb[h - 1 - j]);
     let mut state_v: [f64; P] = std::array::from_fn(|j| vb[h - 1 - j]);
     for ((&ui, zo), vo) in u.iter().zip(&mut zb[h..h + b]).zip(&mut vb[h..h + b]) {
-        let z = all_pole_step::<Q, FMA>(&coef_z, &mut state_z, ui);
+        let z = all_pole_step::<Q>(&coef_z, &mut state_z, ui);
         *zo = z;
-        *vo = all_pole_step::<P, FMA>(&coef_v, &mut state_v, z);
+        *vo = all_pole_step::<P>(&coef_v, &mut state_v, z);
     }
 }
 
@@ -1028,17 +1018,17 @@ fn gram_c<const C: usize>(cols: &[&[f64]], out: &mut [f64]) {
             return;
         }
     }
-    gram_kernel::<C, false>(cols, out);
+    gram_kernel::<C>(cols, out);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn gram_avx2<const C: usize>(cols: &[&[f64]; C], out: &mut [f64]) {
-    gram_kernel::<C, true>(cols, out);
+    gram_kernel::<C>(cols, out);
 }
 
 #[inline(always)]
-fn gram_kernel<const C: usize, const FMA: bool>(cols: &[&[f64]; C], out: &mut [f64]) {
+fn gram_kernel<const C: usize>(cols: &[&[f64]; C], out: &mut [f64]) {
     const LANES: usize = 4;
     let n = cols.iter().map(|c| c.len()).min().unwrap_or(0);
     let body = n - n % LANES;
@@ -1053,11 +1043,7 @@ fn gram_kernel<const C: usize, const FMA: bool>(cols: &[&[f64]; C], out: &mut [f
         for a in 0..C {
             for b in a..C {
                 for l in 0..LANES {
-                    acc[a][b][l] = if FMA {
-                        v[a][l].mul_add(v[b][l], acc[a][b][l])
-                    } else {
-                        acc[a][b][l] + v[a][l] * v[b][l]
-                    };
+                    acc[a][b][l] = v[a][l].mul_add(v[b][l], acc[a][b][l]);
                 }
             }
         }
@@ -1090,10 +1076,8 @@ mod tests {
         v.iter().fold(0.0f64, |a, x| a.max(x.abs()))
     }
 
-    // Twin test: the dispatched all-pole filters (the FMA kernels where the CPU has FMA and
-    // DRIFTLAB_PORTABLE is unset) against the portable kernel. Fused and separate rounding
-    // differ by an ulp per step; the filters are stable, so the outputs agree to 1e-12 of
-    // their magnitude (bit for bit when the portable path is forced).
+    // Twin test: the dispatched all-pole filters (the FMA build where the CPU has FMA and
+    // DRIFTLAB_PORTABLE is unset) against the portable kernel, bit for bit.
     #[test]
     fn all_pole_filters_match_their_portable_twin() {
         const H: usize = 8;
@@ -1107,31 +1091,23 @@ mod tests {
             portable_iir(&cz[..q], &u, &mut z_ref, H);
             let z_in = z_ref[H..].to_vec();
             portable_iir(&cv[..p], &z_in, &mut v_ref, H);
-            for (got, want) in [(&zb, &z_ref), (&vb, &v_ref)] {
-                let scale = max_abs(want);
-                for (a, b) in got.iter().zip(want.iter()) {
-                    assert!((a - b).abs() <= 1e-12 * scale, "q {q} p {p}: {a} vs {b}");
-                }
-            }
-            if cpu::features() == cpu::Features::default() {
-                assert_eq!(zb, z_ref);
-                assert_eq!(vb, v_ref);
-            }
+            assert!(max_abs(&vb) > 1.0, "the test signal passes the filters");
+            assert_eq!(zb, z_ref, "q {q} p {p}");
+            assert_eq!(vb, v_ref, "q {q} p {p}");
         }
     }
 
     fn portable_iir(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
         match c.len() {
-            1 => iir_kernel::<1, false>(c, input, out, h),
-            2 => iir_kernel::<2, false>(c, input, out, h),
-            3 => iir_kernel::<3, false>(c, input, out, h),
+            1 => iir_kernel::<1>(c, input, out, h),
+            2 => iir_kernel::<2>(c, input, out, h),
+            3 => iir_kernel::<3>(c, input, out, h),
             _ => unreachable!("orders 1..=3 in this test"),
         }
     }
 
-    // Twin test: the dispatched Gram sums (AVX2 + FMA where available) against the portable
-    // kernel, within 1e-13 of the sum of the absolute products (bit for bit when the
-    // portable path is forced).
+    // Twin test: the dispatched Gram sums (the AVX2 + FMA build where available) against the
+    // portable kernel, bit for bit.
     #[test]
     fn gram_sums_match_their_portable_twin() {
         let x = signal(4096 + 11);
@@ -1140,19 +1116,12 @@ mod tests {
         gram_block(&cols, &mut got);
         let cols5: &[&[f64]; 5] = cols.as_slice().try_into().expect("five columns");
         let mut want = [0.0; 25];
-        gram_kernel::<5, false>(cols5, &mut want);
+        gram_kernel::<5>(cols5, &mut want);
         for a in 0..5 {
             for b in a..5 {
-                let bound: f64 = cols[a]
-                    .iter()
-                    .zip(cols[b])
-                    .map(|(u, v)| (u * v).abs())
-                    .sum();
                 let (g, w) = (got[a * 5 + b], want[a * 5 + b]);
-                assert!((g - w).abs() <= 1e-13 * bound, "({a},{b}): {g} vs {w}");
-                if cpu::features() == cpu::Features::default() {
-                    assert_eq!(g.to_bits(), w.to_bits());
-                }
+                assert!(w.abs() > 0.0, "({a},{b}) is a real sum");
+                assert_eq!(g.to_bits(), w.to_bits(), "({a},{b}): {g} vs {w}");
             }
         }
     }

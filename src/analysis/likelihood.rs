@@ -20,11 +20,11 @@
 //! steady F. The numbers agree with the filter's to rounding (the same model, the same F); a
 //! non-finite sample is counted as the filter counts it.
 //!
-//! Contract: [`gaussian_loglik`] and [`gaussian_loglik_streamed`] return the same value for
-//! the same input. Complexity: O(N m^2) time after a transient of typically tens of samples
-//! (O(N p) for a pure AR); memory the residual buffer (N values, caller-owned, capacity
-//! reused) and O(m^2), or, in the streamed form used by model selection, one block of 4096
-//! prediction errors instead of the buffer.
+//! Contract: [`gaussian_loglik`] and its streamed form `gaussian_loglik_streamed` return the
+//! same value for the same input. Complexity: O(N m^2) time after a transient of typically
+//! tens of samples (O(N p) for a pure AR); memory the residual buffer (N values,
+//! caller-owned, capacity reused) and O(m^2), or, in the streamed form used by model
+//! selection, one block of 4096 prediction errors instead of the buffer.
 
 use super::ar::prediction_errors;
 use super::kalman::{KalmanFilter, KalmanOptions};
