@@ -28,16 +28,22 @@
 //! O(M) memory. Step 3 is one more streaming pass (Z, V, W generated block by block; for the
 //! low orders of the paper's candidates the two all-pole recursions Z and V run interleaved in
 //! one loop, so their latency chains overlap). The
-//! small systems are solved by Cholesky in f64. [`long_ar_residuals`] and
+//! small systems are solved by nalgebra's Cholesky decomposition in f64. The all-pole filters
+//! and the Gram sums round with fused multiply-adds on every CPU; where [`cpu::features`]
+//! allows they are compiled with the FMA (and AVX2) instructions, otherwise the same code
+//! calls the software `fma` (`DRIFTLAB_PORTABLE=1` forces that twin). Both give the same
+//! bits; the unit tests hold each kernel to its twin. [`long_ar_residuals`] and
 //! [`hannan_rissanen_from_residuals`] offer the same computation with a stored residual
 //! series (N - L values) for callers that want the residuals.
 
+use nalgebra::{DMatrix, DVector};
 use realfft::RealFftPlanner;
 use realfft::num_complex::Complex;
 use serde::{Deserialize, Serialize};
 
 use super::ar::{is_invertible, is_stationary, prediction_errors, yule_walker};
 use super::correlation::{accurate_mean, demeaned_autocovariance_checked, worker_count};
+use super::cpu;
 use super::{AnalysisError, ArmaModel};
 
 /// Largest AR order accepted.
@@ -662,71 +668,37 @@ fn conditional_least_squares(
 /// Rows per block: the block's columns stay in cache while all their products are summed.
 const FOLD_ROWS: usize = 4096;
 
-/// Accumulated `X'X` (row-major k x k), `X'y`, `y'y` and the row count.
+/// Accumulated `X'X`, `X'y`, `y'y` and the row count.
 #[derive(Debug, Clone)]
 struct NormalEquations {
-    k: usize,
-    xtx: Vec<f64>,
-    xty: Vec<f64>,
+    xtx: DMatrix<f64>,
+    xty: DVector<f64>,
     yty: f64,
     rows: usize,
 }
 
 impl NormalEquations {
-    /// Least-squares coefficients by Cholesky; `None` if `X'X` is not positive definite.
+    /// Least-squares coefficients by Cholesky; `None` if `X'X` is not positive definite to
+    /// working precision.
     fn solve(&self) -> Option<Vec<f64>> {
-        let k = self.k;
-        let mut l = vec![0.0; k * k];
-        for i in 0..k {
-            for j in 0..=i {
-                let mut s = self.xtx[i * k + j];
-                for r in 0..j {
-                    s -= l[i * k + r] * l[j * k + r];
-                }
-                if i == j {
-                    // Relative pivot test: a pivot lost to rounding means collinear columns.
-                    if s.is_nan() || s <= 1e-13 * self.xtx[i * k + i] {
-                        return None;
-                    }
-                    l[i * k + i] = s.sqrt();
-                } else {
-                    l[i * k + j] = s / l[j * k + j];
-                }
-            }
+        let chol = self.xtx.clone().cholesky()?;
+        // Relative pivot test: a pivot lost to rounding means collinear columns.
+        let l = chol.l_dirty();
+        let collinear = (0..self.xtx.nrows()).any(|i| {
+            let pivot = l[(i, i)] * l[(i, i)];
+            pivot.is_nan() || pivot <= 1e-13 * self.xtx[(i, i)]
+        });
+        if collinear {
+            return None;
         }
-        let mut z = vec![0.0; k];
-        for i in 0..k {
-            let mut s = self.xty[i];
-            for r in 0..i {
-                s -= l[i * k + r] * z[r];
-            }
-            z[i] = s / l[i * k + i];
-        }
-        let mut b = vec![0.0; k];
-        for i in (0..k).rev() {
-            let mut s = z[i];
-            for r in i + 1..k {
-                s -= l[r * k + i] * b[r];
-            }
-            b[i] = s / l[i * k + i];
-        }
-        Some(b)
+        Some(chol.solve(&self.xty).as_slice().to_vec())
     }
 
     /// Sum of squared residuals `y'y - 2 b'X'y + b'X'X b` at coefficients `b`.
     fn ssr(&self, b: &[f64]) -> f64 {
-        let k = self.k;
-        let mut quad = 0.0;
-        let mut lin = 0.0;
-        for i in 0..k {
-            lin += b[i] * self.xty[i];
-            let row: f64 = self.xtx[i * k..(i + 1) * k]
-                .iter()
-                .zip(b)
-                .map(|(g, bj)| g * bj)
-                .sum();
-            quad += b[i] * row;
-        }
+        let b = DVector::from_column_slice(b);
+        let quad = b.dot(&(&self.xtx * &b));
+        let lin = b.dot(&self.xty);
         (self.yty - 2.0 * lin + quad).max(0.0)
     }
 }
@@ -786,17 +758,13 @@ impl GramAccumulator {
         self.rows += other.rows;
     }
 
-    fn finish(mut self) -> NormalEquations {
+    fn finish(self) -> NormalEquations {
         let k = self.k;
-        for a in 0..k {
-            for b in 0..a {
-                self.xtx[a * k + b] = self.xtx[b * k + a];
-            }
-        }
+        // The upper triangle holds the sums; the lower is its mirror.
+        let xtx = DMatrix::from_fn(k, k, |a, b| self.xtx[a.min(b) * k + a.max(b)]);
         NormalEquations {
-            k,
-            xtx: self.xtx,
-            xty: self.xty,
+            xtx,
+            xty: DVector::from_vec(self.xty),
             yty: self.yty,
             rows: self.rows,
         }
@@ -900,35 +868,30 @@ fn iir(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
 fn iir_n<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("fma") {
+        if cpu::features().fma {
             // SAFETY: the CPU supports FMA (checked just above).
             unsafe { iir_fma::<ORD>(c, input, out, h) };
             return;
         }
     }
-    iir_kernel::<ORD, false>(c, input, out, h);
+    iir_kernel::<ORD>(c, input, out, h);
 }
 
-/// With fused multiply-adds the serial dependency per sample is one FMA instead of a
-/// multiply and an add.
+/// [`iir_kernel`] compiled with the FMA instruction: the same operations, so the same bits,
+/// but `f64::mul_add` is one instruction instead of a call.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "fma")]
 fn iir_fma<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
-    iir_kernel::<ORD, true>(c, input, out, h);
+    iir_kernel::<ORD>(c, input, out, h);
 }
 
 #[inline(always)]
-fn iir_kernel<const ORD: usize, const FMA: bool>(
-    c: &[f64],
-    input: &[f64],
-    out: &mut [f64],
-    h: usize,
-) {
+fn iir_kernel<const ORD: usize>(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
     let coef: [f64; ORD] = std::array::from_fn(|j| c[j]);
     // state[j] = the output j + 1 steps back
     let mut state: [f64; ORD] = std::array::from_fn(|j| out[h - 1 - j]);
     for (o, &v) in out[h..h + input.len()].iter_mut().zip(input) {
-        *o = all_pole_step::<ORD, FMA>(&coef, &mut state, v);
+        *o = all_pole_step::<ORD>(&coef, &mut state, v);
     }
 }
 
@@ -962,13 +925,13 @@ fn iir_pair_n<const Q: usize, const P: usize>(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("fma") {
+        if cpu::features().fma {
             // SAFETY: the CPU supports FMA (checked just above).
             unsafe { iir_pair_fma::<Q, P>(cz, cv, u, zb, vb, h) };
             return;
         }
     }
-    iir_pair_kernel::<Q, P, false>(cz, cv, u, zb, vb, h);
+    iir_pair_kernel::<Q, P>(cz, cv, u, zb, vb, h);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -981,24 +944,17 @@ fn iir_pair_fma<const Q: usize, const P: usize>(
     vb: &mut [f64],
     h: usize,
 ) {
-    iir_pair_kernel::<Q, P, true>(cz, cv, u, zb, vb, h);
+    iir_pair_kernel::<Q, P>(cz, cv, u, zb, vb, h);
 }
 
 /// One all-pole step, as [`iir_kernel`] forms it: `y = v + sum_j coef_j state_j`, summed from
-/// the oldest term, then the state shifted.
+/// the oldest term with fused multiply-adds (in software where the CPU has no FMA, so every
+/// CPU gives the same bits), then the state shifted.
 #[inline(always)]
-fn all_pole_step<const ORD: usize, const FMA: bool>(
-    coef: &[f64; ORD],
-    state: &mut [f64; ORD],
-    v: f64,
-) -> f64 {
+fn all_pole_step<const ORD: usize>(coef: &[f64; ORD], state: &mut [f64; ORD], v: f64) -> f64 {
     let mut y = v;
     for j in (0..ORD).rev() {
-        y = if FMA {
-            coef[j].mul_add(state[j], y)
-        } else {
-            y + coef[j] * state[j]
-        };
+        y = coef[j].mul_add(state[j], y);
     }
     for j in (1..ORD).rev() {
         state[j] = state[j - 1];
@@ -1010,7 +966,7 @@ fn all_pole_step<const ORD: usize, const FMA: bool>(
 }
 
 #[inline(always)]
-fn iir_pair_kernel<const Q: usize, const P: usize, const FMA: bool>(
+fn iir_pair_kernel<const Q: usize, const P: usize>(
     cz: &[f64],
     cv: &[f64],
     u: &[f64],
@@ -1024,15 +980,15 @@ fn iir_pair_kernel<const Q: usize, const P: usize, const FMA: bool>(
     let mut state_z: [f64; Q] = std::array::from_fn(|j| zb[h - 1 - j]);
     let mut state_v: [f64; P] = std::array::from_fn(|j| vb[h - 1 - j]);
     for ((&ui, zo), vo) in u.iter().zip(&mut zb[h..h + b]).zip(&mut vb[h..h + b]) {
-        let z = all_pole_step::<Q, FMA>(&coef_z, &mut state_z, ui);
+        let z = all_pole_step::<Q>(&coef_z, &mut state_z, ui);
         *zo = z;
-        *vo = all_pole_step::<P, FMA>(&coef_v, &mut state_v, z);
+        *vo = all_pole_step::<P>(&coef_v, &mut state_v, z);
     }
 }
 
 /// Upper triangle of the Gram matrix of `cols` (equal lengths, at most 13 columns):
 /// `out[a * C + b] = sum_i cols[a][i] cols[b][i]` for `a <= b`. One sweep loads every column
-/// once per row and forms all products (far fewer loads than separate dot products);
+/// once per row and forms all products (fewer loads than separate dot products);
 /// AVX2+FMA when the CPU has it.
 fn gram_block(cols: &[&[f64]], out: &mut [f64]) {
     match cols.len() {
@@ -1056,24 +1012,23 @@ fn gram_c<const C: usize>(cols: &[&[f64]], out: &mut [f64]) {
     let cols: &[&[f64]; C] = cols.try_into().expect("column count matches C");
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if cpu::features().avx2_fma {
             // SAFETY: the CPU supports the enabled target features (checked just above).
             unsafe { gram_avx2::<C>(cols, out) };
             return;
         }
     }
-    gram_kernel::<C, false>(cols, out);
+    gram_kernel::<C>(cols, out);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn gram_avx2<const C: usize>(cols: &[&[f64]; C], out: &mut [f64]) {
-    gram_kernel::<C, true>(cols, out);
+    gram_kernel::<C>(cols, out);
 }
 
 #[inline(always)]
-fn gram_kernel<const C: usize, const FMA: bool>(cols: &[&[f64]; C], out: &mut [f64]) {
+fn gram_kernel<const C: usize>(cols: &[&[f64]; C], out: &mut [f64]) {
     const LANES: usize = 4;
     let n = cols.iter().map(|c| c.len()).min().unwrap_or(0);
     let body = n - n % LANES;
@@ -1088,11 +1043,7 @@ fn gram_kernel<const C: usize, const FMA: bool>(cols: &[&[f64]; C], out: &mut [f
         for a in 0..C {
             for b in a..C {
                 for l in 0..LANES {
-                    acc[a][b][l] = if FMA {
-                        v[a][l].mul_add(v[b][l], acc[a][b][l])
-                    } else {
-                        acc[a][b][l] + v[a][l] * v[b][l]
-                    };
+                    acc[a][b][l] = v[a][l].mul_add(v[b][l], acc[a][b][l]);
                 }
             }
         }
@@ -1107,5 +1058,88 @@ fn gram_kernel<const C: usize, const FMA: bool>(cols: &[&[f64]; C], out: &mut [f
             }
             out[a * C + b] = s;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic, non-trivial input.
+    fn signal(n: usize) -> Vec<f64> {
+        (0..n)
+            .map(|t| ((t as f64) * 0.37).sin() * 40.0 + ((t * 7 % 13) as f64) - 6.0)
+            .collect()
+    }
+
+    fn max_abs(v: &[f64]) -> f64 {
+        v.iter().fold(0.0f64, |a, x| a.max(x.abs()))
+    }
+
+    // Twin test: the dispatched all-pole filters (the FMA build where the CPU has FMA and
+    // DRIFTLAB_PORTABLE is unset) against the portable kernel, bit for bit.
+    #[test]
+    fn all_pole_filters_match_their_portable_twin() {
+        const H: usize = 8;
+        let u = signal(3000);
+        let (cz, cv) = ([-0.1592, 0.05, -0.02], [0.7358, 0.01263, -0.05]);
+        for (q, p) in [(1, 1), (1, 2), (1, 3), (2, 1), (2, 2), (3, 3)] {
+            let (mut zb, mut vb) = (vec![0.0; H + u.len()], vec![0.0; H + u.len()]);
+            iir_pair(&cz[..q], &cv[..p], &u, &mut zb, &mut vb, H);
+            let mut z_ref = vec![0.0; H + u.len()];
+            let mut v_ref = vec![0.0; H + u.len()];
+            portable_iir(&cz[..q], &u, &mut z_ref, H);
+            let z_in = z_ref[H..].to_vec();
+            portable_iir(&cv[..p], &z_in, &mut v_ref, H);
+            assert!(max_abs(&vb) > 1.0, "the test signal passes the filters");
+            assert_eq!(zb, z_ref, "q {q} p {p}");
+            assert_eq!(vb, v_ref, "q {q} p {p}");
+        }
+    }
+
+    fn portable_iir(c: &[f64], input: &[f64], out: &mut [f64], h: usize) {
+        match c.len() {
+            1 => iir_kernel::<1>(c, input, out, h),
+            2 => iir_kernel::<2>(c, input, out, h),
+            3 => iir_kernel::<3>(c, input, out, h),
+            _ => unreachable!("orders 1..=3 in this test"),
+        }
+    }
+
+    // Twin test: the dispatched Gram sums (the AVX2 + FMA build where available) against the
+    // portable kernel, bit for bit.
+    #[test]
+    fn gram_sums_match_their_portable_twin() {
+        let x = signal(4096 + 11);
+        let cols: Vec<&[f64]> = (0..5).map(|j| &x[j..j + 4096]).collect();
+        let mut got = [0.0; 25];
+        gram_block(&cols, &mut got);
+        let cols5: &[&[f64]; 5] = cols.as_slice().try_into().expect("five columns");
+        let mut want = [0.0; 25];
+        gram_kernel::<5>(cols5, &mut want);
+        for a in 0..5 {
+            for b in a..5 {
+                let (g, w) = (got[a * 5 + b], want[a * 5 + b]);
+                assert!(w.abs() > 0.0, "({a},{b}) is a real sum");
+                assert_eq!(g.to_bits(), w.to_bits(), "({a},{b}): {g} vs {w}");
+            }
+        }
+    }
+
+    #[test]
+    fn least_squares_by_cholesky_recovers_exact_coefficients_and_rejects_collinear_columns() {
+        // y = 2 a - 0.5 b exactly: the solve returns the coefficients and a zero SSR.
+        let a: Vec<f64> = signal(500);
+        let b: Vec<f64> = (0..500).map(|t| ((t as f64) * 0.11).cos() * 3.0).collect();
+        let y: Vec<f64> = a.iter().zip(&b).map(|(u, v)| 2.0 * u - 0.5 * v).collect();
+        let mut acc = GramAccumulator::new(2);
+        acc.add_block(&[&a, &b], &y);
+        let ne = acc.finish();
+        let beta = ne.solve().expect("full rank");
+        assert!((beta[0] - 2.0).abs() < 1e-12 && (beta[1] + 0.5).abs() < 1e-12);
+        assert!(ne.ssr(&beta) <= 1e-9 * ne.yty);
+        let mut acc = GramAccumulator::new(2);
+        acc.add_block(&[&a, &a], &y);
+        assert!(acc.finish().solve().is_none());
     }
 }
