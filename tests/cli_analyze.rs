@@ -258,3 +258,62 @@ fn bad_input_is_a_one_line_error_with_non_zero_exit() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn options_beyond_their_limits_are_refused_before_any_work() {
+    let dir = temp_dir("limits");
+    let good = simulate(&dir, "ok.f64", &[]);
+    let path = good.to_str().expect("path");
+    let run = |extra: &[&str]| {
+        let mut args = vec!["analyze", path, "--rate-hz", "1e5"];
+        args.extend_from_slice(extra);
+        driftlab(&args)
+    };
+    let out = run(&["--max-lag", "1000000000"]);
+    assert_one_line_error(&out, "identification.acf_max_lag");
+    assert_one_line_error(&out, "--max-lag");
+    assert_one_line_error(&out, "0..=10000");
+    assert_one_line_error(&run(&["--q-scale", "-1"]), "compensation.q_scale");
+    assert_one_line_error(&run(&["--segments", "0"]), "preprocessing.segments");
+    assert_one_line_error(&run(&["--confidence", "5"]), "allan.confidence");
+    assert_one_line_error(&run(&["--taus", "1,100000"]), "allan.taus");
+
+    let options = dir.join("options.json");
+    let phi = vec!["0.001"; 200].join(",");
+    std::fs::write(
+        &options,
+        format!(r#"{{"compensation": {{"model": {{"phi": [{phi}], "theta": [], "sigma2": 1}}}}}}"#),
+    )
+    .expect("write options");
+    let out = run(&["--options", options.to_str().expect("path")]);
+    assert_one_line_error(&out, "compensation.model");
+    assert_one_line_error(&out, "AR order 200");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_default_job_runs_on_the_shortest_trace_the_readers_accept() {
+    let dir = temp_dir("shortest");
+    let min = driftlab::trace::DEFAULT_MIN_SAMPLES;
+    let samples = |n: usize| -> String {
+        (0..n)
+            .map(|i| format!("{}\n", ((i * 7919) % 23) as f64 * 0.37 - 4.0))
+            .collect()
+    };
+    let shortest = dir.join("shortest.csv");
+    std::fs::write(&shortest, samples(min)).expect("write");
+    let report = analyze(&shortest, &["--rate-hz", "100"]);
+    assert_eq!(report["trace"]["samples"], min);
+    let shorter = dir.join("shorter.csv");
+    std::fs::write(&shorter, samples(min - 1)).expect("write");
+    assert_one_line_error(
+        &driftlab(&[
+            "analyze",
+            shorter.to_str().expect("path"),
+            "--rate-hz",
+            "100",
+        ]),
+        "too few samples",
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

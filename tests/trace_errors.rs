@@ -77,12 +77,29 @@ fn too_few_samples() {
             e,
             TraceError::TooFewSamples {
                 found: 5,
-                required: 16
+                required: 20
             }
         ),
         "{e}"
     );
-    has(&e, &["5", "16"]);
+    has(&e, &["5", "20"]);
+    // The minimum is what the default job needs: its runs test takes 20 segments.
+    assert_eq!(
+        driftlab::trace::DEFAULT_MIN_SAMPLES,
+        driftlab::analysis::pipeline::PreprocessingOptions::default().segments
+    );
+    let nineteen: String = (0..19).map(|i| format!("{i}\n")).collect();
+    let e = csv_err(&nineteen, &o);
+    assert!(
+        matches!(
+            e,
+            TraceError::TooFewSamples {
+                found: 19,
+                required: 20
+            }
+        ),
+        "{e}"
+    );
     assert_eq!(e.kind(), "too-few-samples");
     // Counted before the rate is looked for.
     let e = csv_err("t,x\n0,1\n", &ReadOptions::default());
@@ -665,4 +682,297 @@ fn kinds_are_distinct_slugs() {
             "{k}"
         );
     }
+}
+
+/// A reader that produces `len` bytes of `pattern` repeated (then `tail`), counting what was
+/// taken from it: a large input that is never held in memory by the test itself.
+struct Generated {
+    pattern: &'static [u8],
+    tail: &'static [u8],
+    len: usize,
+    produced: std::rc::Rc<std::cell::Cell<usize>>,
+}
+
+impl std::io::Read for Generated {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let at = self.produced.get();
+        let total = self.len + self.tail.len();
+        if at >= total {
+            return Ok(0);
+        }
+        let n = buf.len().min(total - at);
+        for (i, b) in buf[..n].iter_mut().enumerate() {
+            let k = at + i;
+            *b = if k < self.len {
+                self.pattern[k % self.pattern.len()]
+            } else {
+                self.tail[k - self.len]
+            };
+        }
+        self.produced.set(at + n);
+        Ok(n)
+    }
+}
+
+fn generated(
+    pattern: &'static [u8],
+    tail: &'static [u8],
+    len: usize,
+) -> (Generated, std::rc::Rc<std::cell::Cell<usize>>) {
+    let produced = std::rc::Rc::new(std::cell::Cell::new(0));
+    (
+        Generated {
+            pattern,
+            tail,
+            len,
+            produced: produced.clone(),
+        },
+        produced,
+    )
+}
+
+fn bounded_message(e: &TraceError) {
+    let len = e.to_string().len();
+    assert!(
+        len <= driftlab::trace::MAX_DETAIL_BYTES,
+        "a {len}-byte message: {}",
+        &e.to_string()[..200.min(len)]
+    );
+}
+
+#[test]
+fn a_long_single_line_fails_at_the_line_limit_without_reading_the_rest() {
+    // 50 MB of "1.5," on one line: 12.5 million columns, no line end.
+    for (pattern, tail) in [(&b"1.5,"[..], &b""[..]), (&b"c,"[..], &b"\n1\n"[..])] {
+        let (input, produced) = generated(pattern, tail, 50_000_000);
+        let e = read(input, Format::Csv, &with_rate(1.0)).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                TraceError::LineTooLong {
+                    line: 1,
+                    limit: driftlab::trace::MAX_LINE_BYTES
+                }
+            ),
+            "{e}"
+        );
+        assert_eq!(e.kind(), "line-too-long");
+        has(&e, &["line 1", "1048576 bytes"]);
+        bounded_message(&e);
+        // Stopped within a read buffer of the limit: the rest was never read.
+        let read_bytes = produced.get();
+        assert!(
+            read_bytes <= driftlab::trace::MAX_LINE_BYTES + (1 << 17),
+            "{read_bytes} bytes read"
+        );
+    }
+    // A long line after good ones names its own line number.
+    let mut text = String::from("x\n1\n2\n");
+    text.push_str(&"9".repeat(driftlab::trace::MAX_LINE_BYTES + 1));
+    let e = csv_err(&text, &with_rate(1.0));
+    assert!(matches!(e, TraceError::LineTooLong { line: 4, .. }), "{e}");
+    // A line of exactly the limit is read (and here fails only as a number).
+    let mut text = String::from("x\n1\n");
+    text.push_str(&"9".repeat(driftlab::trace::MAX_LINE_BYTES - 1));
+    text.push('x');
+    let e = csv_err(&text, &with_rate(1.0));
+    assert!(matches!(e, TraceError::NonNumeric { line: 3, .. }), "{e}");
+    bounded_message(&e);
+}
+
+#[test]
+fn too_many_columns_is_refused_with_a_short_message() {
+    let limit = driftlab::trace::MAX_COLUMNS;
+    // 10,000 columns, header and data.
+    let header: Vec<String> = (0..10_000).map(|i| format!("c{i}")).collect();
+    let row: Vec<String> = (0..10_000).map(|i| i.to_string()).collect();
+    let text = format!("{}\n{}\n", header.join(","), row.join(","));
+    let e = csv_err(&text, &with_rate(1.0));
+    assert!(
+        matches!(e, TraceError::TooManyColumns { line: 1, limit: l } if l == limit),
+        "{e}"
+    );
+    assert_eq!(e.kind(), "too-many-columns");
+    has(&e, &["line 1", "1024 columns"]);
+    bounded_message(&e);
+    let e = csv_err(&format!("{}\n", row.join(" ")), &with_rate(1.0));
+    assert!(
+        matches!(e, TraceError::TooManyColumns { line: 1, .. }),
+        "{e}"
+    );
+
+    // Exactly the limit is read; the ambiguity error lists a bounded part of the columns.
+    let header: Vec<String> = (0..limit)
+        .map(|i| format!("long_column_name_{i:04}"))
+        .collect();
+    let row: Vec<String> = (0..limit).map(|i| i.to_string()).collect();
+    let text = format!("{}\n{}\n", header.join(","), row.join(","));
+    let e = csv_err(&text, &with_rate(1.0));
+    assert!(
+        matches!(e, TraceError::AmbiguousColumn { count, .. } if count == limit),
+        "{e}"
+    );
+    has(
+        &e,
+        &["long_column_name_0000, long_column_name_0001", "more"],
+    );
+    bounded_message(&e);
+    // So does the unknown-column error, and a long requested name is shortened.
+    let o = ReadOptions {
+        column: Some(ColumnSelector::Name("y".repeat(9600))),
+        ..with_rate(1.0)
+    };
+    let e = err(text.as_bytes(), Format::Csv, &o);
+    assert!(matches!(e, TraceError::UnknownColumn { .. }), "{e}");
+    has(&e, &["long_column_name_0000", "more"]);
+    bounded_message(&e);
+    // Column names as long as a line: quoted short.
+    let name = "n".repeat(100_000);
+    let text = format!("{name},{name}_2\n1,2\n");
+    let e = csv_err(&text, &with_rate(1.0));
+    assert!(matches!(e, TraceError::AmbiguousColumn { .. }), "{e}");
+    bounded_message(&e);
+    let e = csv_err(&format!("x\n{}\n", "z".repeat(500_000)), &with_rate(1.0));
+    assert!(matches!(e, TraceError::NonNumeric { line: 2, .. }), "{e}");
+    bounded_message(&e);
+    let e = csv_err(
+        &format!("# unit: {}\nx\n1\n", "u".repeat(500_000)),
+        &with_rate(1.0),
+    );
+    assert_eq!(e.kind(), "unknown-unit");
+    bounded_message(&e);
+    let e = err(
+        format!(
+            "{{\"rate_hz\": 1, \"samples\": [1, \"{}\"]}}",
+            "s".repeat(500_000)
+        )
+        .as_bytes(),
+        Format::Json,
+        &opts(),
+    );
+    assert_eq!(e.kind(), "bad-json");
+    bounded_message(&e);
+}
+
+#[test]
+fn a_header_that_is_not_utf8_names_its_line_and_column() {
+    let o = with_rate(1.0);
+    let e = err(b"# made by hand\nt_s,z_\xb5m\n0,1\n1,2\n", Format::Csv, &o);
+    assert!(
+        matches!(e, TraceError::InvalidUtf8 { line: 2, column: 2 }),
+        "{e}"
+    );
+    assert_eq!(e.kind(), "invalid-utf8");
+    has(&e, &["line 2", "column 2", "UTF-8"]);
+    // A comment in another encoding is still only a comment, even where a commented header
+    // could stand.
+    let t = read(&b"# Messung_\xb5m\n1\n2\n"[..], Format::Csv, &opts()).expect("reads");
+    assert_eq!(t.samples, vec![1.0, 2.0]);
+    assert_eq!(t.source.column.as_deref(), Some("0"));
+}
+
+#[test]
+fn samples_beyond_the_magnitude_limit_are_refused() {
+    let e = csv_err("x\n1\n1e308\n", &with_rate(1.0));
+    assert!(
+        matches!(
+            e,
+            TraceError::SampleOutOfRange {
+                index: 1,
+                line: Some(3),
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert_eq!(e.kind(), "sample-out-of-range");
+    has(&e, &["index 1", "line 3", "1e50 nm"]);
+    let e = csv_err("x\n-1e308\n", &with_rate(1.0));
+    assert_eq!(e.kind(), "sample-out-of-range");
+    let raw: Vec<u8> = [1.0f64, -1e308]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let e = err(&raw, Format::F64, &with_rate(1.0));
+    assert!(
+        matches!(
+            e,
+            TraceError::SampleOutOfRange {
+                index: 1,
+                line: None,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let e = err(
+        br#"{"rate_hz": 1, "samples": [0, 1e308]}"#,
+        Format::Json,
+        &opts(),
+    );
+    assert!(
+        matches!(e, TraceError::SampleOutOfRange { index: 1, .. }),
+        "{e}"
+    );
+    // A volt trace whose calibration pushes it over the limit.
+    let o = ReadOptions {
+        unit: Some(Unit::V),
+        scale_nm_per_v: Some(1e45),
+        ..with_rate(1.0)
+    };
+    let e = csv_err("x\n1\n1e6\n", &o);
+    assert!(
+        matches!(e, TraceError::SampleOutOfRange { index: 1, .. }),
+        "{e}"
+    );
+    // At the limit itself the trace reads unchanged.
+    let t = read(&b"x\n1e50\n-1e50\n"[..], Format::Csv, &with_rate(1.0)).expect("reads");
+    assert_eq!(t.samples, vec![1e50, -1e50]);
+}
+
+#[test]
+fn rates_outside_the_physical_range_are_refused() {
+    for rate in [1e-300, 1e-4, 2e9, 1e308] {
+        let e = csv_err("1\n", &with_rate(rate));
+        assert!(
+            matches!(
+                e,
+                TraceError::OutOfRange {
+                    what: "rate_hz",
+                    ..
+                }
+            ),
+            "{rate}: {e}"
+        );
+        assert_eq!(e.kind(), "out-of-range");
+        has(&e, &["rate_hz", "the options", "1e-3 to 1e9 Hz"]);
+    }
+    let e = csv_err("# rate_hz: 1e308\n1\n", &opts());
+    has(&e, &["rate_hz", "line 1", "1e-3 to 1e9 Hz"]);
+    let e = err(
+        br#"{"rate_hz": 1e-300, "samples": [1]}"#,
+        Format::Json,
+        &opts(),
+    );
+    assert_eq!(e.kind(), "out-of-range");
+    // A time column whose steps give 1e-300 Hz.
+    let e = csv_err("t_s,x\n0,1\n1e300,2\n2e300,3\n", &opts());
+    assert_eq!(e.kind(), "out-of-range");
+    has(&e, &["rate_hz"]);
+    for rate in [1e-3, 1e9] {
+        let t = read(&b"1\n2\n"[..], Format::Csv, &with_rate(rate)).expect("reads");
+        assert_eq!(t.rate_hz, rate);
+    }
+}
+
+#[test]
+fn long_names_are_refused() {
+    let limit = driftlab::trace::MAX_NAME_CHARS;
+    let e = driftlab::trace::check_name(&"n".repeat(9600)).unwrap_err();
+    assert!(
+        matches!(e, TraceError::NameTooLong { chars: 9600, limit: l } if l == limit),
+        "{e}"
+    );
+    assert_eq!(e.kind(), "name-too-long");
+    assert!(driftlab::trace::check_name(&"µ".repeat(limit)).is_ok());
 }

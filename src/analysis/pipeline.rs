@@ -36,6 +36,14 @@ use crate::analysis::stationarity::{self, RunsTest};
 use crate::analysis::{AnalysisError, ArmaModel};
 use crate::trace::{Source, Trace, Unit};
 
+mod limits;
+
+pub use limits::{
+    ALLAN_FACTOR_BUDGET, MAX_ACF_LAG, MAX_ALPHA_PER_M, MAX_CANDIDATES, MAX_INITIAL_AR_ORDER,
+    MAX_LJUNG_BOX_LAG, MAX_LJUNG_BOX_LAGS, MAX_PSD_SEGMENT_LEN, MAX_Q_SCALE, MAX_SEGMENTS,
+    MAX_VARIANCE_NM2, MIN_ALLAN_FACTOR_CAP, OptionError, max_allan_factors,
+};
+
 /// The stages of the pipeline, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -99,6 +107,22 @@ impl Control<'_> {
 }
 
 /// Every option of the pipeline; `Default` is the paper's settings.
+///
+/// Limits, checked against the trace (N samples) before any work starts
+/// ([`Options::validate`]; an error names the option's path):
+/// - `preprocessing.segments` in 4..=min(10000, N); `runs_alpha`, `normality_alpha` in (0, 1);
+/// - `identification.candidates`: 1 to 45 distinct models, AR order p <= 8, MA order q <= 4;
+///   `acf_max_lag` in 0..=10000 (clamped to N - 1); `ljung_box_lags`: at most 100 lags, each
+///   in 1..=100 (NaN at or beyond N); `hannan_rissanen.initial_ar_order` in
+///   1..=min(1000, N/2); `psd_segment_len` in 4..=1048576; `parsimony_threshold` finite and
+///   >= 0;
+/// - `compensation.q_scale` in (0, 1e12]; `measurement_noise` `{"value": R}` with R in
+///   0..=1e100 nm^2; an explicit `model` within the candidates' orders, finite, AR part
+///   stationary, `sigma2` in (0, 1e100] nm^2; `kalman.convergence_tolerance` in [0, 1);
+/// - `allan.confidence` in (0, 1); `alpha` and the alphas of `alpha_per_m` in -2..=2,
+///   `alpha_per_m` at most 10000 entries; `taus` at most max(64, 2^32 / N) averaging factors
+///   (`"all"` gives N/4 of them), explicit factors in 1..=N/2;
+/// - the trace's rate in 1e-3..=1e9 Hz.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Options {
@@ -113,11 +137,12 @@ pub struct Options {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct PreprocessingOptions {
-    /// Segments of the runs test (default 20, the paper's and Bendat-Piersol's choice).
+    /// Segments of the runs test (default 20, the paper's and Bendat-Piersol's choice; 4 to
+    /// 10000, at most one per sample).
     pub segments: usize,
-    /// Two-sided level of the runs test (default 0.05).
+    /// Two-sided level of the runs test (default 0.05; in (0, 1)).
     pub runs_alpha: f64,
-    /// Level of the Jarque-Bera normality verdict (default 0.05).
+    /// Level of the Jarque-Bera normality verdict (default 0.05; in (0, 1)).
     pub normality_alpha: f64,
     /// Difference the series when a runs test says non-stationary (default false: the
     /// verdict is reported and the analysis goes on, as for the paper's own record).
@@ -127,7 +152,7 @@ pub struct PreprocessingOptions {
 impl Default for PreprocessingOptions {
     fn default() -> Self {
         PreprocessingOptions {
-            segments: 20,
+            segments: stationarity::DEFAULT_SEGMENTS,
             runs_alpha: 0.05,
             normality_alpha: 0.05,
             difference_if_nonstationary: false,
@@ -152,11 +177,13 @@ pub enum CompensatedOutput {
 pub struct CompensationOptions {
     /// State-space form (default the paper's).
     pub form: Form,
-    /// Q = q_scale * sigma_a^2 (paper form; default 10).
+    /// Q = q_scale * sigma_a^2 (paper form; default 10; in (0, 1e12]).
     pub q_scale: f64,
-    /// The measurement-noise variance R (default sigma_a^2, the paper's reading).
+    /// The measurement-noise variance R (default sigma_a^2, the paper's reading; a given
+    /// value in 0..=1e100 nm^2).
     pub measurement_noise: MeasurementNoise,
-    /// Use this model instead of the selected candidate.
+    /// Use this model instead of the selected candidate (orders as the candidates', p <= 8,
+    /// q <= 4; finite coefficients, a stationary AR part, sigma2 in (0, 1e100] nm^2).
     pub model: Option<ArmaModel>,
     /// What the compensated trace is.
     pub output: CompensatedOutput,
@@ -327,10 +354,12 @@ pub struct Output {
     pub compensated: Vec<f64>,
 }
 
-/// Runs the whole analysis on `trace`.
+/// Runs the whole analysis on `trace`, after checking the options against it
+/// ([`Options::validate`]).
 pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output, AnalysisError> {
     let started = Instant::now();
     let mut timings = Timings::default();
+    options.validate(trace.samples.len(), trace.rate_hz)?;
 
     control.checkpoint(Stage::Preprocessing, 0.0)?;
     let (preprocessing, mut series) = preprocess(&trace.samples, &options.preprocessing)?;

@@ -150,6 +150,21 @@ impl AnalyzeArgs {
     }
 }
 
+/// The flag that sets the option at `path` when no `--options` file is given.
+fn flag_of(path: &str) -> Option<&'static str> {
+    Some(match path {
+        "preprocessing.segments" => "--segments",
+        "identification.acf_max_lag" => "--max-lag",
+        "identification.candidates" => "--candidates",
+        "identification.parsimony_threshold" => "--parsimony",
+        "compensation.q_scale" => "--q-scale",
+        "compensation.measurement_noise" => "--measurement-noise",
+        "allan.taus" => "--taus",
+        "allan.confidence" => "--confidence",
+        _ => return None,
+    })
+}
+
 fn parse_measurement_noise(text: &str) -> Result<MeasurementNoise, String> {
     match text {
         "sigma-a2" | "sigma_a2" => Ok(MeasurementNoise::SigmaA2),
@@ -192,6 +207,15 @@ pub fn run(args: AnalyzeArgs) -> i32 {
 fn analyze(args: &AnalyzeArgs) -> Result<(), String> {
     let options = args.options()?;
     let trace = args.input.read()?;
+    // Checked against the trace before any work, naming the flag that set the option.
+    options
+        .validate(trace.samples.len(), trace.rate_hz)
+        .map_err(
+            |e| match flag_of(e.path).filter(|_| args.options.is_none()) {
+                Some(flag) => format!("{e} (set by {flag})"),
+                None => e.to_string(),
+            },
+        )?;
     let output = pipeline::run(&trace, &options, &Control::none()).map_err(|e| e.to_string())?;
     if let Some(path) = &args.corrected {
         let format = args

@@ -6,14 +6,25 @@
 //! sends exactly one binary frame out, same length, same order (see `docs/stream.md` for the
 //! whole exchange, including how the replies to `auto` warm-up frames are delayed until
 //! `ready`). Field names carry their units (`rate_hz`, `variance_in_nm2`, `tau_s`).
+//!
+//! [`StartMessage::validate`] checks a `start` against the documented limits before anything
+//! is allocated for the stream: the rate in 1e-3..=1e9 Hz, `allan_max_m` a power of two up to
+//! [`MAX_ALLAN_M`] (the running Allan deviation holds `32 (2 m + 4096)` bytes), `warmup_samples`
+//! within [`StartLimits`] (at most [`MAX_WARMUP_SAMPLES`](super::warmup::MAX_WARMUP_SAMPLES)),
+//! an offset within the readers' sample magnitude, a `from_job` id of at most
+//! [`MAX_JOB_ID_CHARS`] characters, and the filter settings and an explicit model within the
+//! batch pipeline's limits (`pipeline::CompensationOptions::validate`). O(1) apart from the
+//! model's coefficients.
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+use super::StreamError;
+use super::warmup::MAX_WARMUP_SAMPLES;
 use crate::analysis::ArmaModel;
 use crate::analysis::kalman::KalmanOptions;
-use crate::analysis::pipeline::{self, CompensatedOutput, CompensationOptions};
+use crate::analysis::pipeline::{self, CompensatedOutput, CompensationOptions, OptionError};
 use crate::analysis::state_space::{Form, MeasurementNoise};
-use crate::trace::Unit;
+use crate::trace::{DEFAULT_MIN_SAMPLES, MAX_ABS_SAMPLE_NM, MAX_RATE_HZ, MIN_RATE_HZ, Unit};
 
 /// How samples are encoded in binary frames (both directions).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -192,6 +203,55 @@ impl KalmanSettings {
 /// Default `warmup_samples` for `"model": "auto"`: 100,000 (1 s at 100 kHz).
 pub const DEFAULT_WARMUP_SAMPLES: usize = 100_000;
 
+/// Largest `allan_max_m` of a stream: 2^18 (16.9 MB of running-Allan rings per stream; a
+/// largest tau of 2.6 s at 100 kHz).
+pub const MAX_ALLAN_M: usize = 1 << 18;
+
+/// Longest `from_job` id accepted, in characters (a job id is a 36-character UUID).
+pub const MAX_JOB_ID_CHARS: usize = 64;
+
+/// The limits a server puts on `start` messages, within the protocol's own maxima.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StartLimits {
+    /// Largest `allan_max_m` (capped at [`MAX_ALLAN_M`]).
+    pub max_allan_m: usize,
+    /// Smallest `warmup_samples` (at least [`DEFAULT_MIN_SAMPLES`], what the pipeline's
+    /// default identification needs).
+    pub min_warmup_samples: usize,
+    /// Largest `warmup_samples` (capped at [`MAX_WARMUP_SAMPLES`]).
+    pub max_warmup_samples: usize,
+}
+
+impl Default for StartLimits {
+    /// `allan_max_m` up to 2^18, `warmup_samples` from 1,000 to 1,000,000.
+    fn default() -> Self {
+        StartLimits {
+            max_allan_m: MAX_ALLAN_M,
+            min_warmup_samples: 1_000,
+            max_warmup_samples: MAX_WARMUP_SAMPLES,
+        }
+    }
+}
+
+/// The start message's name for a compensation option of the pipeline.
+fn start_field(path: &'static str) -> &'static str {
+    match path {
+        "compensation.q_scale" => "kalman.q_scale",
+        "compensation.measurement_noise" => "kalman.measurement_noise",
+        "compensation.kalman.convergence_tolerance" => "kalman.convergence_tolerance",
+        other => other.strip_prefix("compensation.").unwrap_or(other),
+    }
+}
+
+impl From<OptionError> for StreamError {
+    fn from(e: OptionError) -> Self {
+        StreamError::invalid(
+            start_field(e.path),
+            format!("got {}, allowed {}", e.found, e.allowed),
+        )
+    }
+}
+
 /// The client's first message.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -225,9 +285,99 @@ pub struct StartMessage {
     #[serde(default)]
     pub restore_offset: bool,
     /// Largest averaging factor of the running Allan deviation, a power of two (default
-    /// 131072; at most 1048576). Memory is 32 (2 m + 4096) bytes per stream.
+    /// 131072; at most 262144, [`MAX_ALLAN_M`]). Memory is 32 (2 m + 4096) bytes per stream.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub allan_max_m: Option<usize>,
+}
+
+impl StartMessage {
+    /// Checks the message against `limits` and the protocol's documented maxima (see the
+    /// module doc); the error names the field.
+    pub fn validate(&self, limits: &StartLimits) -> Result<(), StreamError> {
+        if !(MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz) {
+            return Err(StreamError::invalid(
+                "rate_hz",
+                format!("got {}, allowed 1e-3..=1e9 Hz", self.rate_hz),
+            ));
+        }
+        if let Some(s) = self.scale_nm_per_v
+            && !(s.is_finite() && s > 0.0)
+        {
+            return Err(StreamError::invalid(
+                "scale_nm_per_v",
+                format!("got {s}, allowed a finite number > 0"),
+            ));
+        }
+        let most_m = limits.max_allan_m.min(MAX_ALLAN_M);
+        if let Some(m) = self.allan_max_m
+            && !(m.is_power_of_two() && m <= most_m)
+        {
+            return Err(StreamError::invalid(
+                "allan_max_m",
+                format!("got {m}, allowed a power of two <= {most_m}"),
+            ));
+        }
+        if let Some(o) = self.offset_nm
+            && !(o.is_finite() && o.abs() <= MAX_ABS_SAMPLE_NM)
+        {
+            return Err(StreamError::invalid(
+                "offset_nm",
+                format!("got {o}, allowed a finite number within +-{MAX_ABS_SAMPLE_NM:e} nm"),
+            ));
+        }
+        if self.restore_offset && self.kalman.output == CompensatedOutput::Residual {
+            return Err(StreamError::invalid(
+                "restore_offset",
+                "applies to the estimate output only; a residual carries no offset",
+            ));
+        }
+        let mut compensation = self.kalman.compensation_options();
+        match &self.model {
+            ModelSpec::Auto => {
+                let least = limits.min_warmup_samples.max(DEFAULT_MIN_SAMPLES);
+                let most = limits.max_warmup_samples.min(MAX_WARMUP_SAMPLES);
+                let n = self.warmup_samples.unwrap_or(DEFAULT_WARMUP_SAMPLES);
+                if !(least..=most).contains(&n) {
+                    return Err(StreamError::invalid(
+                        "warmup_samples",
+                        format!("got {n}, allowed {least}..={most}"),
+                    ));
+                }
+            }
+            other => {
+                if self.warmup_samples.is_some() {
+                    return Err(StreamError::invalid(
+                        "warmup_samples",
+                        "applies only to \"model\": \"auto\"",
+                    ));
+                }
+                if self.kalman.measurement_noise == MeasurementNoise::Estimated {
+                    return Err(StreamError::invalid(
+                        "kalman.measurement_noise",
+                        "\"estimated\" needs the warm-up samples: use \"model\": \"auto\" \
+                         or give {\"value\": <nm^2>}",
+                    ));
+                }
+                match other {
+                    ModelSpec::Explicit(m) => compensation.model = Some(m.clone()),
+                    ModelSpec::FromJob(id) => {
+                        let chars = id.chars().count();
+                        if chars == 0 || chars > MAX_JOB_ID_CHARS {
+                            return Err(StreamError::invalid(
+                                "model.from_job",
+                                format!(
+                                    "got an id of {chars} characters, allowed 1..={MAX_JOB_ID_CHARS}"
+                                ),
+                            ));
+                        }
+                    }
+                    ModelSpec::Auto => {}
+                }
+            }
+        }
+        compensation.validate()?;
+        Ok(())
+    }
 }
 
 /// A message from the client.
@@ -533,6 +683,120 @@ mod tests {
                 .contains("model must be")
         );
         assert!(err(r#"{"type":"begin"}"#).contains("begin"));
+    }
+
+    fn start(json: &str) -> StartMessage {
+        serde_json::from_str(json).expect("parses")
+    }
+
+    fn refused(json: &str) -> (&'static str, String) {
+        match start(json).validate(&StartLimits::default()) {
+            Err(StreamError::Invalid { name, reason }) => (name, reason),
+            other => panic!("{json}: expected a refusal, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn start_limits_accept_the_documented_forms() {
+        let limits = StartLimits::default();
+        for json in [
+            r#"{"rate_hz":100000,"sample_format":"f32le"}"#,
+            r#"{"rate_hz":100000,"sample_format":"f32le","warmup_samples":1000,"allan_max_m":262144}"#,
+            r#"{"rate_hz":1,"sample_format":"f64le","model":{"from_job":"0190d6a1-0000-7000-8000-000000000000"}}"#,
+            r#"{"rate_hz":1e9,"sample_format":"f64le","model":{"phi":[0.5],"sigma2":2},
+                "kalman":{"measurement_noise":{"value":3.0}},"offset_nm":-12.5}"#,
+        ] {
+            start(json).validate(&limits).expect(json);
+        }
+    }
+
+    #[test]
+    fn start_parameters_beyond_the_limits_name_the_field() {
+        let cases = [
+            (r#"{"rate_hz":1e-300,"sample_format":"f32le"}"#, "rate_hz"),
+            (r#"{"rate_hz":1e308,"sample_format":"f32le"}"#, "rate_hz"),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","allan_max_m":1048576}"#,
+                "allan_max_m",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","allan_max_m":1000}"#,
+                "allan_max_m",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","warmup_samples":1000000000}"#,
+                "warmup_samples",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","warmup_samples":10}"#,
+                "warmup_samples",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","offset_nm":1e300}"#,
+                "offset_nm",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","kalman":{"q_scale":-1}}"#,
+                "kalman.q_scale",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","kalman":{"measurement_noise":{"value":-5}}}"#,
+                "kalman.measurement_noise",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","kalman":{"convergence_tolerance":2}}"#,
+                "kalman.convergence_tolerance",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","model":{"phi":[1.5],"sigma2":1}}"#,
+                "model.phi",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","model":{"phi":[0.5],"sigma2":0}}"#,
+                "model.sigma2",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","model":{"phi":[0.5],"sigma2":1},"warmup_samples":5000}"#,
+                "warmup_samples",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","model":{"phi":[0.5],"sigma2":1},"kalman":{"measurement_noise":"estimated"}}"#,
+                "kalman.measurement_noise",
+            ),
+            (
+                r#"{"rate_hz":1,"sample_format":"f32le","restore_offset":true,"kalman":{"output":"residual"}}"#,
+                "restore_offset",
+            ),
+        ];
+        for (json, field) in cases {
+            let (name, reason) = refused(json);
+            assert_eq!(name, field, "{json}: {reason}");
+        }
+        let phi = vec!["0.001"; 200].join(",");
+        let (name, reason) = refused(&format!(
+            r#"{{"rate_hz":1,"sample_format":"f32le","model":{{"phi":[{phi}],"sigma2":1}}}}"#
+        ));
+        assert_eq!(name, "model");
+        assert!(reason.contains("AR order 200"), "{reason}");
+        let id = "j".repeat(8192);
+        let (name, reason) = refused(&format!(
+            r#"{{"rate_hz":1,"sample_format":"f32le","model":{{"from_job":"{id}"}}}}"#
+        ));
+        assert_eq!(name, "model.from_job");
+        assert!(reason.len() < 200, "the id is not echoed: {reason}");
+        // A server may lower the limits, never raise them past the protocol's.
+        let lenient = StartLimits {
+            max_allan_m: 1 << 30,
+            min_warmup_samples: 1,
+            max_warmup_samples: usize::MAX,
+        };
+        for json in [
+            r#"{"rate_hz":1,"sample_format":"f32le","allan_max_m":1048576}"#,
+            r#"{"rate_hz":1,"sample_format":"f32le","warmup_samples":5}"#,
+            r#"{"rate_hz":1,"sample_format":"f32le","warmup_samples":2000000}"#,
+        ] {
+            assert!(start(json).validate(&lenient).is_err(), "{json}");
+        }
     }
 
     #[test]

@@ -32,6 +32,9 @@ use crate::trace::{Source, Trace, Unit};
 use super::StreamError;
 use super::protocol::{CandidateSummary, KalmanSettings};
 
+/// Most samples a warm-up identifies on: 1,000,000 (8 MB held, 10 s at 100 kHz).
+pub const MAX_WARMUP_SAMPLES: usize = 1_000_000;
+
 /// The outcome of the warm-up identification.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Identified {
@@ -113,11 +116,15 @@ pub struct Warmup {
 }
 
 impl Warmup {
-    /// A warm-up that identifies on `target` samples (>= 1). The buffer is reserved up front
-    /// for `target + max_frame_samples` samples, so holding never reallocates.
+    /// A warm-up that identifies on `target` samples (1..=[`MAX_WARMUP_SAMPLES`]). The buffer
+    /// is reserved up front for `target + max_frame_samples` samples, so holding never
+    /// reallocates.
     pub fn new(target: usize, max_frame_samples: usize) -> Result<Warmup, StreamError> {
-        if target == 0 {
-            return Err(StreamError::invalid("warmup_samples", "must be >= 1"));
+        if !(1..=MAX_WARMUP_SAMPLES).contains(&target) {
+            return Err(StreamError::invalid(
+                "warmup_samples",
+                format!("got {target}, allowed 1..={MAX_WARMUP_SAMPLES}"),
+            ));
         }
         Ok(Warmup {
             target,
@@ -188,5 +195,6 @@ mod tests {
         );
         assert_eq!(w.held_samples(), 6);
         assert!(Warmup::new(0, 4).is_err());
+        assert!(Warmup::new(MAX_WARMUP_SAMPLES + 1, 4).is_err());
     }
 }

@@ -28,22 +28,27 @@
 //! - The unit is the options', or what a `# unit:` comment or the signal header's last token
 //!   (`z_nm`, `x (um)`, `v_V`) says; all stated ones must agree.
 //!
+//! - Limits ([`limits`](super::limits)): a line is at most 1 MiB (`MAX_LINE_BYTES`, without
+//!   its line ending) and a row at most 1024 cells (`MAX_COLUMNS`); the read fails at the
+//!   first line beyond either, before buffering more of it. The header must be UTF-8 (an
+//!   error names its line and column); a commented header that is not is left as a comment.
+//!   Samples beyond 1e50 nm in magnitude are refused.
+//!
 //! Streaming: lines are found with `memchr` in the reader's own buffer (only a line split
-//! across two fills is copied), only the selected cells are parsed (fast-float2, correctly
-//! rounded like `str::parse`; a one-column row that parses whole once trimmed is taken
-//! without splitting it into cells), and the samples vector, reserved from the input size when
-//! known, is the only allocation that grows. O(bytes) time, O(samples) memory.
+//! across two fills is copied, at most `MAX_LINE_BYTES` of it), only the selected cells are
+//! parsed (fast-float2, correctly rounded like `str::parse`; a one-column row that parses
+//! whole once trimmed is taken without splitting it into cells), and the samples vector,
+//! reserved from the input size when known, is the only allocation that grows. O(bytes) time,
+//! O(samples + MAX_LINE_BYTES) memory.
 
 use std::io::BufRead;
 
 use super::error::TraceError;
+use super::limits::{self, MAX_COLUMNS, MAX_LINE_BYTES, MAX_QUOTED_CHARS, shorten};
 use super::meta::{self, FileMeta, Resolved};
 use super::options::{ColumnSelector, ReadOptions};
 use super::timebase::{self, TimeAxis};
 use super::{Format, Source, Trace};
-
-/// Longest cell text quoted back in an error message.
-const MAX_QUOTED: usize = 40;
 
 /// How the cells of a row are separated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,6 +65,17 @@ impl Sep {
             }
         }
         Sep::Whitespace
+    }
+}
+
+/// Number of cells [`cells`] would give, without collecting them.
+fn cell_count(line: &[u8], sep: Sep) -> usize {
+    match sep {
+        Sep::Byte(c) => memchr::memchr_iter(c, line).count() + 1,
+        Sep::Whitespace => line
+            .split(|b| b.is_ascii_whitespace())
+            .filter(|c| !c.is_empty())
+            .count(),
     }
 }
 
@@ -102,13 +118,10 @@ fn content(line: &[u8]) -> &[u8] {
 }
 
 fn quoted(cell: &[u8]) -> String {
-    let text = String::from_utf8_lossy(cell);
-    if text.chars().count() > MAX_QUOTED {
-        let short: String = text.chars().take(MAX_QUOTED).collect();
-        format!("{short}...")
-    } else {
-        text.into_owned()
-    }
+    // Only the head is decoded (a cell can be as long as a line): one more character than
+    // is quoted, of at most 4 bytes each, so that a longer cell still ends in "...".
+    let head = &cell[..cell.len().min(4 * (MAX_QUOTED_CHARS + 1))];
+    shorten(&String::from_utf8_lossy(head))
 }
 
 fn non_numeric(line: usize, column: usize, cell: &[u8]) -> TraceError {
@@ -169,9 +182,23 @@ fn is_index_name(name: &str) -> bool {
 struct Header {
     names: Vec<String>,
     /// The header line without comment, to be split again with the data row's separator.
-    text: String,
+    text: Vec<u8>,
     line: usize,
     from_comment: bool,
+}
+
+/// The cells of a header as names; the error is the 1-based column of the first cell that is
+/// not UTF-8.
+fn header_names(cells: &[&[u8]]) -> Result<Vec<String>, usize> {
+    cells
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            std::str::from_utf8(c)
+                .map(str::to_string)
+                .map_err(|_| i + 1)
+        })
+        .collect()
 }
 
 /// A `# key: value` metadata comment.
@@ -193,7 +220,7 @@ fn apply_metadata(
     match key {
         "unit" => {
             let unit = value.parse().map_err(|_| TraceError::UnknownUnit {
-                text: value.to_string(),
+                text: shorten(value),
                 place: place.clone(),
             })?;
             meta.set_unit(unit, place)
@@ -207,7 +234,7 @@ fn apply_metadata(
             let v = value.parse::<f64>().map_err(|_| TraceError::InvalidValue {
                 what,
                 value: f64::NAN,
-                place: format!("{place}: {value:?} is not a number"),
+                place: format!("{place}: {:?} is not a number", shorten(value)),
             })?;
             if key == "rate_hz" {
                 meta.set_rate(v, place)
@@ -230,7 +257,10 @@ struct Layout {
 
 fn available(header: Option<&Header>, ncols: usize) -> String {
     match header {
-        Some(h) => format!("available: {}", h.names.join(", ")),
+        Some(h) => format!(
+            "available: {}",
+            limits::join_bounded(h.names.iter().map(String::as_str))
+        ),
         None => format!(
             "the file has no header; choose a column by its 0-based index, 0..={}",
             ncols.saturating_sub(1)
@@ -245,7 +275,7 @@ fn find_column(
 ) -> Result<usize, TraceError> {
     let unknown = || TraceError::UnknownColumn {
         requested: match sel {
-            ColumnSelector::Name(n) => format!("{n:?}"),
+            ColumnSelector::Name(n) => format!("{:?}", shorten(n)),
             ColumnSelector::Index(i) => format!("index {i}"),
         },
         available: available(header, ncols),
@@ -324,13 +354,11 @@ fn layout(
                     });
                 }
                 many => {
+                    let labels: Vec<String> =
+                        many.iter().map(|&i| column_label(header, i)).collect();
                     return Err(TraceError::AmbiguousColumn {
                         count: many.len(),
-                        candidates: many
-                            .iter()
-                            .map(|&i| column_label(header, i))
-                            .collect::<Vec<_>>()
-                            .join(", "),
+                        candidates: limits::join_bounded(labels.iter().map(String::as_str)),
                     });
                 }
             }
@@ -338,7 +366,7 @@ fn layout(
     };
     if Some(signal) == time_idx {
         return Err(TraceError::ColumnClash {
-            column: column_label(header, signal),
+            column: shorten(&column_label(header, signal)),
         });
     }
     let signal_name = column_label(header, signal);
@@ -352,10 +380,16 @@ fn layout(
         };
         meta.set_unit(
             unit,
-            format!("the {what} {:?} on line {}", h.names[signal], h.line),
+            format!(
+                "the {what} {:?} on line {}",
+                shorten(&h.names[signal]),
+                h.line
+            ),
         )?;
     }
-    let axis = time.map(|(i, scale)| TimeAxis::new(column_label(header, i), scale, "line"));
+    // The axis keeps the name for messages only.
+    let axis =
+        time.map(|(i, scale)| TimeAxis::new(shorten(&column_label(header, i)), scale, "line"));
     Ok((
         Layout {
             sep,
@@ -516,12 +550,8 @@ impl Rows {
     #[inline]
     fn to_nm(&self, value: f64, line_no: usize) -> Result<f64, TraceError> {
         let nm = value * self.resolved.factor_to_nm;
-        if !nm.is_finite() {
-            return Err(TraceError::NonFinite {
-                what: "sample",
-                index: self.samples.len(),
-                line: Some(line_no),
-            });
+        if !limits::sample_in_range(nm) {
+            return Err(limits::sample_error(nm, self.samples.len(), Some(line_no)));
         }
         Ok(nm)
     }
@@ -529,7 +559,8 @@ impl Rows {
 
 /// Feeds every line (without its `\n`) and the input offset after it to `f`, scanning the
 /// reader's own buffer with `memchr`; only a line split across two buffer fills is copied.
-/// Returns the number of lines.
+/// A line longer than [`MAX_LINE_BYTES`] fails as soon as that much of it is seen, so at most
+/// that much is ever copied. Returns the number of lines.
 fn for_each_line<R: BufRead>(
     reader: &mut R,
     place: &str,
@@ -552,6 +583,9 @@ fn for_each_line<R: BufRead>(
         for end in memchr::memchr_iter(b'\n', chunk) {
             offset += (end + 1 - start) as u64;
             lines += 1;
+            if carry.len() + (end - start) > MAX_LINE_BYTES {
+                return Err(line_too_long(lines));
+            }
             if carry.is_empty() {
                 f(&chunk[start..end], offset)?;
             } else {
@@ -560,6 +594,9 @@ fn for_each_line<R: BufRead>(
                 carry.clear();
             }
             start = end + 1;
+        }
+        if carry.len() + (len - start) > MAX_LINE_BYTES {
+            return Err(line_too_long(lines + 1));
         }
         carry.extend_from_slice(&chunk[start..]);
         offset += (len - start) as u64;
@@ -572,12 +609,19 @@ fn for_each_line<R: BufRead>(
     Ok(lines)
 }
 
+fn line_too_long(line: usize) -> TraceError {
+    TraceError::LineTooLong {
+        line,
+        limit: MAX_LINE_BYTES,
+    }
+}
+
 /// What is known before the first data row.
 #[derive(Default)]
 struct Preamble {
     meta: FileMeta,
     header: Option<Header>,
-    last_comment: Option<(usize, String)>,
+    last_comment: Option<(usize, Vec<u8>)>,
 }
 
 impl Preamble {
@@ -594,15 +638,21 @@ impl Preamble {
             return Ok(None);
         }
         if trimmed[0] == b'#' {
-            let text = String::from_utf8_lossy(trimmed).into_owned();
+            let text = String::from_utf8_lossy(trimmed);
             match metadata_comment(&text) {
                 Some((key, value)) => apply_metadata(&mut self.meta, &key, value, line_no)?,
-                None => self.last_comment = Some((line_no, text)),
+                None => self.last_comment = Some((line_no, trimmed.to_vec())),
             }
             return Ok(None);
         }
         let line = content(raw);
         let sep = Sep::detect(line);
+        if cell_count(line, sep) > MAX_COLUMNS {
+            return Err(TraceError::TooManyColumns {
+                line: line_no,
+                limit: MAX_COLUMNS,
+            });
+        }
         let own_cells = cells(line, sep);
         let numeric = own_cells
             .iter()
@@ -611,7 +661,7 @@ impl Preamble {
         if self.header.is_none() && numeric == 0 {
             self.header = Some(Header {
                 names: Vec::new(),
-                text: String::from_utf8_lossy(line).into_owned(),
+                text: line.to_vec(),
                 line: line_no,
                 from_comment: false,
             });
@@ -621,10 +671,11 @@ impl Preamble {
         // The first data row: it fixes the separator and the column count.
         let ncols = own_cells.len();
         if let Some(h) = self.header.as_mut() {
-            let names: Vec<String> = cells(h.text.as_bytes(), sep)
-                .iter()
-                .map(|c| String::from_utf8_lossy(c).into_owned())
-                .collect();
+            let names =
+                header_names(&cells(&h.text, sep)).map_err(|column| TraceError::InvalidUtf8 {
+                    line: h.line,
+                    column,
+                })?;
             if names.len() != ncols {
                 return Err(TraceError::RaggedRow {
                     line: h.line,
@@ -635,15 +686,16 @@ impl Preamble {
             }
             h.names = names;
         } else if let Some((cline, text)) = &self.last_comment {
-            let body = text.trim_start_matches('#').trim();
-            let cand = cells(body.as_bytes(), sep);
-            if cand.len() == ncols && cand.iter().all(|c| parse_number(c).is_none()) {
+            let body = strip_comment_mark(text);
+            let cand = cells(body, sep);
+            // A comment that is not UTF-8 is no header: comments may be in any encoding.
+            if cand.len() == ncols
+                && cand.iter().all(|c| parse_number(c).is_none())
+                && let Ok(names) = header_names(&cand)
+            {
                 self.header = Some(Header {
-                    names: cand
-                        .iter()
-                        .map(|c| String::from_utf8_lossy(c).into_owned())
-                        .collect(),
-                    text: body.to_string(),
+                    names,
+                    text: body.to_vec(),
                     line: *cline,
                     from_comment: true,
                 });
@@ -674,6 +726,12 @@ impl Preamble {
         state.push(raw, line_no)?;
         Ok(Some(state))
     }
+}
+
+/// A comment line without its leading `#` marks and surrounding whitespace.
+fn strip_comment_mark(line: &[u8]) -> &[u8] {
+    let start = line.iter().position(|&b| b != b'#').unwrap_or(line.len());
+    line[start..].trim_ascii()
 }
 
 /// Reads delimited text; see the module doc for the rules.
@@ -710,7 +768,7 @@ pub(crate) fn read_csv<R: BufRead>(
         return Err(TraceError::Empty { detail });
     };
     meta::trim_capacity(&mut state.samples);
-    // Counting first: "3 samples, need 16" says more than a rate problem on a 3-line file.
+    // Counting first: "3 samples, need 20" says more than a rate problem on a 3-line file.
     meta::check_count(state.samples.len(), opts, String::new)?;
 
     let estimate = match &state.axis {

@@ -2,7 +2,9 @@
 //!
 //! Every variant names the problem and where it sits in the input (line and column for text,
 //! sample index for binary data, the field for metadata), so that a message shown to a person
-//! can be acted on without opening a debugger. [`TraceError::kind`] gives a stable slug per
+//! can be acted on without opening a debugger. Every message is at most
+//! [`MAX_DETAIL_BYTES`](super::limits::MAX_DETAIL_BYTES) long: texts taken from the input are
+//! shortened and lists cut where the error is built. [`TraceError::kind`] gives a stable slug per
 //! variant for machine use (the HTTP layer puts it in the problem+json `type`).
 
 use std::io;
@@ -38,6 +40,58 @@ pub enum TraceError {
         index: usize,
         /// 1-based line number, for text input.
         line: Option<usize>,
+    },
+
+    /// A finite sample beyond the supported magnitude
+    /// ([`MAX_ABS_SAMPLE_NM`](super::limits::MAX_ABS_SAMPLE_NM), after the unit conversion).
+    #[error(
+        "sample at index {index}{} is {value:e} nm, beyond the supported magnitude of {:e} nm",
+        line_suffix(*.line),
+        super::limits::MAX_ABS_SAMPLE_NM
+    )]
+    SampleOutOfRange {
+        /// 0-based index of the first offending sample.
+        index: usize,
+        /// 1-based line number, for text input.
+        line: Option<usize>,
+        /// The sample, in nm.
+        value: f64,
+    },
+
+    /// A text line longer than [`MAX_LINE_BYTES`](super::limits::MAX_LINE_BYTES).
+    #[error("line {line} is longer than the limit of {limit} bytes")]
+    LineTooLong {
+        /// 1-based line number.
+        line: usize,
+        /// The limit in bytes.
+        limit: usize,
+    },
+
+    /// A text row with more cells than [`MAX_COLUMNS`](super::limits::MAX_COLUMNS).
+    #[error("line {line} has more than the limit of {limit} columns")]
+    TooManyColumns {
+        /// 1-based line number.
+        line: usize,
+        /// The limit.
+        limit: usize,
+    },
+
+    /// Text that must be UTF-8 (a header) and is not.
+    #[error("line {line}, column {column}: the header is not valid UTF-8")]
+    InvalidUtf8 {
+        /// 1-based line number.
+        line: usize,
+        /// 1-based column (cell) number.
+        column: usize,
+    },
+
+    /// A trace name longer than [`MAX_NAME_CHARS`](super::limits::MAX_NAME_CHARS).
+    #[error("the trace name has {chars} characters, more than the limit of {limit}")]
+    NameTooLong {
+        /// Characters in the name.
+        chars: usize,
+        /// The limit.
+        limit: usize,
     },
 
     /// A cell that does not parse as a number.
@@ -208,6 +262,19 @@ pub enum TraceError {
         place: String,
     },
 
+    /// A finite, positive parameter outside its supported range (a rate of 1e-300 Hz).
+    #[error("{what} {value} ({place}) is outside the supported range, {range}")]
+    OutOfRange {
+        /// The parameter ("rate_hz").
+        what: &'static str,
+        /// The value given.
+        value: f64,
+        /// Where it comes from.
+        place: String,
+        /// The range, in words.
+        range: &'static str,
+    },
+
     /// A unit name that is not nm, um or V.
     #[error("unknown unit {text:?} ({place}); use nm, um or V")]
     UnknownUnit {
@@ -263,6 +330,11 @@ impl TraceError {
             TraceError::Empty { .. } => "empty-input",
             TraceError::TooFewSamples { .. } => "too-few-samples",
             TraceError::NonFinite { .. } => "non-finite",
+            TraceError::SampleOutOfRange { .. } => "sample-out-of-range",
+            TraceError::LineTooLong { .. } => "line-too-long",
+            TraceError::TooManyColumns { .. } => "too-many-columns",
+            TraceError::InvalidUtf8 { .. } => "invalid-utf8",
+            TraceError::NameTooLong { .. } => "name-too-long",
             TraceError::NonNumeric { .. } => "non-numeric-cell",
             TraceError::RaggedRow { .. } => "ragged-row",
             TraceError::UnknownColumn { .. } => "unknown-column",
@@ -278,6 +350,7 @@ impl TraceError {
             TraceError::MissingRate { .. } => "missing-rate",
             TraceError::MissingScale { .. } => "missing-scale",
             TraceError::InvalidValue { .. } => "invalid-value",
+            TraceError::OutOfRange { .. } => "out-of-range",
             TraceError::UnknownUnit { .. } => "unknown-unit",
             TraceError::UnknownFormat { .. } => "unknown-format",
             TraceError::BadJson { .. } => "bad-json",

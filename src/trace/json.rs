@@ -18,6 +18,7 @@ use std::io::BufRead;
 use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, SeqAccess, Visitor};
 
 use super::error::TraceError;
+use super::limits;
 use super::meta::{self, FileMeta};
 use super::options::ReadOptions;
 use super::{Format, Source, Trace};
@@ -138,9 +139,10 @@ fn json_error(e: serde_json::Error, place: &str) -> TraceError {
     }
     // serde_json's message ends in " at line L column C"; the variant carries those already.
     let text = e.to_string();
+    // A message may quote the input (a long string where a number belongs).
     let detail = match text.rfind(" at line ") {
-        Some(p) => text[..p].to_string(),
-        None => text,
+        Some(p) => limits::bounded(&text[..p]),
+        None => limits::bounded(&text),
     };
     TraceError::BadJson {
         line: e.line(),
@@ -171,7 +173,7 @@ pub(crate) fn read_json<R: BufRead>(
     }
     if let Some(u) = &doc.unit {
         let unit = u.parse().map_err(|_| TraceError::UnknownUnit {
-            text: u.clone(),
+            text: limits::shorten(u),
             place: "the JSON field unit".into(),
         })?;
         file.set_unit(unit, "the JSON field unit".into())?;
@@ -191,12 +193,8 @@ pub(crate) fn read_json<R: BufRead>(
     let rate_hz = meta::require_rate(&resolved, "the JSON file")?;
     for (i, x) in samples.iter_mut().enumerate() {
         *x *= resolved.factor_to_nm;
-        if !x.is_finite() {
-            return Err(TraceError::NonFinite {
-                what: "sample",
-                index: i,
-                line: None,
-            });
+        if !limits::sample_in_range(*x) {
+            return Err(limits::sample_error(*x, i, None));
         }
     }
     meta::trim_capacity(&mut samples);

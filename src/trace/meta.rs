@@ -11,6 +11,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use super::error::TraceError;
+use super::limits;
 use super::options::ReadOptions;
 use super::{Source, Trace, Unit};
 
@@ -95,7 +96,7 @@ impl FileMeta {
 
     /// Records a rate stated in the file (validated); a second, different one is a conflict.
     pub fn set_rate(&mut self, rate_hz: f64, place: String) -> Result<(), TraceError> {
-        check_positive("rate_hz", rate_hz, &place)?;
+        limits::check_rate(rate_hz, &place)?;
         if let Some(prev) = &self.rate_hz {
             if !same_value(prev.value, rate_hz) {
                 return Err(TraceError::RateConflict {
@@ -183,7 +184,7 @@ pub(crate) fn resolve(meta: &FileMeta, opts: &ReadOptions) -> Result<Resolved, T
     };
 
     if let Some(r) = opts.rate_hz {
-        check_positive("rate_hz", r, OPTIONS)?;
+        limits::check_rate(r, OPTIONS)?;
     }
     let rate = match (&meta.rate_hz, opts.rate_hz) {
         (Some(f), Some(o)) if !same_value(f.value, o) => {
@@ -264,8 +265,10 @@ fn scale_conflict(a: &Stated<f64>, b: &Stated<f64>) -> TraceError {
     }
 }
 
-/// Builds the trace once the samples (already in nm) and the rate are known, applying the
-/// checks every format shares: not empty, at least `min_samples`.
+/// Builds the trace once the samples (already in nm and within the magnitude limit) and the
+/// rate are known, applying the checks every format shares: not empty, at least
+/// `min_samples`, a rate in the supported range (a time column's rate is checked here; a
+/// stated one was checked where it was read), a name within the length limit.
 pub(crate) fn finish_trace(
     samples: Vec<f64>,
     rate_hz: f64,
@@ -275,6 +278,10 @@ pub(crate) fn finish_trace(
     empty_detail: impl FnOnce() -> String,
 ) -> Result<Trace, TraceError> {
     check_count(samples.len(), opts, empty_detail)?;
+    limits::check_rate(rate_hz, "the sampling rate of the trace")?;
+    if let Some(name) = &source.name {
+        limits::check_name(name)?;
+    }
     Ok(Trace {
         samples,
         rate_hz,

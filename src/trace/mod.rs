@@ -6,8 +6,10 @@
 //! Entry points: [`read_path`] (a file: format from the option, the extension, or sniffing),
 //! [`read`] (any `io::Read`, e.g. an HTTP body, with an explicit format), [`write`] and
 //! [`write_path`]. One module per format (`csv`, `raw`, `npy`, `json`), plus `meta` (units,
-//! calibration, file-versus-options rule), `timebase` (rate from a time column) and `error`.
-//! Every reader streams: the samples vector is the only allocation that grows with the input.
+//! calibration, file-versus-options rule), `timebase` (rate from a time column), `limits`
+//! (line length, columns, sample magnitude, rate range, name length, message size) and
+//! `error`. Every reader streams: the samples vector is the only allocation that grows with
+//! the input, and the [`limits`] bound everything else.
 
 use std::fmt;
 use std::fs::File;
@@ -20,6 +22,7 @@ use serde::{Deserialize, Serialize};
 mod csv;
 pub mod error;
 mod json;
+pub mod limits;
 mod meta;
 mod npy;
 pub mod options;
@@ -28,6 +31,10 @@ pub mod timebase;
 mod write;
 
 pub use error::TraceError;
+pub use limits::{
+    MAX_ABS_SAMPLE_NM, MAX_COLUMNS, MAX_DETAIL_BYTES, MAX_LINE_BYTES, MAX_NAME_CHARS, MAX_RATE_HZ,
+    MIN_RATE_HZ, check_name, check_rate,
+};
 pub use options::{ColumnSelector, DEFAULT_MIN_SAMPLES, ReadOptions, WriteOptions};
 pub use write::{write, write_path};
 

@@ -19,6 +19,7 @@ use std::io::{self, BufRead};
 use npyz::{DType, NpyFile, NpyHeader, Order, TypeChar};
 
 use super::error::TraceError;
+use super::limits;
 use super::meta::{self, FileMeta, UNTRUSTED_RESERVE};
 use super::options::{ColumnSelector, ReadOptions};
 use super::timebase::TimeAxis;
@@ -36,7 +37,8 @@ struct Plan {
 fn header_error(e: io::Error, place: &str) -> TraceError {
     match e.kind() {
         io::ErrorKind::InvalidData => TraceError::BadNpy {
-            detail: e.to_string(),
+            // The parser's message may quote the header, which the file controls.
+            detail: limits::bounded(&e.to_string()),
         },
         io::ErrorKind::UnexpectedEof => TraceError::Truncated {
             format: "npy",
@@ -159,7 +161,7 @@ pub(crate) fn read_npy<R: BufRead>(
         _ => {
             return Err(TraceError::UnsupportedNpy {
                 what: "dtype",
-                detail: format!("{}; {SUPPORTED}", dtype.descr()),
+                detail: format!("{}; {SUPPORTED}", limits::shorten(&dtype.descr())),
             });
         }
     };
@@ -234,7 +236,7 @@ impl Collect {
         let total = plan.rows * plan.cols;
         let data = file.data::<T>().map_err(|e| TraceError::UnsupportedNpy {
             what: "dtype",
-            detail: e.to_string(),
+            detail: limits::bounded(&e.to_string()),
         })?;
         // Walk storage order, tracking (row, col) incrementally: C order runs along rows
         // (col fastest), Fortran order along columns (row fastest).
@@ -254,12 +256,8 @@ impl Collect {
             };
             if col == plan.signal {
                 let nm = value * factor;
-                if !nm.is_finite() {
-                    return Err(TraceError::NonFinite {
-                        what: "sample",
-                        index: row as usize,
-                        line: None,
-                    });
+                if !limits::sample_in_range(nm) {
+                    return Err(limits::sample_error(nm, row as usize, None));
                 }
                 self.samples.push(nm);
             } else if Some(col) == plan.time

@@ -10,9 +10,12 @@ use std::str::FromStr;
 
 use super::{Format, Unit};
 
-/// The default for [`ReadOptions::min_samples`]: below 16 samples no model fit or Allan
-/// deviation means anything, and a file that short is almost always a mistake.
-pub const DEFAULT_MIN_SAMPLES: usize = 16;
+/// The default for [`ReadOptions::min_samples`]: 20, what the pipeline's default job needs
+/// (its runs test splits the record into 20 segments of at least one sample,
+/// `analysis::stationarity::DEFAULT_SEGMENTS`), so that every trace the readers accept by
+/// default can be analysed with the default options. A file that short is almost always a
+/// mistake anyway.
+pub const DEFAULT_MIN_SAMPLES: usize = crate::analysis::stationarity::DEFAULT_SEGMENTS;
 
 /// What the caller tells the reader about the input.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,7 +37,7 @@ pub struct ReadOptions {
     pub unit: Option<Unit>,
     /// Calibration for volt traces in nm per V (finite, > 0). Required when the unit is V.
     pub scale_nm_per_v: Option<f64>,
-    /// Fewer samples than this is an error ([`DEFAULT_MIN_SAMPLES`] = 16 by default).
+    /// Fewer samples than this is an error ([`DEFAULT_MIN_SAMPLES`] = 20 by default).
     pub min_samples: usize,
     /// Total input size in bytes if known; only used to reserve the samples vector up front
     /// (`read_path` fills it from the file's metadata, an HTTP handler from the body length).

@@ -10,6 +10,7 @@
 use std::io::BufRead;
 
 use super::error::TraceError;
+use super::limits;
 use super::meta::{self, FileMeta};
 use super::options::ReadOptions;
 use super::{Format, Source, Trace};
@@ -53,7 +54,8 @@ impl Dtype {
     }
 }
 
-/// Appends decoded, converted samples; fails on the first non-finite one.
+/// Appends decoded, converted samples; fails on the first one that is not finite or beyond
+/// the magnitude limit.
 fn push_all(
     dtype: Dtype,
     chunk: &[u8],
@@ -68,12 +70,11 @@ fn push_all(
     );
     // One branch-free pass to convert, a second cheap scan to validate: faster than checking
     // inside the conversion loop, which would stop it from vectorising.
-    if let Some(p) = samples[start..].iter().position(|v| !v.is_finite()) {
-        return Err(TraceError::NonFinite {
-            what: "sample",
-            index: start + p,
-            line: None,
-        });
+    if let Some(p) = samples[start..]
+        .iter()
+        .position(|&v| !limits::sample_in_range(v))
+    {
+        return Err(limits::sample_error(samples[start + p], start + p, None));
     }
     Ok(())
 }
