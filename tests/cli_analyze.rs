@@ -273,7 +273,7 @@ fn options_beyond_their_limits_are_refused_before_any_work() {
     assert_one_line_error(&out, "identification.acf_max_lag");
     assert_one_line_error(&out, "--max-lag");
     assert_one_line_error(&out, "0..=10000");
-    assert_one_line_error(&run(&["--q-scale", "-1"]), "compensation.q_scale");
+    assert_one_line_error(&run(&["--q-scale=-1"]), "compensation.q_scale");
     assert_one_line_error(&run(&["--segments", "0"]), "preprocessing.segments");
     assert_one_line_error(&run(&["--confidence", "5"]), "allan.confidence");
     assert_one_line_error(&run(&["--taus", "1,100000"]), "allan.taus");

@@ -866,7 +866,12 @@ fn a_header_that_is_not_utf8_names_its_line_and_column() {
     has(&e, &["line 2", "column 2", "UTF-8"]);
     // A comment in another encoding is still only a comment, even where a commented header
     // could stand.
-    let t = read(&b"# Messung_\xb5m\n1\n2\n"[..], Format::Csv, &opts()).expect("reads");
+    let t = read(
+        &b"# Messung_\xb5m\n1\n2\n"[..],
+        Format::Csv,
+        &with_rate(1.0),
+    )
+    .expect("reads");
     assert_eq!(t.samples, vec![1.0, 2.0]);
     assert_eq!(t.source.column.as_deref(), Some("0"));
 }

@@ -99,7 +99,7 @@ fn column_selector_parsing_and_display() {
     );
     assert_eq!(ColumnSelector::Index(7).to_string(), "7");
     assert_eq!(ColumnSelector::Name("t_s".into()).to_string(), "t_s");
-    assert_eq!(ReadOptions::default().min_samples, 16);
+    assert_eq!(ReadOptions::default().min_samples, 20);
 }
 
 #[test]

@@ -108,8 +108,8 @@ impl Control<'_> {
 
 /// Every option of the pipeline; `Default` is the paper's settings.
 ///
-/// Limits, checked against the trace (N samples) before any work starts
-/// ([`Options::validate`]; an error names the option's path):
+/// Limits, checked against the trace (N samples) before any work starts; an error names the
+/// option's path:
 /// - `preprocessing.segments` in 4..=min(10000, N); `runs_alpha`, `normality_alpha` in (0, 1);
 /// - `identification.candidates`: 1 to 45 distinct models, AR order p <= 8, MA order q <= 4;
 ///   `acf_max_lag` in 0..=10000 (clamped to N - 1); `ljung_box_lags`: at most 100 lags, each
