@@ -22,7 +22,6 @@ use std::time::Duration;
 use axum::serve::ListenerExt;
 use thiserror::Error;
 use tokio::net::TcpListener;
-use tokio::sync::Semaphore;
 use tokio::task::JoinHandle;
 
 use crate::api::stream::{StoreJobModels, StreamConfig, StreamHub};
@@ -247,25 +246,23 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
         Some(Arc::new(StoreJobModels::new(store.clone()))),
     );
     streams.close_on(shutdown.clone());
-    let state = AppState {
-        store: store.clone(),
+    let state = AppState::new(
+        store.clone(),
         files,
-        jobs: jobs.clone(),
-        metrics: Arc::default(),
-        limits: Arc::new(Limits {
+        jobs.clone(),
+        Limits {
             max_body_bytes: config.max_body_bytes,
             max_samples: config.max_samples,
             request_timeout: config.request_timeout,
             max_concurrent_requests: config.max_concurrent_requests,
-        }),
-        auth: Arc::new(match &config.api_token {
+        },
+        match &config.api_token {
             Some(t) => Auth::token(t.trim()),
             None => Auth::none(),
-        }),
-        permits: Arc::new(Semaphore::new(config.max_concurrent_requests)),
-        shutdown: shutdown.clone(),
+        },
+        shutdown.clone(),
         streams,
-    };
+    );
     let app = api::router(state, &config.cors_origins);
 
     let bind = format!("{}:{}", bracket(&config.host), config.port);

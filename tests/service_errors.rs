@@ -560,3 +560,78 @@ async fn past_the_concurrency_limit_requests_get_503_but_probes_answer() {
     assert_eq!(r.status(), 200);
     srv.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_problem_names_its_request_id() {
+    let srv = TestServer::start().await;
+    // The server's own id: a UUID, in the header and in the problem.
+    let p = assert_problem(srv.get("/v1/nothing-here").await, 404, &["no route"]).await;
+    let id = p["request_id"].as_str().expect("request_id");
+    assert!(uuid::Uuid::parse_str(id).is_ok(), "{id}");
+    // A client's short plain id is kept, so its own logs can be matched.
+    let r = srv
+        .client
+        .get(srv.url("/v1/jobs/not-a-uuid"))
+        .header("x-request-id", "lab-run-42.a")
+        .send()
+        .await
+        .expect("get");
+    let p = assert_problem(r, 404, &["not-a-uuid"]).await;
+    assert_eq!(p["request_id"], "lab-run-42.a");
+    // A long or unusual one is replaced.
+    let r = srv
+        .client
+        .delete(srv.url("/v1/traces/0190a0a0-0000-7000-8000-000000000000"))
+        .header("x-request-id", "x".repeat(200))
+        .send()
+        .await
+        .expect("delete");
+    let p = assert_problem(r, 404, &[]).await;
+    let id = p["request_id"].as_str().expect("request_id");
+    assert!(uuid::Uuid::parse_str(id).is_ok(), "{id}");
+    // Successful responses carry the header too.
+    let r = srv.get("/healthz").await;
+    assert!(r.headers().contains_key("x-request-id"));
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn json_and_the_spec_are_gzipped_for_clients_that_accept_it() {
+    let srv = TestServer::start().await;
+    let get = |path: &str, gzip: bool| {
+        let mut req = srv.client.get(srv.url(path));
+        if gzip {
+            req = req.header("accept-encoding", "gzip");
+        }
+        req.send()
+    };
+    let encoding = |r: &reqwest::Response| {
+        r.headers()
+            .get("content-encoding")
+            .map(|v| v.to_str().expect("ascii").to_string())
+    };
+    let r = get("/openapi.json", true).await.expect("spec");
+    assert_eq!(r.status(), 200);
+    assert_eq!(encoding(&r).as_deref(), Some("gzip"));
+    let body = r.bytes().await.expect("body");
+    assert_eq!(&body[..2], &[0x1f, 0x8b], "a gzip member");
+    let r = get("/openapi.json", false).await.expect("spec");
+    assert_eq!(encoding(&r), None);
+    let plain: serde_json::Value = r.json().await.expect("plain JSON");
+    assert!(plain["paths"].is_object());
+    // A large enough problem is compressed too; binary samples are not.
+    let r = get(&format!("/v1/nothing/{}", "y".repeat(300)), true)
+        .await
+        .expect("404");
+    assert_eq!(r.status(), 404);
+    assert_eq!(encoding(&r).as_deref(), Some("gzip"));
+    let trace = srv.upload_f64(&ar1(400, 3), 10.0, "gz").await;
+    let id = trace["id"].as_str().expect("id");
+    let r = get(&format!("/v1/traces/{id}/samples"), true)
+        .await
+        .expect("samples");
+    assert_eq!(r.status(), 200);
+    assert_eq!(encoding(&r), None);
+    assert_eq!(r.bytes().await.expect("body").len(), 400 * 8);
+    srv.stop().await;
+}

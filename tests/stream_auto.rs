@@ -114,7 +114,7 @@ async fn auto_identifies_the_batch_model_and_answers_every_warmup_frame() {
             hub.render_metrics(&mut text);
             for l in text
                 .lines()
-                .filter(|l| l.starts_with("driftlab_stream_samples_held{"))
+                .filter(|l| l.starts_with("driftlab_stream_samples_held "))
             {
                 max_held = max_held.max(
                     l.rsplit(' ')

@@ -128,7 +128,10 @@ async fn streams_need_the_token_and_show_in_metrics() {
         .await
         .expect("body");
     assert!(metrics.contains("driftlab_streams_open 1"), "{metrics}");
-    assert!(metrics.contains("driftlab_stream_samples_out_total{stream="));
+    assert!(
+        metrics.contains("driftlab_stream_samples_out_total 1000\n"),
+        "{metrics}"
+    );
 
     // Shutting the server down closes the stream "going away".
     running.shutdown();

@@ -306,7 +306,7 @@ async fn shutdown_closes_streams_going_away() {
     expect_error(&mut late, "shutting_down", 1001, "shutting down").await;
 }
 
-/// The value of a metric line `name{stream="id"} v` (any stream if `stream` is None).
+/// The values of the metric lines that start with `name`.
 fn metric(text: &str, name: &str) -> Vec<f64> {
     text.lines()
         .filter(|l| l.starts_with(name) && !l.starts_with('#'))
@@ -367,7 +367,7 @@ async fn a_client_that_does_not_read_is_back_pressured() {
 }
 
 #[tokio::test]
-async fn metrics_list_every_open_stream() {
+async fn metrics_add_up_the_open_streams() {
     let (addr, hub) = serve(config(), None).await;
     let mut a = Bystander::new(addr).await;
     let mut b = Bystander::new(addr).await;
@@ -378,10 +378,13 @@ async fn metrics_list_every_open_stream() {
     hub.render_metrics(&mut text);
     assert!(text.contains("# TYPE driftlab_streams_open gauge"));
     assert_eq!(metric(&text, "driftlab_streams_open"), vec![2.0]);
-    let mut per = metric(&text, "driftlab_stream_samples_out_total{");
-    per.sort_by(f64::total_cmp);
-    assert_eq!(per, vec![500.0, 1000.0]);
-    assert_eq!(metric(&text, "driftlab_stream_frames_in_total{").len(), 2);
+    // One frame of 500 samples from a, two from b; no series per stream.
+    assert_eq!(
+        metric(&text, "driftlab_stream_samples_out_total"),
+        vec![1500.0]
+    );
+    assert_eq!(metric(&text, "driftlab_stream_frames_in_total"), vec![3.0]);
+    assert!(!text.contains("stream=\""), "{text}");
     // An error is counted by its code.
     let mut c = started(addr).await;
     c.binary(vec![1, 2, 3]).await;

@@ -4,14 +4,17 @@
 //! `urn:driftlab:problem:<slug>`), `title` (the status phrase), `status`, `detail` (what went
 //! wrong and, where it helps, what to do), plus extension members such as `limit_bytes`.
 //! axum's own rejections (bad JSON, missing field, wrong content type, body too large, bad
-//! query) are mapped here by the extractor wrappers [`ApiJson`] and [`ApiQuery`], and any
-//! other non-problem error response (405, 404 from the router) is rewritten by
-//! [`problemize`]. Internal errors are logged with a reference; the client sees the reference,
-//! never the internals.
+//! query) are mapped here by the extractor wrappers [`ApiJson`] and [`ApiQuery`]. The layer
+//! [`problems`] finishes every error response: a problem gets the request's id (`request_id`,
+//! the `x-request-id` header), and any other error response (the router's 405, the 408 of the
+//! request timeout, the 413 of the body limit) is rewritten into a problem. Internal errors are
+//! logged with a reference; the client sees the reference, never the internals.
+//!
+//! Costs: an error body is serialised twice (once by [`ApiError`], once with the id).
 
 use axum::Json;
 use axum::body::Body;
-use axum::extract::{FromRequest, FromRequestParts, Request};
+use axum::extract::{FromRequest, FromRequestParts, Request, State};
 use axum::http::header::{CONTENT_TYPE, HeaderName, HeaderValue};
 use axum::http::{StatusCode, request::Parts};
 use axum::middleware::Next;
@@ -19,15 +22,16 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use serde_json::{Map, Value};
+use tower_http::request_id::RequestId;
 use utoipa::ToSchema;
 
-use super::AppState;
+use super::{AppState, Limits};
 
 /// The media type of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";
 
 /// An RFC 9457 problem document (the schema of every error response).
-#[derive(Debug, Serialize, ToSchema)]
+#[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct Problem {
     /// A URI naming the problem class; stable, e.g. `urn:driftlab:problem:not-found`.
     #[serde(rename = "type")]
@@ -38,6 +42,9 @@ pub struct Problem {
     pub status: u16,
     /// What went wrong with this request, in words.
     pub detail: String,
+    /// The request's id, as in its `x-request-id` response header and the server's log.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub request_id: Option<String>,
     /// Extension members (e.g. `limit_bytes`, `retry_after_s`, `job_id`).
     #[serde(flatten)]
     #[schema(value_type = Object)]
@@ -82,7 +89,7 @@ impl ApiError {
         ApiError::new(
             StatusCode::NOT_FOUND,
             "not-found",
-            format!("no {what} with id '{id}'"),
+            format!("no {what} with id '{}'", clip(id, QUOTED_ID_CHARS)),
         )
     }
 
@@ -133,7 +140,14 @@ impl ApiError {
 
     /// Adds an extension member (the RFC 9457 members' names are reserved and ignored).
     pub fn with(mut self, key: &str, value: impl Into<Value>) -> ApiError {
-        const RESERVED: [&str; 5] = ["type", "title", "status", "detail", "instance"];
+        const RESERVED: [&str; 6] = [
+            "type",
+            "title",
+            "status",
+            "detail",
+            "instance",
+            "request_id",
+        ];
         debug_assert!(!RESERVED.contains(&key), "reserved problem member {key}");
         if !RESERVED.contains(&key) {
             self.extensions.insert(key.to_string(), value.into());
@@ -171,16 +185,26 @@ impl IntoResponse for ApiError {
                 .to_string(),
             status: self.status.as_u16(),
             detail: self.detail,
+            request_id: None,
             extensions: self.extensions,
         };
-        let mut response = (self.status, Json(problem)).into_response();
+        let mut response = render(self.status, &problem);
+        response.extensions_mut().insert(problem);
         let headers = response.headers_mut();
-        headers.insert(CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
         for (name, value) in self.headers {
             headers.insert(name, value);
         }
         response
     }
+}
+
+/// A problem document as a response (status, problem+json body).
+fn render(status: StatusCode, problem: &Problem) -> Response {
+    let mut response = (status, Json(problem)).into_response();
+    response
+        .headers_mut()
+        .insert(CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+    response
 }
 
 /// `1073741824` -> `1 GiB`, for messages.
@@ -262,52 +286,97 @@ impl<T: DeserializeOwned> FromRequestParts<AppState> for ApiQuery<T> {
     }
 }
 
-/// Rewrites any error response that is not yet a problem (the router's 404 and 405, a
-/// rejection we did not wrap) into one, keeping its status and headers.
-pub async fn problemize(req: Request, next: Next) -> Response {
+/// Longest id a 404 quotes (a UUID is 36).
+const QUOTED_ID_CHARS: usize = 64;
+
+/// Longest request path a problem quotes; longer ones are cut (the log has them whole).
+const QUOTED_PATH_CHARS: usize = 200;
+
+/// `text` cut to `max` characters, marked with an ellipsis when cut.
+pub fn clip(text: &str, max: usize) -> String {
+    match text.char_indices().nth(max) {
+        Some((end, _)) => format!("{}...", &text[..end]),
+        None => text.to_string(),
+    }
+}
+
+/// Layer: finishes every error response. A problem (it carries its [`Problem`] as a response
+/// extension) is rendered again with the request's id; any other error response is rewritten
+/// into a problem, keeping its status and headers.
+pub async fn problems(
+    State(limits): State<std::sync::Arc<Limits>>,
+    req: Request,
+    next: Next,
+) -> Response {
+    let request_id = req
+        .extensions()
+        .get::<RequestId>()
+        .and_then(|id| id.header_value().to_str().ok())
+        .map(str::to_string);
     let method = req.method().clone();
-    let path = req.uri().path().to_string();
-    let response = next.run(req).await;
+    let path = clip(req.uri().path(), QUOTED_PATH_CHARS);
+    let mut response = next.run(req).await;
     let status = response.status();
     if !(status.is_client_error() || status.is_server_error()) {
         return response;
     }
-    let is_problem = response
-        .headers()
-        .get(CONTENT_TYPE)
-        .is_some_and(|v| v.as_bytes().starts_with(PROBLEM_JSON.as_bytes()));
-    if is_problem {
-        return response;
+    if let Some(problem) = response.extensions_mut().remove::<Problem>() {
+        return stamped(response, problem, request_id);
     }
     let (parts, body) = response.into_parts();
     let text = match axum::body::to_bytes(body, 4096).await {
         Ok(b) => String::from_utf8_lossy(&b).trim().to_string(),
         Err(_) => String::new(),
     };
-    let (kind, detail) = match status {
-        StatusCode::NOT_FOUND => ("not-found", format!("no route for {method} {path}")),
+    let error = match status {
+        StatusCode::NOT_FOUND => {
+            ApiError::new(status, "not-found", format!("no route for {method} {path}"))
+        }
         StatusCode::METHOD_NOT_ALLOWED => {
             let allow = parts
                 .headers
                 .get(axum::http::header::ALLOW)
                 .and_then(|v| v.to_str().ok())
-                .unwrap_or("")
-                .to_string();
-            (
-                "method-not-allowed",
-                format!("{method} is not allowed on {path}; allowed: {allow}"),
-            )
+                .map(str::trim)
+                .filter(|a| !a.is_empty());
+            let detail = match allow {
+                Some(allow) => format!("{method} is not allowed on {path}; allowed: {allow}"),
+                None => format!("{method} is not allowed on {path}"),
+            };
+            ApiError::new(status, "method-not-allowed", detail)
         }
-        _ if !text.is_empty() => ("error", text),
-        s => ("error", s.canonical_reason().unwrap_or("error").to_string()),
+        StatusCode::REQUEST_TIMEOUT => ApiError::new(
+            status,
+            "request-timeout",
+            format!(
+                "the request was not complete within the limit of {} s (--request-timeout-s)",
+                limits.request_timeout.as_secs_f64()
+            ),
+        ),
+        StatusCode::PAYLOAD_TOO_LARGE => ApiError::body_too_large(limits.max_body_bytes),
+        _ if !text.is_empty() => ApiError::new(status, "error", text),
+        s => ApiError::new(s, "error", s.canonical_reason().unwrap_or("error")),
     };
-    let mut problem = ApiError::new(status, kind, detail).into_response();
+    let mut fresh = error.into_response();
     for (name, value) in parts.headers.iter() {
         if name != CONTENT_TYPE && name != axum::http::header::CONTENT_LENGTH {
-            problem.headers_mut().insert(name.clone(), value.clone());
+            fresh.headers_mut().insert(name.clone(), value.clone());
         }
     }
-    problem
+    match fresh.extensions_mut().remove::<Problem>() {
+        Some(problem) => stamped(fresh, problem, request_id),
+        None => fresh,
+    }
+}
+
+/// `response` with its body replaced by `problem` carrying the request id.
+fn stamped(response: Response, mut problem: Problem, request_id: Option<String>) -> Response {
+    problem.request_id = request_id;
+    let (mut parts, _) = response.into_parts();
+    let (fresh, body) = render(parts.status, &problem).into_parts();
+    parts.headers.remove(axum::http::header::CONTENT_LENGTH);
+    parts.headers.extend(fresh.headers);
+    Response::from_parts(parts, body)
 }
 
 /// The router's fallback: an unknown path is a 404 problem.
@@ -315,7 +384,11 @@ pub async fn not_found(req: Request<Body>) -> ApiError {
     ApiError::new(
         StatusCode::NOT_FOUND,
         "not-found",
-        format!("no route for {} {}", req.method(), req.uri().path()),
+        format!(
+            "no route for {} {}",
+            req.method(),
+            clip(req.uri().path(), QUOTED_PATH_CHARS)
+        ),
     )
 }
 
@@ -328,5 +401,12 @@ mod tests {
         assert_eq!(human_bytes(1 << 30), "1 GiB");
         assert_eq!(human_bytes(1536), "1.5 KiB");
         assert_eq!(human_bytes(100), "100 bytes");
+    }
+
+    #[test]
+    fn clip_cuts_on_characters() {
+        assert_eq!(clip("abc", 3), "abc");
+        assert_eq!(clip("abcd", 3), "abc...");
+        assert_eq!(clip("\u{e9}\u{e9}\u{e9}\u{e9}", 2), "\u{e9}\u{e9}...");
     }
 }

@@ -1,8 +1,5 @@
 //! `/healthz` (the process serves), `/readyz` (it can take work), `/metrics` (Prometheus).
 
-use std::fmt::Write as _;
-use std::sync::atomic::Ordering;
-
 use axum::extract::State;
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
@@ -14,12 +11,16 @@ use utoipa_axum::routes;
 use super::AppState;
 use super::error::ApiError;
 
-/// The routes of this module.
-pub fn router() -> OpenApiRouter<AppState> {
+/// The probes: public, and outside the concurrency limit so they answer under load.
+pub fn probes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(healthz))
         .routes(routes!(readyz))
-        .routes(routes!(metrics))
+}
+
+/// `/metrics`: protected, and outside the concurrency limit.
+pub fn metrics_router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(metrics))
 }
 
 /// A probe's answer.
@@ -87,52 +88,16 @@ pub async fn readyz(State(state): State<AppState>) -> Result<axum::Json<Health>,
 )]
 pub async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError> {
     let counts = state.store.job_counts().await?;
-    let mut out = String::with_capacity(8192);
-    state.metrics.render(&mut out);
-    state.streams.render_metrics(&mut out);
-    out.push_str("# HELP driftlab_jobs Jobs in the store by state.\n# TYPE driftlab_jobs gauge\n");
-    for (status, n) in counts {
-        let _ = writeln!(out, "driftlab_jobs{{state=\"{}\"}} {n}", status.as_str());
-    }
-    let jobs = &state.jobs;
-    let stats = &jobs.stats;
-    let _ = writeln!(
-        out,
-        "# HELP driftlab_queue_depth Jobs waiting for a worker.\n\
-         # TYPE driftlab_queue_depth gauge\n\
-         driftlab_queue_depth {}\n\
-         # HELP driftlab_queue_capacity Jobs that may wait at most.\n\
-         # TYPE driftlab_queue_capacity gauge\n\
-         driftlab_queue_capacity {}\n\
-         # HELP driftlab_jobs_running Jobs running now.\n\
-         # TYPE driftlab_jobs_running gauge\n\
-         driftlab_jobs_running {}\n\
-         # HELP driftlab_workers Worker slots.\n\
-         # TYPE driftlab_workers gauge\n\
-         driftlab_workers {}\n\
-         # HELP driftlab_jobs_finished_total Jobs finished since start, by outcome.\n\
-         # TYPE driftlab_jobs_finished_total counter\n\
-         driftlab_jobs_finished_total{{outcome=\"done\"}} {}\n\
-         driftlab_jobs_finished_total{{outcome=\"failed\"}} {}\n\
-         driftlab_jobs_finished_total{{outcome=\"cancelled\"}} {}\n\
-         # HELP driftlab_samples_processed_total Samples analysed by jobs that finished done.\n\
-         # TYPE driftlab_samples_processed_total counter\n\
-         driftlab_samples_processed_total {}",
-        jobs.queue_depth(),
-        jobs.config().queue_capacity,
-        jobs.running(),
-        jobs.config().workers,
-        stats.finished_done.load(Ordering::Relaxed),
-        stats.finished_failed.load(Ordering::Relaxed),
-        stats.finished_cancelled.load(Ordering::Relaxed),
-        stats.samples_processed.load(Ordering::Relaxed),
-    );
+    let text = state
+        .metrics
+        .render(&counts)
+        .map_err(|e| ApiError::internal("rendering the metrics", e))?;
     Ok((
         [(
             header::CONTENT_TYPE,
-            HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+            HeaderValue::from_static(super::metrics::CONTENT_TYPE),
         )],
-        out,
+        text,
     )
         .into_response())
 }

@@ -7,8 +7,10 @@
 //! - [`analyze`]: `/v1/analyze`, upload + analyse + wait in one call;
 //! - [`health`]: `/healthz`, `/readyz`, `/metrics`;
 //! - [`docs`]: `/openapi.json` and the Swagger UI at `/docs`, served from the binary;
-//! - [`error`]: RFC 9457 problem+json for every error; [`middleware`]: authentication, the
-//!   concurrency limit, the request timeout; [`metrics`]: request metrics and the request log;
+//! - [`error`]: RFC 9457 problem+json for every error, each with the request's id;
+//!   [`auth`]: the bearer-token layer of the protected routes; [`layers`]: request ids, the
+//!   request log, compression, load shedding; [`metrics`]: the Prometheus registry (HTTP,
+//!   uploads, jobs, streams);
 //! - [`upload`]: streaming an upload to disk and storing it;
 //! - [`stream`]: `/v1/stream`, live compensation over a WebSocket (its own limits, metrics
 //!   and shutdown, in [`stream::StreamHub`]);
@@ -19,14 +21,23 @@
 //!
 //! Every route carries a utoipa annotation; [`openapi`] is the spec the code implies and
 //! `openapi/openapi.json` its committed copy (a test fails when they differ).
+//!
+//! [`router`] assembles the routes in groups, and the groups decide the guards (no path
+//! lists): the probes are public and outside the concurrency limit; the docs and the dashboard
+//! are public; the API is protected (the bearer layer as a route layer); `/metrics` is
+//! protected and outside the concurrency limit; the uploads, `/v1/analyze` and the WebSocket
+//! are protected and outside the request timeout (an upload's body reads have an idle
+//! timeout instead). Around all of them: the request id, the request log, compression, the
+//! problem finisher, the request metrics, the panic guard, CORS and the body limit.
 
 pub mod analyze;
+pub mod auth;
 pub mod docs;
 pub mod error;
 pub mod health;
 pub mod jobs;
+pub mod layers;
 pub mod metrics;
-pub mod middleware;
 pub mod preview;
 pub mod shutdown;
 pub mod simulate;
@@ -42,12 +53,19 @@ use std::time::Duration;
 
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
-use axum::http::{HeaderName, HeaderValue, Method, header};
-use axum::middleware::{from_fn, from_fn_with_state};
+use axum::http::{HeaderName, HeaderValue, Method, StatusCode, header};
+use axum::middleware::from_fn_with_state;
 use axum::response::IntoResponse;
-use tokio::sync::Semaphore;
+use tower::ServiceBuilder;
+use tower_http::LatencyUnit;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::CompressionLayer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
+use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::request_id::{PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
+use tracing::Level;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 
@@ -55,8 +73,8 @@ use crate::jobs::JobManager;
 use crate::store::Store;
 use crate::store::files::SampleFiles;
 
+pub use auth::Auth;
 pub use error::{ApiError, Problem};
-pub use middleware::Auth;
 pub use shutdown::Shutdown;
 
 /// Request limits.
@@ -82,13 +100,11 @@ pub struct AppState {
     pub files: Arc<SampleFiles>,
     /// The queue and the workers.
     pub jobs: Arc<JobManager>,
-    /// Request counters for `/metrics`.
+    /// The metrics registry behind `/metrics`.
     pub metrics: Arc<metrics::Metrics>,
     pub limits: Arc<Limits>,
     /// The bearer token, if one is required.
     pub auth: Arc<Auth>,
-    /// Permits for the concurrency limit.
-    pub permits: Arc<Semaphore>,
     /// Fired when the server stops; long requests and WebSockets watch it.
     pub shutdown: Shutdown,
     /// The live streams: limits, metrics, their shutdown.
@@ -117,19 +133,57 @@ pub struct AppState {
 )]
 struct ApiDoc;
 
-fn api_router() -> OpenApiRouter<AppState> {
-    OpenApiRouter::with_openapi(ApiDoc::openapi())
+impl AppState {
+    /// The state of a server: `metrics` is built over the job system and the streams.
+    pub fn new(
+        store: Arc<dyn Store>,
+        files: Arc<SampleFiles>,
+        jobs: Arc<JobManager>,
+        limits: Limits,
+        auth: Auth,
+        shutdown: Shutdown,
+        streams: Arc<stream::StreamHub>,
+    ) -> AppState {
+        AppState {
+            metrics: Arc::new(metrics::Metrics::new(jobs.clone(), &streams)),
+            store,
+            files,
+            jobs,
+            limits: Arc::new(limits),
+            auth: Arc::new(auth),
+            shutdown,
+            streams,
+        }
+    }
+}
+
+/// The protected API routes that answer within the request timeout.
+fn api_routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
         .merge(traces::router())
         .merge(jobs::router())
-        .merge(analyze::router())
-        .merge(health::router())
         .merge(preview::router())
         .merge(simulate::router())
 }
 
+/// The protected routes whose requests may take long: uploads, upload-and-wait.
+fn long_routes() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .merge(traces::upload_router())
+        .merge(analyze::router())
+}
+
+fn documented() -> OpenApiRouter<AppState> {
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .merge(health::probes())
+        .merge(health::metrics_router())
+        .merge(api_routes())
+        .merge(long_routes())
+}
+
 /// The OpenAPI document of the API as the code defines it.
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    let (_, api) = api_router().split_for_parts();
+    let (_, api) = documented().split_for_parts();
     docs::finish(api)
 }
 
@@ -143,30 +197,61 @@ pub fn openapi_json() -> String {
 
 /// The whole HTTP application: routes, docs, and the guards around them.
 pub fn router(state: AppState, cors_origins: &[String]) -> Router {
-    let (routes, api) = api_router().split_for_parts();
-    let api = docs::finish(api);
-    let mut router = routes
+    let limits = state.limits.clone();
+    let auth = state.auth.layer();
+    let max = limits.max_concurrent_requests;
+    // One pool of permits for every limited group.
+    let permits = Arc::new(tokio::sync::Semaphore::new(max));
+    let (probes, _) = health::probes().split_for_parts();
+    let (metrics_route, _) = health::metrics_router().split_for_parts();
+    let (api, _) = api_routes().split_for_parts();
+    let (long, _) = long_routes().split_for_parts();
+
+    let public = Router::new()
+        .merge(docs::router(openapi()))
+        .merge(web::router());
+    let limited = layers::shed_load(public.merge(api.route_layer(auth.clone())), &permits, max);
+    let timed = limited
+        .merge(probes)
+        .merge(metrics_route.route_layer(auth.clone()))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            limits.request_timeout,
+        ));
+    let long = long
         .merge(stream::router(state.streams.clone()))
-        .merge(docs::router(api))
-        .merge(web::router())
-        .fallback(error::not_found)
-        .layer(from_fn_with_state(state.clone(), middleware::timeout))
-        .layer(from_fn_with_state(
-            state.clone(),
-            middleware::limit_concurrency,
-        ))
-        .layer(from_fn_with_state(state.clone(), middleware::authenticate));
+        .route_layer(auth);
+    let mut app = timed
+        .merge(layers::shed_load(long, &permits, max))
+        .fallback(error::not_found);
     if let Some(cors) = cors_layer(cors_origins) {
-        router = router.layer(cors);
+        app = app.layer(cors);
     }
-    let body_limit = usize::try_from(state.limits.max_body_bytes).unwrap_or(usize::MAX);
-    router
-        .layer(from_fn_with_state(state.clone(), metrics::track))
-        .layer(from_fn(error::problemize))
-        .layer(CatchPanicLayer::custom(|_| {
-            ApiError::internal("handling the request", "a handler panicked").into_response()
-        }))
-        .layer(DefaultBodyLimit::max(body_limit))
+    let body_limit = usize::try_from(limits.max_body_bytes).unwrap_or(usize::MAX);
+    app.layer(RequestBodyLimitLayer::new(body_limit))
+        .layer(DefaultBodyLimit::disable())
+        .layer(
+            ServiceBuilder::new()
+                .map_request(layers::sanitise_request_id)
+                .layer(SetRequestIdLayer::x_request_id(layers::MakeUuidV7))
+                .layer(
+                    TraceLayer::new_for_http()
+                        .make_span_with(layers::request_span)
+                        .on_response(
+                            DefaultOnResponse::new()
+                                .level(Level::INFO)
+                                .latency_unit(LatencyUnit::Millis),
+                        )
+                        .on_failure(DefaultOnFailure::new().level(Level::WARN)),
+                )
+                .layer(PropagateRequestIdLayer::x_request_id())
+                .layer(CompressionLayer::new().compress_when(layers::JsonBodies))
+                .layer(from_fn_with_state(limits, error::problems))
+                .layer(from_fn_with_state(state.metrics.clone(), metrics::track))
+                .layer(CatchPanicLayer::custom(|_| {
+                    ApiError::internal("handling the request", "a handler panicked").into_response()
+                })),
+        )
         .with_state(state)
 }
 

@@ -18,12 +18,17 @@ use super::upload::{self, FormatParam, UnitParam, UploadForm, UploadQuery};
 use crate::store::{DeleteOutcome, Page, TraceRecord, rfc3339};
 use crate::trace::Format;
 
-/// The routes of this module.
+/// The routes of this module that answer within the request timeout.
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
-        .routes(routes!(upload_trace, list_traces))
+        .routes(routes!(list_traces))
         .routes(routes!(get_trace, delete_trace))
         .routes(routes!(download_samples))
+}
+
+/// The upload route: no total timeout (its body reads have an idle timeout instead).
+pub fn upload_router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(upload_trace))
 }
 
 /// Raw bytes in a request or response body (OpenAPI `string`/`binary`).

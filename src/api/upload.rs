@@ -351,6 +351,9 @@ async fn spool_body(body: Body, out: &mut Spool, idle: Duration) -> Result<(), A
         let frame = match tokio::time::timeout(idle, body.frame()).await {
             Err(_) => return Err(stalled(idle)),
             Ok(None) => return Ok(()),
+            Ok(Some(Err(e))) if over_limit(&e) => {
+                return Err(ApiError::body_too_large(out.limit));
+            }
             Ok(Some(Err(e))) => {
                 return Err(ApiError::bad_request(
                     "body-read",
@@ -363,6 +366,18 @@ async fn spool_body(body: Body, out: &mut Spool, idle: Duration) -> Result<(), A
             out.write(&data).await?;
         }
     }
+}
+
+/// Whether a body read failed on the body limit (tower-http's `RequestBodyLimitLayer`).
+fn over_limit(e: &axum::Error) -> bool {
+    let mut source: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(err) = source {
+        if err.is::<http_body_util::LengthLimitError>() {
+            return true;
+        }
+        source = err.source();
+    }
+    false
 }
 
 fn form_value<T: std::str::FromStr>(field: &str, text: &str) -> Result<T, ApiError>
@@ -659,14 +674,8 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
         let _ = state.files.remove(&dest);
         return Err(e.into());
     }
-    state
-        .metrics
-        .samples_uploaded
-        .fetch_add(record.samples, std::sync::atomic::Ordering::Relaxed);
-    state
-        .metrics
-        .bytes_uploaded
-        .fetch_add(spool_bytes, std::sync::atomic::Ordering::Relaxed);
+    state.metrics.samples_uploaded.inc_by(record.samples);
+    state.metrics.bytes_uploaded.inc_by(spool_bytes);
     Ok(record)
 }
 

@@ -14,7 +14,8 @@
 //! (an old page) is still served, but `no-cache`, so it is never pinned.
 //!
 //! The page is public (it holds no data); when the server has an API token the page asks for
-//! it and sends it on every API call (see `is_public` in [`super::middleware`]).
+//! it and sends it on every API call (the page's routes are in the public group of
+//! [`super::router`]).
 //!
 //! Costs: the pages are hashed once, at first use (a few hundred KB); each request is a
 //! header comparison and a copy of a static slice.

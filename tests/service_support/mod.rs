@@ -109,22 +109,20 @@ impl TestServer {
             },
         );
         let shutdown = Shutdown::new();
-        let state = AppState {
+        let state = AppState::new(
             store,
             files,
-            jobs: jobs.clone(),
-            metrics: Arc::default(),
-            limits: Arc::new(Limits {
+            jobs.clone(),
+            Limits {
                 max_body_bytes,
                 max_samples: 1_000_000,
                 request_timeout: Duration::from_secs(30),
                 max_concurrent_requests: 64,
-            }),
-            auth: Arc::new(Auth::none()),
-            permits: Arc::new(tokio::sync::Semaphore::new(64)),
-            shutdown: shutdown.clone(),
-            streams: driftlab::api::stream::StreamHub::new(Default::default(), None),
-        };
+            },
+            Auth::none(),
+            shutdown.clone(),
+            driftlab::api::stream::StreamHub::new(Default::default(), None),
+        );
         let app = api::router(state, &[]);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
@@ -262,11 +260,19 @@ pub async fn assert_problem(resp: reqwest::Response, status: u16, needles: &[&st
         .and_then(|v| v.to_str().ok())
         .unwrap_or("")
         .to_string();
+    let request_id = resp
+        .headers()
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string);
     let body = resp.text().await.expect("body");
     assert_eq!(got, status, "status; body: {body}");
     assert_eq!(ct, "application/problem+json", "content type; body: {body}");
     let p: Value = serde_json::from_str(&body).expect("problem is JSON");
     assert_eq!(p["status"], status, "{p}");
+    // Every problem names its request, as the response header does.
+    let request_id = request_id.expect("x-request-id header");
+    assert_eq!(p["request_id"], request_id.as_str(), "{p}");
     assert!(
         p["type"]
             .as_str()

@@ -1,0 +1,550 @@
+//! One live stream's protocol ([`Session`]): `start` (an explicit model, a finished job's, or
+//! `auto` with a warm-up identification), then one compensated frame out per frame in, `stats`
+//! at the configured interval, `stop` for the summary; any error ends the stream with an
+//! `error` message (see `docs/stream.md`).
+//!
+//! Contract: a strict read-one-frame, write-one-frame loop, so a client that does not read is
+//! back-pressured by TCP; the only frames held are the `auto` warm-up frames. The identification
+//! runs off the async runtime and stops when the stream ends.
+//!
+//! Costs: per frame, a decode, the Kalman filter and the running Allan update over its
+//! samples, an encode; memory is the corrector, two frame-sized scratch buffers and the
+//! warm-up buffer while warming up.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use axum::extract::ws::{Message, WebSocket};
+use tokio::sync::watch;
+use tokio::time::Instant;
+
+use super::hub::StreamHub;
+use super::metrics::Tally;
+use crate::analysis::ArmaModel;
+use crate::analysis::pipeline::CompensatedOutput;
+use crate::analysis::state_space::MeasurementNoise;
+use crate::stream::StreamError;
+use crate::stream::corrector::{Codec, Corrector, CorrectorSettings, state_space};
+use crate::stream::protocol::{
+    ClientMessage, DEFAULT_WARMUP_SAMPLES, ErrorCode, ErrorMessage, ModelSource, ModelSpec,
+    ReadyMessage, ServerMessage, StartMessage, StreamStats, SummaryMessage,
+};
+use crate::stream::running_allan::DEFAULT_MAX_M;
+use crate::stream::warmup::{Identified, Warmup, identify};
+
+/// How a stream ended.
+pub(super) enum End {
+    /// The client sent `stop`; the summary went out.
+    Stopped,
+    /// The client closed or the connection broke.
+    Gone,
+    /// An error to report to the client before closing.
+    Error(ErrorMessage),
+    /// The client stopped taking replies; the connection is dropped without a message.
+    Stalled,
+}
+
+pub(super) fn error(code: ErrorCode, message: impl Into<String>) -> End {
+    End::Error(ErrorMessage::new(code, message))
+}
+
+/// The filter of a stream once its model is known.
+pub(super) struct Running {
+    corrector: Corrector,
+    model: ArmaModel,
+}
+
+/// Where a stream is in the protocol.
+enum Phase {
+    /// Waiting for `start`.
+    AwaitStart,
+    /// `auto`: holding frames until the warm-up is complete.
+    Warmup {
+        warmup: Warmup,
+        start: Box<StartMessage>,
+    },
+    /// Filtering.
+    Running(Box<Running>),
+}
+
+/// One connection's protocol state.
+pub(super) struct Session {
+    hub: Arc<StreamHub>,
+    /// This stream's counts (its `stats` messages).
+    pub tally: Tally,
+    /// When the connection opened.
+    pub opened: Instant,
+    phase: Phase,
+    /// The frame codec (set by `start`).
+    codec: Option<Codec>,
+    /// When `start` arrived.
+    started: Option<Instant>,
+    /// Scratch: the decoded frame, nm.
+    decoded: Vec<f64>,
+    /// Scratch: the compensated frame, nm.
+    compensated: Vec<f64>,
+}
+
+impl Session {
+    pub fn new(hub: Arc<StreamHub>) -> Self {
+        Session {
+            hub,
+            tally: Tally::default(),
+            opened: Instant::now(),
+            phase: Phase::AwaitStart,
+            codec: None,
+            started: None,
+            decoded: Vec::new(),
+            compensated: Vec::new(),
+        }
+    }
+
+    pub async fn run(&mut self, socket: &mut WebSocket) -> End {
+        let hub = self.hub.clone();
+        let mut shutdown = hub.shutdown.subscribe();
+        let idle = hub.config.idle_timeout;
+        let mut deadline = Instant::now() + idle;
+        let mut tick = tokio::time::interval(hub.config.stats_interval);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                biased;
+                _ = stopped(&mut shutdown) => {
+                    return error(ErrorCode::ShuttingDown, "the server is shutting down");
+                }
+                _ = tokio::time::sleep_until(deadline) => {
+                    return error(
+                        ErrorCode::IdleTimeout,
+                        format!("no message for {} s", idle.as_secs_f64()),
+                    );
+                }
+                _ = tick.tick(), if self.started.is_some() => {
+                    let stats = ServerMessage::Stats(self.stats());
+                    if let Err(end) = self.send_json(socket, &stats).await {
+                        return end;
+                    }
+                }
+                msg = socket.recv() => {
+                    let step = match msg {
+                        None | Some(Ok(Message::Close(_))) => Err(End::Gone),
+                        Some(Err(e)) => Err(self.classify_read_error(e)),
+                        Some(Ok(Message::Binary(frame))) => self.on_frame(socket, &frame).await,
+                        Some(Ok(Message::Text(text))) => self.on_text(socket, text.as_str()).await,
+                        Some(Ok(Message::Ping(_) | Message::Pong(_))) => Ok(()),
+                    };
+                    if let Err(end) = step {
+                        return end;
+                    }
+                    // Counted from the end of the handling, so a long identification or a
+                    // slow write is not taken for client silence.
+                    deadline = Instant::now() + idle;
+                }
+            }
+        }
+    }
+
+    fn classify_read_error(&self, e: axum::Error) -> End {
+        let text = e.to_string();
+        // tungstenite reports an over-long message as a capacity error.
+        if text.contains("too long") || text.contains("Space limit") || text.contains("apacity") {
+            error(
+                ErrorCode::FrameTooLarge,
+                format!(
+                    "message exceeds the WebSocket limit of {} bytes (frames may hold at most \
+                     {} samples)",
+                    self.hub.config.max_message_bytes(),
+                    self.hub.config.max_frame_samples
+                ),
+            )
+        } else {
+            End::Gone
+        }
+    }
+
+    async fn on_text(&mut self, socket: &mut WebSocket, text: &str) -> Result<(), End> {
+        let parsed = serde_json::from_str::<ClientMessage>(text);
+        match (&self.phase, parsed) {
+            (Phase::AwaitStart, Ok(ClientMessage::Start(start))) => self.start(socket, start).await,
+            (Phase::AwaitStart, Ok(ClientMessage::Stop)) => Err(error(
+                ErrorCode::BadStart,
+                "expected a start message first, got stop",
+            )),
+            (Phase::AwaitStart, Err(e)) => Err(error(
+                ErrorCode::BadStart,
+                format!("invalid start message: {e}"),
+            )),
+            (_, Ok(ClientMessage::Stop)) => self.stop(socket).await,
+            (_, Ok(ClientMessage::Start(_))) => Err(error(
+                ErrorCode::WrongFrameType,
+                "the stream has already started; a second start message is not allowed",
+            )),
+            (_, Err(_)) => Err(error(
+                ErrorCode::WrongFrameType,
+                "after start, send samples in binary frames (or {\"type\":\"stop\"} as text)",
+            )),
+        }
+    }
+
+    async fn start(&mut self, socket: &mut WebSocket, start: StartMessage) -> Result<(), End> {
+        let cfg = &self.hub.config;
+        let bad = |e: &dyn std::fmt::Display| {
+            error(ErrorCode::BadStart, format!("invalid start message: {e}"))
+        };
+        if !(start.rate_hz.is_finite() && start.rate_hz > 0.0) {
+            return Err(bad(&format!(
+                "rate_hz must be finite and > 0, got {}",
+                start.rate_hz
+            )));
+        }
+        let codec = Codec::new(
+            start.sample_format,
+            start.unit,
+            start.scale_nm_per_v,
+            cfg.max_frame_samples,
+        )
+        .map_err(|e| bad(&e))?;
+        let allan_max_m = start.allan_max_m.unwrap_or(DEFAULT_MAX_M);
+        if !allan_max_m.is_power_of_two() || allan_max_m > cfg.max_allan_m {
+            return Err(bad(&format!(
+                "allan_max_m must be a power of two <= {}, got {allan_max_m}",
+                cfg.max_allan_m
+            )));
+        }
+        if let Some(o) = start.offset_nm
+            && !o.is_finite()
+        {
+            return Err(bad(&format!("offset_nm must be finite, got {o}")));
+        }
+        if start.restore_offset && start.kalman.output == CompensatedOutput::Residual {
+            return Err(bad(
+                &"restore_offset applies to the estimate output only; a residual carries no offset",
+            ));
+        }
+        let q = start.kalman.q_scale;
+        if !(q.is_finite() && q > 0.0) {
+            return Err(bad(&format!(
+                "kalman.q_scale must be finite and > 0, got {q}"
+            )));
+        }
+        self.codec = Some(codec);
+        self.started = Some(Instant::now());
+        let (model, source, job_id) = match &start.model {
+            ModelSpec::Auto => {
+                let n = start.warmup_samples.unwrap_or(DEFAULT_WARMUP_SAMPLES);
+                if n < cfg.min_warmup_samples || n > cfg.max_warmup_samples {
+                    return Err(bad(&format!(
+                        "warmup_samples must be between {} and {}, got {n}",
+                        cfg.min_warmup_samples, cfg.max_warmup_samples
+                    )));
+                }
+                // Check the settings now rather than after the warm-up.
+                if let MeasurementNoise::Value(r) = start.kalman.measurement_noise
+                    && !(r.is_finite() && r >= 0.0)
+                {
+                    return Err(bad(&format!(
+                        "measurement_noise value must be >= 0, got {r}"
+                    )));
+                }
+                let warmup = Warmup::new(n, cfg.max_frame_samples).map_err(|e| bad(&e))?;
+                self.phase = Phase::Warmup {
+                    warmup,
+                    start: Box::new(start),
+                };
+                return Ok(());
+            }
+            ModelSpec::Explicit(m) => (m.clone(), ModelSource::Explicit, None),
+            ModelSpec::FromJob(id) => {
+                let model = self.job_model(id).await?;
+                (model, ModelSource::FromJob, Some(id.clone()))
+            }
+        };
+        if start.warmup_samples.is_some() {
+            return Err(bad(&"warmup_samples applies only to \"model\": \"auto\""));
+        }
+        let r = match start.kalman.measurement_noise {
+            MeasurementNoise::Estimated => {
+                return Err(bad(
+                    &"measurement_noise \"estimated\" needs the warm-up samples: \
+                     use \"model\": \"auto\" or give {\"value\": <nm^2>}",
+                ));
+            }
+            other => other.resolve(&[], &model).map_err(|e| bad(&e))?,
+        };
+        let ss = state_space(&model, &start.kalman, r).map_err(|e| bad(&e))?;
+        let settings = CorrectorSettings {
+            rate_hz: start.rate_hz,
+            offset_nm: start.offset_nm.unwrap_or(0.0),
+            restore_offset: start.restore_offset,
+            output: start.kalman.output,
+            allan_max_m,
+        };
+        let corrector =
+            Corrector::new(&ss, &start.kalman.kalman_options(), settings).map_err(|e| bad(&e))?;
+        let ready = ReadyMessage {
+            model_name: model.name(),
+            model: model.clone(),
+            model_source: source,
+            job_id,
+            form: start.kalman.form,
+            q_scale: start.kalman.q_scale,
+            measurement_variance_nm2: r,
+            offset_nm: settings.offset_nm,
+            restore_offset: settings.restore_offset,
+            output: settings.output,
+            warmup_stationary: None,
+            warmup_samples: 0,
+            warmup_frames: 0,
+            candidates: Vec::new(),
+        };
+        self.phase = Phase::Running(Box::new(Running { corrector, model }));
+        self.send_json(socket, &ServerMessage::Ready(ready)).await
+    }
+
+    async fn job_model(&self, id: &str) -> Result<ArmaModel, End> {
+        let Some(jobs) = self.hub.jobs.clone() else {
+            return Err(error(
+                ErrorCode::UnknownJob,
+                "this server has no job store; from_job is not available",
+            ));
+        };
+        match tokio::time::timeout(self.hub.config.lookup_timeout, jobs.selected_model(id)).await {
+            Ok(Ok(model)) => Ok(model),
+            Ok(Err(why)) => Err(error(ErrorCode::UnknownJob, format!("job {id}: {why}"))),
+            Err(_) => Err(error(
+                ErrorCode::Internal,
+                format!("looking up job {id} timed out"),
+            )),
+        }
+    }
+
+    async fn on_frame(&mut self, socket: &mut WebSocket, frame: &[u8]) -> Result<(), End> {
+        let Some(codec) = self.codec else {
+            return Err(error(
+                ErrorCode::NotStarted,
+                "a binary frame arrived before the start message; send \
+                 {\"type\":\"start\", ...} as text first",
+            ));
+        };
+        let t0 = Instant::now();
+        codec
+            .decode(frame, &mut self.decoded)
+            .map_err(frame_error)?;
+        let n = self.decoded.len() as u64;
+        self.tally.frame_in(&self.hub.metrics, n);
+        match &mut self.phase {
+            Phase::AwaitStart => Err(End::Gone),
+            Phase::Warmup { warmup, .. } => {
+                let complete = warmup.hold(&self.decoded);
+                self.tally.hold(&self.hub.metrics, n);
+                self.add_processing(t0);
+                if complete {
+                    self.finish_warmup(socket).await?;
+                }
+                Ok(())
+            }
+            Phase::Running(run) => {
+                run.corrector
+                    .process_into(&self.decoded, &mut self.compensated)
+                    .map_err(|e| error(ErrorCode::Internal, e.to_string()))?;
+                let mut bytes = Vec::new();
+                codec.encode(&self.compensated, &mut bytes);
+                self.add_processing(t0);
+                self.send_frame(socket, bytes, n).await
+            }
+        }
+    }
+
+    fn add_processing(&self, t0: Instant) {
+        Tally::processing(&self.hub.metrics, t0.elapsed());
+    }
+
+    /// Identifies the model on the warm-up samples (off the async runtime), sends `ready`,
+    /// then the replies to every held frame in order.
+    async fn finish_warmup(&mut self, socket: &mut WebSocket) -> Result<(), End> {
+        let Phase::Warmup { warmup, start } = std::mem::replace(&mut self.phase, Phase::AwaitStart)
+        else {
+            return Ok(());
+        };
+        let rate = start.rate_hz;
+        let settings = start.kalman;
+        // Dropped (the stream ended) before the identification finished: the pipeline stops.
+        let cancel = CancelOnDrop(Arc::new(AtomicBool::new(false)));
+        let flag = cancel.0.clone();
+        let job = tokio::task::spawn_blocking(move || {
+            let found = identify(warmup.identification_samples(), rate, &settings, &flag);
+            (warmup, found)
+        });
+        let mut shutdown = self.hub.shutdown.subscribe();
+        let (warmup, found) = tokio::select! {
+            joined = job => joined.map_err(|e| error(ErrorCode::Internal, format!("identification task failed: {e}")))?,
+            _ = stopped(&mut shutdown) => {
+                return Err(error(ErrorCode::ShuttingDown, "the server is shutting down"));
+            }
+        };
+        let Identified {
+            model,
+            state_space: ss,
+            measurement_variance_nm2: r,
+            mean_nm,
+            stationary,
+            candidates,
+        } = found.map_err(|e| {
+            error(
+                ErrorCode::IdentificationFailed,
+                format!(
+                    "could not identify a model on the {} warm-up samples: {e}",
+                    warmup.identification_samples().len()
+                ),
+            )
+        })?;
+        let settings = CorrectorSettings {
+            rate_hz: start.rate_hz,
+            offset_nm: start.offset_nm.unwrap_or(mean_nm),
+            restore_offset: start.restore_offset,
+            output: start.kalman.output,
+            allan_max_m: start.allan_max_m.unwrap_or(DEFAULT_MAX_M),
+        };
+        let corrector = Corrector::new(&ss, &start.kalman.kalman_options(), settings)
+            .map_err(|e| error(ErrorCode::IdentificationFailed, e.to_string()))?;
+        let ready = ReadyMessage {
+            model_name: model.name(),
+            model: model.clone(),
+            model_source: ModelSource::Auto,
+            job_id: None,
+            form: start.kalman.form,
+            q_scale: start.kalman.q_scale,
+            measurement_variance_nm2: r,
+            offset_nm: settings.offset_nm,
+            restore_offset: settings.restore_offset,
+            output: settings.output,
+            warmup_stationary: Some(stationary),
+            warmup_samples: warmup.identification_samples().len(),
+            warmup_frames: warmup.held_frames(),
+            candidates,
+        };
+        self.phase = Phase::Running(Box::new(Running { corrector, model }));
+        self.send_json(socket, &ServerMessage::Ready(ready)).await?;
+        let Some(codec) = self.codec else {
+            return Ok(());
+        };
+        for frame in warmup.frames() {
+            let Phase::Running(run) = &mut self.phase else {
+                break;
+            };
+            let t0 = Instant::now();
+            run.corrector
+                .process_into(frame, &mut self.compensated)
+                .map_err(|e| error(ErrorCode::Internal, e.to_string()))?;
+            let mut bytes = Vec::new();
+            codec.encode(&self.compensated, &mut bytes);
+            self.add_processing(t0);
+            let n = frame.len() as u64;
+            self.tally.release(&self.hub.metrics, n);
+            self.send_frame(socket, bytes, n).await?;
+        }
+        Ok(())
+    }
+
+    async fn stop(&mut self, socket: &mut WebSocket) -> Result<(), End> {
+        if let Phase::Warmup { warmup, .. } = &self.phase
+            && warmup.held_samples() > 0
+        {
+            // Stopped early: identify on what arrived, so no frame goes unanswered.
+            self.finish_warmup(socket).await?;
+        }
+        let (model, converged_at) = match &self.phase {
+            Phase::Running(run) => (Some(run.model.clone()), run.corrector.converged_at()),
+            _ => (None, None),
+        };
+        let summary = SummaryMessage {
+            stats: self.stats(),
+            model,
+            converged_at,
+        };
+        self.send_json(socket, &ServerMessage::Summary(summary))
+            .await?;
+        Err(End::Stopped)
+    }
+
+    fn stats(&self) -> StreamStats {
+        let c = &self.tally;
+        let (variance_in_nm2, variance_out_nm2, allan) = match &self.phase {
+            Phase::Running(run) => (
+                run.corrector.variance_in_nm2(),
+                run.corrector.variance_out_nm2(),
+                run.corrector.allan(),
+            ),
+            _ => (None, None, Vec::new()),
+        };
+        StreamStats {
+            samples_in: c.samples_in,
+            samples_out: c.samples_out,
+            frames_in: c.frames_in,
+            frames_out: c.frames_out,
+            samples_held: c.samples_held,
+            elapsed_s: self.started.map_or(0.0, |t| t.elapsed().as_secs_f64()),
+            variance_in_nm2,
+            variance_out_nm2,
+            allan,
+        }
+    }
+
+    async fn send_json(&self, socket: &mut WebSocket, msg: &ServerMessage) -> Result<(), End> {
+        let text = serde_json::to_string(msg)
+            .map_err(|e| error(ErrorCode::Internal, format!("encoding a message: {e}")))?;
+        self.send(socket, Message::Text(text.into())).await
+    }
+
+    async fn send_frame(
+        &mut self,
+        socket: &mut WebSocket,
+        bytes: Vec<u8>,
+        n: u64,
+    ) -> Result<(), End> {
+        self.send(socket, Message::Binary(bytes.into())).await?;
+        self.tally.frame_out(&self.hub.metrics, n);
+        Ok(())
+    }
+
+    /// Sends one message; waits (back-pressure) at most the write timeout.
+    async fn send(&self, socket: &mut WebSocket, msg: Message) -> Result<(), End> {
+        match tokio::time::timeout(self.hub.config.write_timeout, socket.send(msg)).await {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(_)) => Err(End::Gone),
+            Err(_) => Err(End::Stalled),
+        }
+    }
+}
+
+/// Sets its flag when dropped: tells a warm-up identification that nobody waits for it.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Resolves once the hub's shutdown flag is set.
+pub(super) async fn stopped(rx: &mut watch::Receiver<bool>) {
+    // The guard `wait_for` returns is not Send; drop it here.
+    let _ = rx.wait_for(|stop| *stop).await.map(|_| ());
+}
+
+fn frame_error(e: StreamError) -> End {
+    let code = match e {
+        StreamError::BadFrameLength { .. } => ErrorCode::BadFrameLength,
+        StreamError::FrameTooLarge { .. } => ErrorCode::FrameTooLarge,
+        StreamError::NonFinite { .. } => ErrorCode::NonFiniteSample,
+        _ => ErrorCode::Internal,
+    };
+    error(code, e.to_string())
+}
+
+impl Drop for Session {
+    fn drop(&mut self) {
+        // Warm-up samples a stream still held when it ended leave the server-wide gauge.
+        let held = self.tally.samples_held;
+        self.tally.release(&self.hub.metrics, held);
+    }
+}
