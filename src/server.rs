@@ -6,6 +6,14 @@
 //! database (migrations); remove orphan sample files; queue again the jobs a previous process
 //! left queued or running; start the workers; bind.
 //!
+//! Connections (hyper's HTTP/1.1 server, driven here): a client has [`Config::header_timeout`]
+//! to send a request's header, on a new connection and between the requests of a kept-alive
+//! one, so half-sent headers and idle connections are closed; at most
+//! [`Config::max_connections`] are open at once (by default well below the process's file
+//! descriptor limit), and a connection past it is closed at once, so exhaustion refuses new
+//! clients instead of starving the ones being served. A WebSocket leaves this count when it is
+//! upgraded; the streams have their own limit.
+//!
 //! Stop ([`Running::shutdown`], or SIGTERM/SIGINT through [`run`]): the listener stops
 //! accepting and open requests finish (long waits such as `/v1/analyze` and WebSockets see the
 //! [`Shutdown`] and end; sockets close with 1001 "going away"); at the same time workers take
@@ -19,13 +27,15 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use axum::serve::ListenerExt;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use hyper_util::service::TowerToHyperService;
 use thiserror::Error;
 use tokio::net::TcpListener;
+use tokio::sync::Semaphore;
 use tokio::task::JoinHandle;
 
 use crate::api::stream::{StoreJobModels, StreamConfig, StreamHub};
-use crate::api::{self, AppState, Auth, Limits, Shutdown};
+use crate::api::{self, Access, AppState, Auth, Limits, Shutdown};
 use crate::jobs::{JobConfig, JobManager};
 use crate::store::files::SampleFiles;
 use crate::store::sqlite::SqliteStore;
@@ -59,6 +69,10 @@ pub struct Config {
     pub max_job_attempts: u32,
     /// Limits of the live streams (`/v1/stream`).
     pub stream: StreamConfig,
+    /// Time to send a request's header; also how long an idle connection stays open.
+    pub header_timeout: Duration,
+    /// Connections open at once, at most.
+    pub max_connections: usize,
 }
 
 impl Default for Config {
@@ -80,8 +94,37 @@ impl Default for Config {
             shutdown_grace: Duration::from_secs(30),
             max_job_attempts: 3,
             stream: StreamConfig::default(),
+            header_timeout: Duration::from_secs(10),
+            max_connections: default_max_connections(),
         }
     }
+}
+
+/// Open connections allowed by default: the file descriptor limit less a reserve for the
+/// database, the sample files and the streams, at most 4096.
+pub fn default_max_connections() -> usize {
+    const RESERVE: u64 = 256;
+    let mut limit = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes the limits into the struct it is given and nothing else.
+    let soft = if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut limit) } == 0 {
+        // rlim_t is u64 on Linux but not on every system.
+        #[allow(clippy::unnecessary_cast)]
+        let soft = limit.rlim_cur as u64;
+        soft
+    } else {
+        1024
+    };
+    usize::try_from(soft.saturating_sub(RESERVE).clamp(16, 4096)).unwrap_or(4096)
+}
+
+/// The connection side of [`Config`].
+#[derive(Debug, Clone, Copy)]
+struct Connections {
+    header_timeout: Duration,
+    max_connections: usize,
 }
 
 /// The number of cores (1 if unknown).
@@ -161,6 +204,11 @@ pub fn check(config: &Config) -> Result<(), ServerError> {
             "--request-timeout-s",
             config.request_timeout.as_millis() as u64,
         ),
+        (
+            "--header-timeout-s",
+            config.header_timeout.as_millis() as u64,
+        ),
+        ("--max-connections", config.max_connections as u64),
     ];
     if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
         return Err(ServerError::Config(format!("{name} must be positive")));
@@ -263,7 +311,13 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
         shutdown.clone(),
         streams,
     );
-    let app = api::router(state, &config.cors_origins);
+    let access = Access::new(
+        &config.host,
+        config.api_token.is_some(),
+        is_loopback(&config.host),
+        &config.cors_origins,
+    );
+    let app = api::router(state, &access);
 
     let bind = format!("{}:{}", bracket(&config.host), config.port);
     let listener = match TcpListener::bind(&bind).await {
@@ -277,14 +331,13 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
     let addr = listener.local_addr().map_err(ServerError::Serve)?;
 
     let grace = config.shutdown_grace;
+    let connections = Connections {
+        header_timeout: config.header_timeout,
+        max_connections: config.max_connections,
+    };
     let signal = shutdown.clone();
     let task = tokio::spawn(async move {
-        let until = signal.clone();
-        let http = tokio::spawn(
-            axum::serve(listener.tap_io(crate::api::stream::set_nodelay), app)
-                .with_graceful_shutdown(async move { until.wait().await })
-                .into_future(),
-        );
+        let http = tokio::spawn(serve(listener, app, connections, signal.clone()));
         signal.wait().await;
         tracing::info!("shutting down: no new connections; draining requests and jobs");
         // Requests drain and jobs get their grace period at the same time.
@@ -310,6 +363,67 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
         shutdown,
         task,
     })
+}
+
+/// Accepts connections until `stop` fires, then lets every open one finish its request.
+async fn serve(
+    listener: TcpListener,
+    app: axum::Router,
+    limits: Connections,
+    stop: Shutdown,
+) -> std::io::Result<()> {
+    let slots = Arc::new(Semaphore::new(limits.max_connections));
+    let mut http = hyper::server::conn::http1::Builder::new();
+    http.timer(TokioTimer::new())
+        .header_read_timeout(limits.header_timeout)
+        .keep_alive(true);
+    loop {
+        let accepted = tokio::select! {
+            a = listener.accept() => a,
+            () = stop.wait() => break,
+        };
+        let tcp = match accepted {
+            Ok((tcp, _)) => tcp,
+            Err(e) => {
+                // Out of file descriptors or a connection reset before it was taken: wait a
+                // little rather than spin.
+                tracing::warn!(error = %e, "accepting a connection failed");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+        };
+        let Ok(slot) = slots.clone().try_acquire_owned() else {
+            tracing::warn!(
+                limit = limits.max_connections,
+                "connection refused: too many open"
+            );
+            drop(tcp);
+            continue;
+        };
+        let mut tcp = tcp;
+        crate::api::stream::set_nodelay(&mut tcp);
+        let service = TowerToHyperService::new(app.clone());
+        let conn = http
+            .serve_connection(TokioIo::new(tcp), service)
+            .with_upgrades();
+        let stop = stop.clone();
+        tokio::spawn(async move {
+            tokio::pin!(conn);
+            tokio::select! {
+                _ = conn.as_mut() => {}
+                () = stop.wait() => {
+                    conn.as_mut().graceful_shutdown();
+                    let _ = conn.await;
+                }
+            }
+            drop(slot);
+        });
+    }
+    drop(listener);
+    // Every connection returns its slot when it ends.
+    let all = u32::try_from(limits.max_connections).unwrap_or(u32::MAX);
+    let _ = slots.acquire_many(all).await;
+    Ok(())
 }
 
 /// `::1` -> `[::1]` for a socket address string.

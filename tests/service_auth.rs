@@ -181,3 +181,115 @@ async fn cors_is_off_unless_configured() {
     assert!(r.headers().get("access-control-allow-origin").is_none());
     srv.stop().await;
 }
+
+/// A request over a raw socket with the given extra header lines; the status line back.
+fn raw_status(addr: &str, request_head: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(30)))
+        .expect("timeout");
+    s.write_all(request_head.as_bytes()).expect("send");
+    let mut buf = [0u8; 1024];
+    let n = s.read(&mut buf).unwrap_or(0);
+    String::from_utf8_lossy(&buf[..n])
+        .lines()
+        .next()
+        .unwrap_or("")
+        .to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_a_token_foreign_hosts_and_pages_are_refused() {
+    let srv = TestServer::start().await;
+    let addr = srv.addr();
+    // DNS rebinding: a foreign Host name is misdirected.
+    let r = srv
+        .client
+        .get(srv.url("/v1/traces"))
+        .header("host", "attacker.example")
+        .send()
+        .await
+        .expect("get");
+    assert_problem(r, 421, &["attacker.example"]).await;
+    let r = srv
+        .client
+        .get(srv.url("/v1/traces"))
+        .header(
+            "host",
+            format!("localhost:{}", addr.rsplit(':').next().unwrap()),
+        )
+        .send()
+        .await
+        .expect("get");
+    assert_eq!(r.status(), 200, "localhost is a loopback name");
+    // A cross-origin write (a form or a text/plain fetch from another page) is forbidden.
+    let upload = |origin: Option<String>| {
+        let mut req = srv
+            .client
+            .post(srv.url("/v1/traces?rate_hz=10&format=csv"))
+            .header("content-type", "text/plain")
+            .body("x\n1\n2\n3\n4\n5\n6\n7\n8\n9\n10\n11\n12\n13\n14\n15\n16\n17\n18\n19\n20\n");
+        if let Some(o) = origin {
+            req = req.header("origin", o);
+        }
+        req.send()
+    };
+    let r = upload(Some("http://evil.example".into()))
+        .await
+        .expect("post");
+    assert_problem(r, 403, &["evil.example", "--cors-origin"]).await;
+    let r = upload(Some(format!("http://{addr}"))).await.expect("post");
+    assert_eq!(r.status(), 201, "the same origin (the dashboard) may write");
+    let r = upload(None).await.expect("post");
+    assert_eq!(
+        r.status(),
+        201,
+        "clients that send no Origin are not browsers"
+    );
+    // The WebSocket upgrade checks the Origin too.
+    let ws = |origin: &str| {
+        format!(
+            "GET /v1/stream HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\n\
+             Connection: Upgrade\r\nSec-WebSocket-Version: 13\r\n\
+             Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nOrigin: {origin}\r\n\r\n"
+        )
+    };
+    let evil = ws("http://evil.example");
+    let same = ws(&format!("http://{addr}"));
+    let a = addr.clone();
+    let (evil, same) =
+        tokio::task::spawn_blocking(move || (raw_status(&a, &evil), raw_status(&a, &same)))
+            .await
+            .expect("join");
+    assert!(evil.starts_with("HTTP/1.1 403"), "{evil}");
+    assert!(same.starts_with("HTTP/1.1 101"), "{same}");
+    srv.stop().await;
+
+    // A configured CORS origin may write.
+    let origin = "http://lab-pc.example:3000";
+    let srv = TestServer::with(|c| c.cors_origins = vec![origin.into()]).await;
+    let r = srv
+        .client
+        .post(srv.url("/v1/traces?rate_hz=10&format=csv"))
+        .header("origin", origin)
+        .header("content-type", "text/csv")
+        .body("x\n1\n2\n3\n4\n5\n6\n7\n8\n9\n10\n11\n12\n13\n14\n15\n16\n17\n18\n19\n20\n")
+        .send()
+        .await
+        .expect("post");
+    assert_eq!(r.status(), 201);
+    srv.stop().await;
+
+    // With a token the checks are the token's: a foreign page cannot present it.
+    let srv = TestServer::with(|c| c.api_token = Some(TOKEN.into())).await;
+    let r = srv
+        .client
+        .get(srv.url("/v1/traces"))
+        .header("host", "driftlab.lab.example")
+        .bearer_auth(TOKEN)
+        .send()
+        .await
+        .expect("get");
+    assert_eq!(r.status(), 200);
+    srv.stop().await;
+}

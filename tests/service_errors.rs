@@ -635,3 +635,169 @@ async fn json_and_the_spec_are_gzipped_for_clients_that_accept_it() {
     assert_eq!(r.bytes().await.expect("body").len(), 400 * 8);
     srv.stop().await;
 }
+
+/// Reads until the server closes the connection (or 30 s pass); whether it closed.
+fn closed_by_server(mut s: TcpStream) -> bool {
+    s.set_read_timeout(Some(Duration::from_secs(30)))
+        .expect("timeout");
+    let mut buf = [0u8; 4096];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) => return true,
+            Ok(_) => continue,
+            Err(e) => {
+                return !matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                );
+            }
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn half_sent_headers_and_idle_connections_are_closed() {
+    let srv = TestServer::with(|c| c.header_timeout = Duration::from_millis(500)).await;
+    let addr = srv.addr();
+    let (half, idle) = tokio::task::spawn_blocking(move || {
+        let mut half = TcpStream::connect(&addr).expect("connect");
+        write!(half, "GET /healthz HTTP/1.1\r\nHost: {addr}\r\nX-Slow:").expect("half");
+        let mut idle = TcpStream::connect(&addr).expect("connect");
+        write!(idle, "GET /healthz HTTP/1.1\r\nHost: {addr}\r\n\r\n").expect("request");
+        (closed_by_server(half), closed_by_server(idle))
+    })
+    .await
+    .expect("join");
+    assert!(
+        half,
+        "a half-sent header is closed after the header timeout"
+    );
+    assert!(idle, "an idle kept-alive connection is closed");
+    assert_eq!(srv.get("/healthz").await.status(), 200);
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn past_the_connection_cap_new_connections_are_refused() {
+    let srv = TestServer::with(|c| {
+        c.max_connections = 3;
+        c.header_timeout = Duration::from_secs(60);
+    })
+    .await;
+    let addr = srv.addr();
+    let holders: Vec<TcpStream> = (0..3)
+        .map(|_| {
+            let mut s = TcpStream::connect(&addr).expect("connect");
+            write!(s, "GET /healthz HTTP/1.1\r\nHost: {addr}\r\n").expect("half");
+            s
+        })
+        .collect();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let refused = srv.client.get(srv.url("/healthz")).send().await;
+    assert!(
+        refused.is_err(),
+        "a fourth connection is closed: {refused:?}"
+    );
+    drop(holders);
+    let mut status = None;
+    for _ in 0..100 {
+        if let Ok(r) = srv.client.get(srv.url("/healthz")).send().await {
+            status = Some(r.status().as_u16());
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!(status, Some(200), "served again once the holders left");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_json_body_is_408() {
+    let srv = TestServer::with(|c| c.request_timeout = Duration::from_millis(800)).await;
+    let addr = srv.addr();
+    let answer = tokio::task::spawn_blocking(move || {
+        let mut s = TcpStream::connect(&addr).expect("connect");
+        write!(
+            s,
+            "POST /v1/jobs HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\n\
+             Content-Length: 100\r\n\r\n{{\"trace_id\":"
+        )
+        .expect("partial");
+        read_response(s)
+    })
+    .await
+    .expect("join");
+    assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert!(
+        answer.contains("urn:driftlab:problem:request-timeout"),
+        "{answer}"
+    );
+    assert!(answer.contains("\"request_id\""), "{answer}");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn small_http_points() {
+    let srv = TestServer::start().await;
+    // Unknown query parameters on POST /v1/jobs are refused, naming the first.
+    let r = post(
+        &srv,
+        "/v1/jobs?optoins=1",
+        "application/json",
+        json!({ "trace_id": uuid::Uuid::now_v7().to_string() }).to_string(),
+    )
+    .await;
+    assert_problem(r, 422, &["optoins"]).await;
+    // An 8 KB id is not echoed in full.
+    let long = "a".repeat(8192);
+    let r = srv.get(&format!("/v1/jobs/{long}")).await;
+    let p = assert_problem(r, 404, &["no job"]).await;
+    assert!(p.to_string().len() < 1024, "{} bytes", p.to_string().len());
+    let r = srv.get(&format!("/v1/{long}")).await;
+    let p = assert_problem(r, 404, &["no route"]).await;
+    assert!(p.to_string().len() < 1024, "{} bytes", p.to_string().len());
+    // A 405 names the allowed methods, never an empty list.
+    let r = srv
+        .client
+        .put(srv.url("/v1/jobs"))
+        .send()
+        .await
+        .expect("put");
+    let p = assert_problem(r, 405, &["PUT is not allowed"]).await;
+    let detail = p["detail"].as_str().expect("detail");
+    assert!(!detail.trim_end().ends_with("allowed:"), "{detail}");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_analyze_leaves_no_trace_behind() {
+    // Workers paused: accepted jobs stay queued, so the queue of 2 fills for good.
+    let srv = TestServer::paused(2, 1 << 20).await;
+    let body = f64_bytes(&ar1(200, 5));
+    let mut calls = Vec::new();
+    for _ in 0..12 {
+        let req = srv
+            .client
+            .post(srv.url("/v1/analyze?rate_hz=10"))
+            .header("content-type", "application/octet-stream")
+            .timeout(Duration::from_secs(5))
+            .body(body.clone())
+            .send();
+        calls.push(tokio::spawn(req));
+    }
+    let mut refused = 0;
+    for call in calls {
+        if let Ok(Ok(r)) = call.await
+            && r.status() == 503
+        {
+            refused += 1;
+        }
+    }
+    assert!(refused >= 10, "{refused} of 12 refused with a queue of 2");
+    let traces: serde_json::Value = srv.get("/v1/traces").await.json().await.expect("list");
+    let jobs: serde_json::Value = srv.get("/v1/jobs").await.json().await.expect("list");
+    let n_traces = traces["items"].as_array().expect("items").len();
+    let n_jobs = jobs["items"].as_array().expect("items").len();
+    assert_eq!(n_traces, n_jobs, "every stored trace has its job");
+    srv.stop().await;
+}

@@ -140,11 +140,15 @@ pub async fn analyze(
         (None, None) => options_json(None)?,
     };
     let trace = upload::store(&state, spooled).await?;
-    let job = state
-        .jobs
-        .submit(&trace, options)
-        .await
-        .map_err(|e| submit_error(e, trace.id).with("trace_id", trace.id.to_string()))?;
+    let job = match state.jobs.submit(&trace, options).await {
+        Ok(job) => job,
+        Err(e) => {
+            // Refused (queue filled meanwhile, server stopping): the upload is removed again,
+            // so a client that retries does not leave duplicates behind.
+            super::traces::discard(&state, trace.id).await;
+            return Err(submit_error(e, trace.id));
+        }
+    };
     let finished = tokio::select! {
         r = state.jobs.wait(job.id) => r?,
         _ = state.shutdown.wait() => None,

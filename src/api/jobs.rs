@@ -180,8 +180,21 @@ pub fn submit_error(e: SubmitError, trace_id: Uuid) -> ApiError {
 )]
 pub async fn create_job(
     State(state): State<AppState>,
+    uri: axum::http::Uri,
     ApiJson(req): ApiJson<CreateJob>,
 ) -> Result<Response, ApiError> {
+    if let Some(query) = uri.query().filter(|q| !q.is_empty()) {
+        let name = query.split('&').next().unwrap_or("");
+        let name = name.split('=').next().unwrap_or("");
+        return Err(ApiError::unprocessable(
+            "unknown-parameter",
+            format!(
+                "POST /v1/jobs takes no query parameters (the options go in the body), got \
+                 '{}'",
+                super::error::clip(name, 64)
+            ),
+        ));
+    }
     let options = options_json(req.options)?;
     let trace = state
         .store

@@ -28,7 +28,8 @@
 //! protected and outside the concurrency limit; the uploads, `/v1/analyze` and the WebSocket
 //! are protected and outside the request timeout (an upload's body reads have an idle
 //! timeout instead). Around all of them: the request id, the request log, compression, the
-//! problem finisher, the request metrics, the panic guard, CORS and the body limit.
+//! problem finisher, the request metrics, the panic guard, the `Host`/`Origin` checks of a
+//! token-less server ([`origin`]), CORS and the body limit.
 
 pub mod analyze;
 pub mod auth;
@@ -38,6 +39,7 @@ pub mod health;
 pub mod jobs;
 pub mod layers;
 pub mod metrics;
+pub mod origin;
 pub mod preview;
 pub mod shutdown;
 pub mod simulate;
@@ -75,6 +77,7 @@ use crate::store::files::SampleFiles;
 
 pub use auth::Auth;
 pub use error::{ApiError, Problem};
+pub use origin::Access;
 pub use shutdown::Shutdown;
 
 /// Request limits.
@@ -196,7 +199,7 @@ pub fn openapi_json() -> String {
 }
 
 /// The whole HTTP application: routes, docs, and the guards around them.
-pub fn router(state: AppState, cors_origins: &[String]) -> Router {
+pub fn router(state: AppState, access: &Access) -> Router {
     let limits = state.limits.clone();
     let auth = state.auth.layer();
     let max = limits.max_concurrent_requests;
@@ -224,7 +227,7 @@ pub fn router(state: AppState, cors_origins: &[String]) -> Router {
     let mut app = timed
         .merge(layers::shed_load(long, &permits, max))
         .fallback(error::not_found);
-    if let Some(cors) = cors_layer(cors_origins) {
+    if let Some(cors) = cors_layer(&access.cors_origins) {
         app = app.layer(cors);
     }
     let body_limit = usize::try_from(limits.max_body_bytes).unwrap_or(usize::MAX);
@@ -250,7 +253,8 @@ pub fn router(state: AppState, cors_origins: &[String]) -> Router {
                 .layer(from_fn_with_state(state.metrics.clone(), metrics::track))
                 .layer(CatchPanicLayer::custom(|_| {
                     ApiError::internal("handling the request", "a handler panicked").into_response()
-                })),
+                }))
+                .layer(from_fn_with_state(Arc::new(access.clone()), origin::guard)),
         )
         .with_state(state)
 }

@@ -292,6 +292,20 @@ pub async fn get_trace(
     Ok(axum::Json(TraceInfo::from(&record)))
 }
 
+/// Removes a trace stored by a request that then failed (its row, then its sample file);
+/// failures are logged, the file left for the next start's sweep.
+pub async fn discard(state: &AppState, id: Uuid) {
+    match state.store.delete_trace(id).await {
+        Ok(DeleteOutcome::Deleted) => {
+            if let Err(e) = state.files.remove(&state.files.trace_path(id)) {
+                tracing::warn!(trace = %id, error = %e, "cannot remove the sample file");
+            }
+        }
+        Ok(other) => tracing::warn!(trace = %id, ?other, "the refused upload was not removed"),
+        Err(e) => tracing::warn!(trace = %id, error = %e, "cannot remove the refused upload"),
+    }
+}
+
 /// Delete a trace and its samples (refused while queued or running jobs use it).
 #[utoipa::path(
     delete,

@@ -68,7 +68,19 @@ pub struct ServeArgs {
     #[arg(long, env = "DRIFTLAB_MAX_CONCURRENT_REQUESTS", default_value_t = 512)]
     pub max_concurrent_requests: usize,
 
+    /// Time a client has to send a request's header, in seconds; an idle kept-alive
+    /// connection is closed after it too.
+    #[arg(long, env = "DRIFTLAB_HEADER_TIMEOUT_S", default_value_t = 10.0)]
+    pub header_timeout_s: f64,
+
+    /// Connections open at once, at most; past it new connections are closed at once
+    /// [default: the file descriptor limit less 256, at most 4096].
+    #[arg(long, env = "DRIFTLAB_MAX_CONNECTIONS")]
+    pub max_connections: Option<usize>,
+
     /// Origins allowed by CORS, comma-separated, or * for any. CORS is off when unset.
+    /// Without a token, state-changing requests and WebSocket upgrades from pages of other
+    /// origins are refused (403) unless their origin is listed here.
     #[arg(long, env = "DRIFTLAB_CORS_ORIGIN", value_delimiter = ',')]
     pub cors_origin: Vec<String>,
 
@@ -118,6 +130,8 @@ impl Default for ServeArgs {
                     max_samples: 100_000_000,
                     request_timeout_s: 30.0,
                     max_concurrent_requests: 512,
+                    header_timeout_s: 10.0,
+                    max_connections: None,
                     cors_origin: Vec::new(),
                     shutdown_grace_s: 30.0,
                     log_level: "info".into(),
@@ -166,6 +180,10 @@ impl ServeArgs {
             })?,
             max_job_attempts: 3,
             stream: Default::default(),
+            header_timeout: seconds("--header-timeout-s", self.header_timeout_s)?,
+            max_connections: self
+                .max_connections
+                .unwrap_or_else(server::default_max_connections),
         })
     }
 }
@@ -186,7 +204,7 @@ pub fn describe(c: &Config) -> String {
         "driftlab {} serve: host={} port={} data_dir={} api_token={token} \
          allow_unauthenticated={} workers={} queue_capacity={} job_timeout_s={} \
          max_body_bytes={} max_samples={} request_timeout_s={} max_concurrent_requests={} \
-         cors_origin={cors} shutdown_grace_s={}",
+         header_timeout_s={} max_connections={} cors_origin={cors} shutdown_grace_s={}",
         env!("CARGO_PKG_VERSION"),
         c.host,
         c.port,
@@ -199,6 +217,8 @@ pub fn describe(c: &Config) -> String {
         c.max_samples,
         c.request_timeout.as_secs_f64(),
         c.max_concurrent_requests,
+        c.header_timeout.as_secs_f64(),
+        c.max_connections,
         c.shutdown_grace.as_secs_f64(),
     )
 }

@@ -123,7 +123,7 @@ impl TestServer {
             shutdown.clone(),
             driftlab::api::stream::StreamHub::new(Default::default(), None),
         );
-        let app = api::router(state, &[]);
+        let app = api::router(state, &api::Access::new("127.0.0.1", false, true, &[]));
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
             .expect("bind");
