@@ -801,3 +801,33 @@ async fn a_refused_analyze_leaves_no_trace_behind() {
     assert_eq!(n_traces, n_jobs, "every stored trace has its job");
     srv.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_corrupted_sample_file_fails_its_job_without_showing_paths() {
+    let srv = TestServer::start().await;
+    let trace = srv.upload_f64(&ar1(500, 6), 10.0, "corrupt").await;
+    let id = trace["id"].as_str().expect("id");
+    let file = srv.dir.join("traces").join(format!("{id}.f64"));
+    let mut bytes = std::fs::read(&file).expect("sample file");
+    bytes[0] ^= 0xff;
+    std::fs::write(&file, &bytes).expect("corrupt it");
+    let job = srv.submit(id).await;
+    let job_id = job["id"].as_str().expect("job id");
+    let done = srv.wait_job(job_id).await;
+    assert_eq!(done["status"], "failed", "{done}");
+    let dir = srv.dir.to_string_lossy().to_string();
+    assert!(!done.to_string().contains(&dir), "{done}");
+    assert!(
+        done.to_string().contains("corrupted"),
+        "the reason is still given: {done}"
+    );
+    let r = srv.get(&format!("/v1/jobs/{job_id}/result")).await;
+    let p = assert_problem(r, 409, &[]).await;
+    assert!(!p.to_string().contains(&dir), "{p}");
+    let r = srv.get(&format!("/v1/traces/{id}/samples")).await;
+    let status = r.status().as_u16();
+    let body = r.text().await.expect("body");
+    assert_eq!(status, 500, "{body}");
+    assert!(!body.contains(&dir), "{body}");
+    srv.stop().await;
+}

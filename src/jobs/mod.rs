@@ -526,7 +526,11 @@ impl JobManager {
                 }
             }
             Ok(Err(RunError::Analysis(e))) => failed(analysis_kind(&e), e.to_string()),
-            Ok(Err(RunError::Samples(e))) => failed("corrupted-trace", e.to_string()),
+            Ok(Err(RunError::Samples(e))) => {
+                // The log keeps the file's path; the job's error, which clients see, does not.
+                tracing::error!(job = %job.id, error = %e, "cannot read the trace's samples");
+                failed("corrupted-trace", sample_file_problem(&e))
+            }
             Ok(Err(RunError::Write(e))) => failed(
                 "storage",
                 format!("cannot write the compensated trace: {e}"),
@@ -536,6 +540,22 @@ impl JobManager {
             }
             Err(e) => failed("internal", format!("the analysis stopped abnormally: {e}")),
         }
+    }
+}
+
+/// A sample-file failure in words for the client, without the server's paths.
+fn sample_file_problem(e: &FileError) -> String {
+    match e {
+        FileError::Io { .. } => {
+            "the trace's sample file cannot be read (the server's log has the cause)".into()
+        }
+        FileError::Checksum { .. } => "the trace's sample file is corrupted: its SHA-256 \
+                                        differs from the one recorded at upload"
+            .into(),
+        FileError::Length { bytes, .. } => format!(
+            "the trace's sample file is corrupted: {bytes} bytes is not a whole number of f64 \
+             samples"
+        ),
     }
 }
 
