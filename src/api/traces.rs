@@ -18,12 +18,17 @@ use super::upload::{self, FormatParam, UnitParam, UploadForm, UploadQuery};
 use crate::store::{DeleteOutcome, Page, TraceRecord, rfc3339};
 use crate::trace::Format;
 
-/// The routes of this module.
+/// The routes of this module that answer within the request timeout.
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
-        .routes(routes!(upload_trace, list_traces))
+        .routes(routes!(list_traces))
         .routes(routes!(get_trace, delete_trace))
         .routes(routes!(download_samples))
+}
+
+/// The upload route: no total timeout (its body reads have an idle timeout instead).
+pub fn upload_router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(upload_trace))
 }
 
 /// Raw bytes in a request or response body (OpenAPI `string`/`binary`).
@@ -285,6 +290,20 @@ pub async fn get_trace(
         .await?
         .ok_or_else(|| ApiError::not_found("trace", &id))?;
     Ok(axum::Json(TraceInfo::from(&record)))
+}
+
+/// Removes a trace stored by a request that then failed (its row, then its sample file);
+/// failures are logged, the file left for the next start's sweep.
+pub async fn discard(state: &AppState, id: Uuid) {
+    match state.store.delete_trace(id).await {
+        Ok(DeleteOutcome::Deleted) => {
+            if let Err(e) = state.files.remove(&state.files.trace_path(id)) {
+                tracing::warn!(trace = %id, error = %e, "cannot remove the sample file");
+            }
+        }
+        Ok(other) => tracing::warn!(trace = %id, ?other, "the refused upload was not removed"),
+        Err(e) => tracing::warn!(trace = %id, error = %e, "cannot remove the refused upload"),
+    }
 }
 
 /// Delete a trace and its samples (refused while queued or running jobs use it).

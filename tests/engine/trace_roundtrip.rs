@@ -26,7 +26,8 @@ fn awkward(n: usize, subnormal: bool) -> Vec<f64> {
     out[0] = 28.40786268266044;
     out[1] = -0.0;
     out[2] = 1e-300;
-    out[3] = -1.7976931348623157e300;
+    // the largest magnitude the readers accept is 1e50 nm (src/trace/limits.rs)
+    out[3] = -9.999999999999999e49;
     if subnormal {
         out[4] = 4.9e-324;
     }
@@ -204,7 +205,7 @@ fn files_by_extension() {
         ("f32", true),
     ] {
         let path = tmp(&format!("trace.{ext}"));
-        // f32 cannot hold the +-1.8e300 of the awkward set; the others must.
+        // f32 cannot hold the -1e50 of the awkward set; the others must.
         let samples: Vec<f64> = if ext == "f32" {
             samples.iter().map(|x| x.clamp(-1e30, 1e30)).collect()
         } else {

@@ -122,20 +122,13 @@ async fn check_jobs(c: &reqwest::Client, base: &str, jobs: &[String]) -> Vec<Val
     finished
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn sigkill_mid_job_loses_nothing() {
-    let dir = temp_dir("durability");
-    let c = client();
-    let mut first = Spawned::start(&dir, &["--workers", "1"]);
-    let (traces, jobs) = upload_and_submit(&c, &first.base, 4, 1_000_000, 4).await;
-
-    // Kill it while a job runs: 16 jobs of 1e6 samples on one worker keep it busy for
-    // seconds, and the next job starts as soon as one ends.
+/// The id of a job the server lists as running, polled for up to 60 s; `None` once no job
+/// is queued or running any more.
+async fn a_running_job(c: &reqwest::Client, base: &str) -> Option<String> {
     let start = Instant::now();
-    let mut running = None;
     while start.elapsed() < Duration::from_secs(60) {
         let page: Value = c
-            .get(format!("{}/v1/jobs?status=running", first.base))
+            .get(format!("{base}/v1/jobs?status=running"))
             .send()
             .await
             .expect("list")
@@ -143,18 +136,54 @@ async fn sigkill_mid_job_loses_nothing() {
             .await
             .expect("json");
         if let Some(j) = page["items"].as_array().and_then(|a| a.first()) {
-            running = j["id"].as_str().map(String::from);
-            break;
+            return j["id"].as_str().map(String::from);
+        }
+        let queued: Value = c
+            .get(format!("{base}/v1/jobs?status=queued"))
+            .send()
+            .await
+            .expect("list")
+            .json()
+            .await
+            .expect("json");
+        if queued["items"].as_array().is_some_and(|a| a.is_empty()) {
+            return None;
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    assert!(running.is_some(), "no job ran within 60 s");
-    // std's Child::kill is SIGKILL on Unix: no handler runs, nothing is flushed.
-    first.child.kill().expect("SIGKILL");
-    first.child.wait().expect("reaped");
-    drop(first);
+    panic!("no job ran within 60 s");
+}
 
-    let second = Spawned::start(&dir, &["--workers", "2"]);
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigkill_mid_job_loses_nothing() {
+    let dir = temp_dir("durability");
+    let c = client();
+    let mut server = Spawned::start(&dir, &["--workers", "1"]);
+    let (traces, jobs) = upload_and_submit(&c, &server.base, 4, 1_000_000, 4).await;
+
+    // Kill it while a job runs: 16 jobs of 1e6 samples on one worker keep it busy for
+    // seconds. A kill can still land between two jobs; the restarted server's recovery log
+    // says whether a job was interrupted, and if none was, the kill is repeated.
+    let mut running = None;
+    let mut interrupted = false;
+    for _ in 0..8 {
+        running = a_running_job(&c, &server.base).await;
+        if running.is_none() {
+            break;
+        }
+        // std's Child::kill is SIGKILL on Unix: no handler runs, nothing is flushed.
+        server.child.kill().expect("SIGKILL");
+        server.child.wait().expect("reaped");
+        drop(server);
+        server = Spawned::start(&dir, &["--workers", "1"]);
+        if server.stderr().contains("interrupted=1") {
+            interrupted = true;
+            break;
+        }
+    }
+    assert!(interrupted, "no kill landed while a job ran");
+
+    let second = server;
     check_traces(&c, &second.base, &traces).await;
     let finished = check_jobs(&c, &second.base, &jobs).await;
     assert_eq!(finished.len(), jobs.len());
