@@ -15,7 +15,7 @@ use utoipa_axum::routes;
 
 use super::AppState;
 use super::error::{ApiError, ApiQuery};
-use super::jobs::{json_text, not_done, options_json, submit_error};
+use super::jobs::{check_against_trace, json_text, not_done, options_json, submit_error};
 use super::traces::{EXAMPLE_CSV, JsonTrace, RawBytes};
 use super::upload::{self, Dtype, FormatParam, UnitParam, UploadForm, UploadQuery};
 use crate::analysis::pipeline::Report;
@@ -140,6 +140,11 @@ pub async fn analyze(
         (None, None) => options_json(None)?,
     };
     let trace = upload::store(&state, spooled).await?;
+    if let Err(e) = check_against_trace(&options, &trace) {
+        // The options do not fit this trace: nothing of the request stays behind.
+        super::traces::discard(&state, trace.id).await;
+        return Err(e);
+    }
     let job = match state.jobs.submit(&trace, options).await {
         Ok(job) => job,
         Err(e) => {

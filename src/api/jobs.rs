@@ -19,7 +19,7 @@ use super::traces::{
 };
 use crate::analysis::pipeline::{Options, Report};
 use crate::jobs::{CancelOutcome, Progress, SubmitError};
-use crate::store::{DeleteOutcome, JobRecord, JobStatus, rfc3339};
+use crate::store::{DeleteOutcome, JobRecord, JobStatus, TraceRecord, rfc3339};
 use crate::trace::Format;
 
 /// The routes of this module.
@@ -141,6 +141,25 @@ pub fn options_json(options: Option<Value>) -> Result<String, ApiError> {
     serde_json::to_string(&options).map_err(|e| ApiError::internal("serialising options", e))
 }
 
+/// Checks validated options (the JSON [`options_json`] returned) against the trace they will
+/// run on: every cap of `pipeline::limits`, so a job that could not run, or would run
+/// unbounded, is refused at submit with the option's path instead of failing later.
+pub fn check_against_trace(options: &str, trace: &TraceRecord) -> Result<(), ApiError> {
+    let parsed: Options = serde_json::from_str(options)
+        .map_err(|e| ApiError::internal("reading validated options", e))?;
+    let samples = usize::try_from(trace.samples).unwrap_or(usize::MAX);
+    parsed.validate(samples, trace.rate_hz).map_err(|e| {
+        ApiError::unprocessable(
+            "invalid-options",
+            format!(
+                "options: {} is {}, allowed {} (for this trace of {} samples at {} Hz)",
+                e.path, e.found, e.allowed, trace.samples, trace.rate_hz
+            ),
+        )
+        .with("option", e.path)
+    })
+}
+
 /// The problem for a refused submission.
 pub fn submit_error(e: SubmitError, trace_id: Uuid) -> ApiError {
     match e {
@@ -201,6 +220,7 @@ pub async fn create_job(
         .get_trace(req.trace_id)
         .await?
         .ok_or_else(|| ApiError::not_found("trace", &req.trace_id.to_string()))?;
+    check_against_trace(&options, &trace)?;
     let job = state
         .jobs
         .submit(&trace, options)

@@ -9,7 +9,7 @@ use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::Duration;
 
-use serde_json::json;
+use serde_json::{Value, json};
 use support::*;
 
 /// name, content type, query, body, expected problem type, words the detail must contain.
@@ -828,5 +828,88 @@ async fn a_corrupted_sample_file_fails_its_job_without_showing_paths() {
     let body = r.text().await.expect("body");
     assert_eq!(status, 500, "{body}");
     assert!(!body.contains(&dir), "{body}");
+    srv.stop().await;
+}
+
+/// Options that a job could not run with, or would run unbounded with, are refused at submit
+/// (422 naming the option) rather than accepted with 202 and failed later; through
+/// `/v1/analyze` the upload is not kept either.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn options_that_cannot_run_are_refused_at_submit() {
+    let srv = TestServer::start().await;
+    let trace = srv.upload_f64(&ar1(2000, 11), 100.0, "limits").await;
+    let id = trace["id"].as_str().expect("id");
+    let phi200 = vec![0.001; 200];
+    let cases = [
+        (
+            json!({"compensation": {"q_scale": -1}}),
+            "compensation.q_scale",
+        ),
+        (
+            json!({"compensation": {"q_scale": 0}}),
+            "compensation.q_scale",
+        ),
+        (
+            json!({"compensation": {"measurement_noise": {"value": -5}}}),
+            "compensation.measurement_noise",
+        ),
+        (json!({"allan": {"confidence": 5}}), "allan.confidence"),
+        (
+            json!({"preprocessing": {"segments": 0}}),
+            "preprocessing.segments",
+        ),
+        (
+            json!({"preprocessing": {"runs_alpha": 2}}),
+            "preprocessing.runs_alpha",
+        ),
+        (
+            json!({"identification": {"candidates": []}}),
+            "identification.candidates",
+        ),
+        (
+            json!({"identification": {"acf_max_lag": 1_000_000_000u64}}),
+            "identification.acf_max_lag",
+        ),
+        (
+            json!({"compensation": {"model": {"phi": phi200, "theta": [], "sigma2": 1}}}),
+            "compensation.model",
+        ),
+    ];
+    for (options, path) in &cases {
+        let r = srv
+            .client
+            .post(format!("{}/v1/jobs", srv.base))
+            .json(&json!({"trace_id": id, "options": options}))
+            .send()
+            .await
+            .expect("submit");
+        let p = assert_problem(r, 422, &[path]).await;
+        assert_eq!(p["option"], *path, "{p}");
+    }
+    let jobs: Value = srv.get("/v1/jobs").await.json().await.expect("json");
+    assert_eq!(jobs["items"].as_array().map(Vec::len), Some(0), "{jobs}");
+
+    // The same through /v1/analyze: refused, and no trace is left behind.
+    let bytes = f64_bytes(&ar1(2000, 12));
+    // options={"compensation":{"q_scale":0}}, URL-encoded
+    let options = "%7B%22compensation%22%3A%7B%22q_scale%22%3A0%7D%7D";
+    let r = srv
+        .client
+        .post(format!(
+            "{}/v1/analyze?rate_hz=100&options={options}",
+            srv.base
+        ))
+        .header("content-type", "application/octet-stream")
+        .body(bytes)
+        .send()
+        .await
+        .expect("analyze");
+    assert_problem(r, 422, &["compensation.q_scale", "2000 samples"]).await;
+    let traces: Value = srv.get("/v1/traces").await.json().await.expect("json");
+    assert_eq!(
+        traces["items"].as_array().map(Vec::len),
+        Some(1),
+        "only the first upload stays: {traces}"
+    );
     srv.stop().await;
 }
