@@ -21,7 +21,7 @@
 //! jump, an outlier) costs about `eps n_b |mean_b - centre|^p` in `M_p`, the order of the
 //! rounding of the between-block term that the merge adds anyway.
 //!
-//! Complexity O(n) time, one read of the data; O(1) memory. [`accurate_sum`], the blocked
+//! Complexity O(n) time, one read of the data; O(1) memory. `accurate_sum`, the blocked
 //! compensated sum shared with the other modules of this layer, lives here too.
 
 use serde::{Deserialize, Serialize};

@@ -3,7 +3,7 @@
 //! The Swagger UI's files are compiled into the binary (utoipa-swagger-ui's `vendored`
 //! feature), so the docs work on a lab PC with no internet. [`finish`] adds what every
 //! operation shares: the bearer security scheme and the problem+json error responses each
-//! route can give; it also makes tuple schemas exact (see [`exact_tuples`]).
+//! route can give; it also makes tuple schemas exact (see `exact_tuples`).
 
 use axum::Router;
 use utoipa::openapi::link::LinkBuilder;

@@ -7,7 +7,7 @@
 //!   (`/v1/jobs/{id}`), `unmatched` for paths no route takes, and methods outside the
 //!   standard ones count as `other`, so the label sets stay bounded by the routes.
 //! - Uploads: samples and bytes accepted.
-//! - Jobs ([`JobsCollector`]): queue depth and capacity, running jobs, workers, jobs finished by
+//! - Jobs (`JobsCollector`): queue depth and capacity, running jobs, workers, jobs finished by
 //!   outcome and samples processed, read from the job system at scrape time; jobs in the store
 //!   by state ([`Metrics::render`], from one store query per scrape).
 //! - Streams: registered by [`super::stream::StreamHub::register_metrics`] (aggregates over

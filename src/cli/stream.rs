@@ -118,7 +118,7 @@ pub struct StreamArgs {
     /// Sample encoding on the wire: f32le or f64le.
     #[arg(long, default_value = "f32le", value_parser = parse_format)]
     pub format: SampleFormat,
-    /// Model: auto, from_job:<id>, or a JSON model {"phi":[..],"theta":[..],"sigma2":..}.
+    /// Model: auto, `from_job:<id>`, or a JSON model {"phi":[..],"theta":[..],"sigma2":..}.
     #[arg(long, default_value = "auto", value_parser = parse_model)]
     pub model: ModelSpec,
     /// With --model auto: samples that identify the model (server default 100000).

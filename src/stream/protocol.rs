@@ -10,7 +10,7 @@
 //! [`StartMessage::validate`] checks a `start` against the documented limits before anything
 //! is allocated for the stream: the rate in 1e-3..=1e9 Hz, `allan_max_m` a power of two up to
 //! [`MAX_ALLAN_M`] (the running Allan deviation holds `32 (2 m + 4096)` bytes), `warmup_samples`
-//! within [`StartLimits`] (at most [`MAX_WARMUP_SAMPLES`](super::warmup::MAX_WARMUP_SAMPLES)),
+//! within [`StartLimits`] (at most [`MAX_WARMUP_SAMPLES`]),
 //! an offset within the readers' sample magnitude, a `from_job` id of at most
 //! [`MAX_JOB_ID_CHARS`] characters, and the filter settings and an explicit model within the
 //! batch pipeline's limits (`pipeline::CompensationOptions::validate`). O(1) apart from the

@@ -4,7 +4,7 @@
 //! the file was recorded in is kept for the report.
 //!
 //! Entry points: [`read_path`] (a file: format from the option, the extension, or sniffing),
-//! [`read`] (any `io::Read`, e.g. an HTTP body, with an explicit format), [`write`] and
+//! [`read`] (any `io::Read`, e.g. an HTTP body, with an explicit format), [`write()`] and
 //! [`write_path`]. One module per format (`csv`, `raw`, `npy`, `json`), plus `meta` (units,
 //! calibration, file-versus-options rule), `timebase` (rate from a time column), `limits`
 //! (line length, columns, sample magnitude, rate range, name length, message size) and

@@ -7,7 +7,7 @@
 //! and a close code (the table is [`ErrorCode::close_code`]).
 //!
 //! The parts, one per file: this module mounts the route, admits connections and runs their
-//! closing handshake; [`session`] is one stream's protocol; [`hub::StreamHub`] what the
+//! closing handshake; `session` is one stream's protocol; [`hub::StreamHub`] what the
 //! streams of a server share; [`metrics`] their Prometheus series (aggregates, no per-stream
 //! labels); [`models`] the `from_job` model lookup over the typed report.
 //!
