@@ -78,6 +78,12 @@ pub struct ServeArgs {
     #[arg(long, env = "DRIFTLAB_MAX_CONNECTIONS")]
     pub max_connections: Option<usize>,
 
+    /// Memory all live streams together may hold, in MiB; a stream start that does not fit
+    /// is refused with `server_full` (close 1013)
+    #[arg(long, env = "DRIFTLAB_STREAM_MEMORY_MB", default_value_t = 1024,
+          value_parser = clap::value_parser!(u64).range(1..=1 << 24))]
+    pub stream_memory_mb: u64,
+
     /// Origins allowed by CORS, comma-separated, or * for any. CORS is off when unset.
     /// Without a token, state-changing requests and WebSocket upgrades from pages of other
     /// origins are refused (403) unless their origin is listed here.
@@ -132,6 +138,7 @@ impl Default for ServeArgs {
                     max_concurrent_requests: 512,
                     header_timeout_s: 10.0,
                     max_connections: None,
+                    stream_memory_mb: 1024,
                     cors_origin: Vec::new(),
                     shutdown_grace_s: 30.0,
                     log_level: "info".into(),
@@ -179,7 +186,11 @@ impl ServeArgs {
                 )
             })?,
             max_job_attempts: 3,
-            stream: Default::default(),
+            stream: crate::api::stream::StreamConfig {
+                memory_budget_bytes: usize::try_from(self.stream_memory_mb << 20)
+                    .unwrap_or(usize::MAX),
+                ..Default::default()
+            },
             header_timeout: seconds("--header-timeout-s", self.header_timeout_s)?,
             max_connections: self
                 .max_connections

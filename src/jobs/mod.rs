@@ -17,7 +17,7 @@
 //! compensated copy in memory while it runs (16 bytes per sample) plus what the pipeline needs.
 
 pub mod queue;
-mod trim;
+pub(crate) mod trim;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};

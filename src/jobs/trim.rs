@@ -1,4 +1,4 @@
-//! Gives the memory a finished job freed back to the operating system.
+//! Gives the memory a finished job or a closed stream freed back to the operating system.
 //!
 //! glibc's malloc keeps freed memory in its arenas for reuse: buffers of up to 32 MB (the
 //! ceiling of its adaptive mmap threshold) come from the arenas, so a server that ran a burst

@@ -121,6 +121,12 @@ impl RunningAllan {
         RunningAllan::with_factors(rate_hz, &ms)
     }
 
+    /// Bytes the ring of a curve up to factor `max_m` holds (what a stream reserves from the
+    /// server's memory budget before it allocates one).
+    pub fn ring_bytes(max_m: usize) -> usize {
+        (2 * max_m + CHUNK).saturating_mul(2 * std::mem::size_of::<f64>())
+    }
+
     /// Arbitrary averaging factors (each in `1..=MAX_M_LIMIT`; sorted and deduplicated).
     pub fn with_factors(rate_hz: f64, factors: &[usize]) -> Result<RunningAllan, StreamError> {
         if !(rate_hz.is_finite() && rate_hz > 0.0) {

@@ -133,6 +133,13 @@ impl Warmup {
         })
     }
 
+    /// Bytes a warm-up of `target` samples holds at most (its samples, reserved up front).
+    pub fn held_bytes(target: usize, max_frame_samples: usize) -> usize {
+        target
+            .saturating_add(max_frame_samples)
+            .saturating_mul(std::mem::size_of::<f64>())
+    }
+
     /// Holds one frame (nm). Returns true once at least `target` samples are held.
     pub fn hold(&mut self, frame_nm: &[f64]) -> bool {
         self.samples.extend_from_slice(frame_nm);

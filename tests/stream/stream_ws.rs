@@ -14,8 +14,8 @@ use driftlab::analysis::ArmaModel;
 use driftlab::api::stream::{JobModelFuture, JobModels, StreamConfig};
 use driftlab::stream::corrector::{Corrector, CorrectorSettings, state_space};
 use driftlab::stream::protocol::KalmanSettings;
-use futures_util::SinkExt;
-use stream_support::{Client, explicit_start, samples, serve, started};
+use futures_util::{SinkExt, StreamExt};
+use stream_support::{Client, PAPER_MODEL, explicit_start, samples, serve, started};
 use tokio_tungstenite::tungstenite::Message;
 
 fn paper_model() -> ArmaModel {
@@ -294,6 +294,74 @@ async fn idle_streams_time_out() {
     // After start, while stats keep flowing out.
     let mut c = started(addr).await;
     expect_error(&mut c, "idle_timeout", 1008, "no message").await;
+}
+
+#[tokio::test]
+async fn pings_do_not_keep_a_silent_stream_alive() {
+    let cfg = StreamConfig {
+        idle_timeout: Duration::from_millis(600),
+        ..config()
+    };
+    let (addr, _hub) = serve(cfg, None).await;
+    let mut c = Client::connect(addr).await;
+    let pinger = tokio::spawn(async move {
+        let opened = std::time::Instant::now();
+        // A ping every 100 ms for up to 5 s; the idle limit must end the stream meanwhile.
+        let mut next_ping = opened;
+        while opened.elapsed() < Duration::from_secs(5) {
+            if std::time::Instant::now() >= next_ping {
+                if c.ws.send(Message::Ping(vec![1].into())).await.is_err() {
+                    break;
+                }
+                next_ping += Duration::from_millis(100);
+            }
+            match tokio::time::timeout(Duration::from_millis(20), c.ws.next()).await {
+                Ok(Some(Ok(Message::Text(t)))) => return (Some(t.to_string()), opened.elapsed()),
+                Ok(None | Some(Err(_))) => break,
+                _ => {}
+            }
+        }
+        (None, opened.elapsed())
+    });
+    let (error, after) = pinger.await.expect("pinger");
+    let error = error.expect("the server ended the stream with an error message");
+    assert!(error.contains("idle_timeout"), "{error}");
+    assert!(after < Duration::from_secs(3), "ended after {after:?}");
+}
+
+#[tokio::test]
+async fn the_memory_budget_refuses_starts_it_cannot_hold() {
+    // Room for one stream with allan_max_m = 2^18 (two 8 MiB rings and a little), not two.
+    let cfg = StreamConfig {
+        memory_budget_bytes: 24 << 20,
+        ..config()
+    };
+    let (addr, hub) = serve(cfg, None).await;
+    let big = format!(
+        r#"{{"type":"start","rate_hz":100000,"sample_format":"f64le","model":{PAPER_MODEL},"allan_max_m":262144}}"#
+    );
+    let mut first = Client::connect(addr).await;
+    first.text(&big).await;
+    first.json("ready").await;
+    let mut second = Client::connect(addr).await;
+    second.text(&big).await;
+    expect_error(&mut second, "server_full", 1013, "memory budget (24 MiB)").await;
+    // Small streams still fit beside the big one.
+    let mut by = Bystander::new(addr).await;
+    by.check().await;
+    // The budget frees when the big stream ends.
+    first.text(r#"{"type":"stop"}"#).await;
+    first.json("summary").await;
+    drop(first);
+    for _ in 0..100 {
+        if hub.active_streams() == 1 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let mut third = Client::connect(addr).await;
+    third.text(&big).await;
+    third.json("ready").await;
 }
 
 #[tokio::test]

@@ -1,7 +1,8 @@
 //! [`StreamHub`]: what the live streams of one server share: the limits, one permit per stream
 //! that may be open, the `from_job` model lookup, the metrics and the shutdown signal.
 //!
-//! Contract: at most [`StreamConfig::max_streams`] connections hold a permit at once; after
+//! Contract: at most [`StreamConfig::max_streams`] connections hold a permit at once, and the
+//! memory the started streams reserved stays within [`StreamConfig::memory_budget_bytes`]; after
 //! [`StreamHub::shutdown`] every open stream ends and no new one gets a permit.
 
 use std::sync::Arc;
@@ -22,6 +23,8 @@ pub struct StreamHub {
     pub(super) config: StreamConfig,
     /// One permit per stream that may be open.
     slots: Arc<Semaphore>,
+    /// The memory budget of all streams, one permit per KiB.
+    memory_kib: Arc<Semaphore>,
     /// Finished jobs' models, for `from_job`.
     pub(super) jobs: Option<Arc<dyn JobModels>>,
     /// Server-wide counters for `/metrics`.
@@ -47,6 +50,9 @@ impl StreamHub {
     pub fn new(config: StreamConfig, jobs: Option<Arc<dyn JobModels>>) -> Arc<StreamHub> {
         Arc::new(StreamHub {
             slots: Arc::new(Semaphore::new(config.max_streams)),
+            memory_kib: Arc::new(Semaphore::new(
+                (config.memory_budget_bytes / 1024).min(Semaphore::MAX_PERMITS),
+            )),
             metrics: StreamMetrics::new(config.max_streams),
             config,
             jobs,
@@ -86,6 +92,13 @@ impl StreamHub {
             return None;
         }
         self.slots.clone().try_acquire_owned().ok()
+    }
+
+    /// Reserves `bytes` of the streams' memory budget until the permit is dropped, or `None`
+    /// when the budget has not that much left.
+    pub(super) fn reserve_memory(&self, bytes: usize) -> Option<OwnedSemaphorePermit> {
+        let kib = u32::try_from(bytes.div_ceil(1024)).ok()?;
+        self.memory_kib.clone().try_acquire_many_owned(kib).ok()
     }
 
     /// A fresh stream id, for the log.

@@ -70,6 +70,11 @@ pub struct StreamConfig {
     pub stats_interval: Duration,
     /// How long a `from_job` lookup may take (default 10 s).
     pub lookup_timeout: Duration,
+    /// Memory all open streams together may hold, in bytes (default 1 GiB): each stream
+    /// reserves what its settings will allocate (the two running Allan rings, the warm-up,
+    /// its frame buffers) at `start`; a start that does not fit is refused with
+    /// `server_full` (close 1013, try again later).
+    pub memory_budget_bytes: usize,
 }
 
 impl Default for StreamConfig {
@@ -84,6 +89,7 @@ impl Default for StreamConfig {
             max_allan_m: MAX_M_LIMIT,
             stats_interval: Duration::from_millis(500),
             lookup_timeout: Duration::from_secs(10),
+            memory_budget_bytes: 1 << 30,
         }
     }
 }
@@ -186,6 +192,12 @@ async fn connection(
         seconds = session.opened.elapsed().as_secs_f64(),
         "stream closed ({how})"
     );
+    let started = session.was_started();
+    drop(session);
+    if started {
+        // A stream's rings and warm-up are freed into malloc's arenas, which keep them.
+        tokio::task::spawn_blocking(crate::jobs::trim::release_freed_memory);
+    }
 }
 
 /// Sends the error message, then the close frame, then waits for the client's close.

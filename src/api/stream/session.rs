@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use axum::extract::ws::{Message, WebSocket};
-use tokio::sync::watch;
+use tokio::sync::{OwnedSemaphorePermit, watch};
 use tokio::time::Instant;
 
 use super::hub::StreamHub;
@@ -29,7 +29,7 @@ use crate::stream::protocol::{
     ClientMessage, DEFAULT_WARMUP_SAMPLES, ErrorCode, ErrorMessage, ModelSource, ModelSpec,
     ReadyMessage, ServerMessage, StartMessage, StreamStats, SummaryMessage,
 };
-use crate::stream::running_allan::DEFAULT_MAX_M;
+use crate::stream::running_allan::{DEFAULT_MAX_M, RunningAllan};
 use crate::stream::warmup::{Identified, Warmup, identify};
 
 /// How a stream ended.
@@ -83,6 +83,8 @@ pub(super) struct Session {
     decoded: Vec<f64>,
     /// Scratch: the compensated frame, nm.
     compensated: Vec<f64>,
+    /// This stream's share of the server's stream memory budget (set by `start`).
+    memory: Option<OwnedSemaphorePermit>,
 }
 
 impl Session {
@@ -96,7 +98,13 @@ impl Session {
             started: None,
             decoded: Vec::new(),
             compensated: Vec::new(),
+            memory: None,
         }
+    }
+
+    /// Whether a `start` message was accepted (the stream allocated its buffers).
+    pub fn was_started(&self) -> bool {
+        self.memory.is_some()
     }
 
     pub async fn run(&mut self, socket: &mut WebSocket) -> End {
@@ -125,6 +133,9 @@ impl Session {
                     }
                 }
                 msg = socket.recv() => {
+                    // Pings and pongs are not messages of the protocol: they do not keep a
+                    // stream alive that sends nothing else.
+                    let control = matches!(msg, Some(Ok(Message::Ping(_) | Message::Pong(_))));
                     let step = match msg {
                         None | Some(Ok(Message::Close(_))) => Err(End::Gone),
                         Some(Err(e)) => Err(self.classify_read_error(e)),
@@ -137,7 +148,9 @@ impl Session {
                     }
                     // Counted from the end of the handling, so a long identification or a
                     // slow write is not taken for client silence.
-                    deadline = Instant::now() + idle;
+                    if !control {
+                        deadline = Instant::now() + idle;
+                    }
                 }
             }
         }
@@ -210,6 +223,31 @@ impl Session {
                 cfg.max_allan_m
             )));
         }
+        let warmup_bytes = match start.model {
+            ModelSpec::Auto => Warmup::held_bytes(
+                // A request beyond the cap is refused below, naming the cap.
+                start
+                    .warmup_samples
+                    .unwrap_or(DEFAULT_WARMUP_SAMPLES)
+                    .min(cfg.max_warmup_samples),
+                cfg.max_frame_samples,
+            ),
+            _ => 0,
+        };
+        // The raw and compensated curves' rings, the warm-up, the two frame buffers.
+        let bytes = (2 * RunningAllan::ring_bytes(allan_max_m))
+            .saturating_add(warmup_bytes)
+            .saturating_add(2 * cfg.max_frame_samples * std::mem::size_of::<f64>());
+        self.memory = Some(self.hub.reserve_memory(bytes).ok_or_else(|| {
+            error(
+                ErrorCode::ServerFull,
+                format!(
+                    "the streams' memory budget ({} MiB) cannot hold another {:.1} MiB for                      these settings (allan_max_m {allan_max_m}); try again later or ask for                      less",
+                    cfg.memory_budget_bytes >> 20,
+                    bytes as f64 / f64::from(1 << 20)
+                ),
+            )
+        })?);
         if let Some(o) = start.offset_nm
             && !o.is_finite()
         {
