@@ -101,7 +101,7 @@ fn half_headers(server: &Server) {
     std::thread::sleep(Duration::from_secs(5));
     let closed = socks
         .iter_mut()
-        .filter(|s| {
+        .map(|s| {
             let mut b = [0u8; 256];
             // End of stream or an answer (a 408): the server gave up on it; an error other
             // than our read timeout: reset by the server.
@@ -113,6 +113,7 @@ fn half_headers(server: &Server) {
                 ),
             }
         })
+        .filter(|&closed| closed)
         .count();
     println!(
         "half headers: {} opened, {closed} closed by the server 5 s later; /healthz {:.1} ms \
