@@ -106,7 +106,8 @@ fn half_headers(server: &Server) {
             // End of stream or an answer (a 408): the server gave up on it; an error other
             // than our read timeout: reset by the server.
             match s.read(&mut b) {
-                Ok(_) => true,
+                Ok(0) => true,
+                Ok(_answered) => true,
                 Err(e) => !matches!(
                     e.kind(),
                     std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
