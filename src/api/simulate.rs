@@ -62,8 +62,8 @@ pub enum Preset {
 pub struct SimulateRequest {
     /// The preset (only `paper` for now).
     pub preset: Preset,
-    /// Number of samples, 16 (the least an upload may have) to 10^7 (default 10^6).
-    #[schema(minimum = 16, maximum = 10000000)]
+    /// Number of samples, 20 (the least an upload may have) to 10^7 (default 10^6).
+    #[schema(minimum = 20, maximum = 10000000)]
     #[serde(default, deserialize_with = "whole_number")]
     pub samples: Option<u64>,
     /// Seed of the random streams (default 2014); the same seed gives the same trace.

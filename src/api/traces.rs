@@ -58,8 +58,8 @@ pub struct JsonTrace {
     /// Sampling rate in Hz.
     #[schema(exclusive_minimum = 0)]
     pub rate_hz: Option<f64>,
-    /// The samples, in `unit` (at least 16).
-    #[schema(min_items = 16)]
+    /// The samples, in `unit` (at least 20).
+    #[schema(min_items = 20)]
     pub samples: Vec<f64>,
     pub unit: Option<UnitParam>,
     #[schema(exclusive_minimum = 0)]
@@ -67,7 +67,7 @@ pub struct JsonTrace {
 }
 
 /// Samples as JSON, as the downloads write them (`format=json`): in nm, any length. A
-/// stored trace has at least 16 samples, but a compensated trace of a differenced series
+/// stored trace has at least 20 samples, but a compensated trace of a differenced series
 /// has one fewer, so the response has no minimum (unlike [`JsonTrace`], the upload).
 #[derive(Debug, ToSchema)]
 #[allow(dead_code)]

@@ -93,7 +93,9 @@ fn json_downloads_have_no_upload_minimum() {
             .to_string()
     };
     let upload = json_ref(&spec["paths"]["/v1/traces"]["post"]["requestBody"]);
-    assert_eq!(schemas[&upload]["properties"]["samples"]["minItems"], 16);
+    // The schema's minimum is the readers' (so schema-valid uploads are accepted).
+    let least = driftlab::trace::DEFAULT_MIN_SAMPLES;
+    assert_eq!(schemas[&upload]["properties"]["samples"]["minItems"], least);
     for path in ["/v1/traces/{id}/samples", "/v1/jobs/{id}/corrected"] {
         let download = json_ref(&spec["paths"][path]["get"]["responses"]["200"]);
         let samples = &schemas[&download]["properties"]["samples"];
@@ -103,7 +105,7 @@ fn json_downloads_have_no_upload_minimum() {
     // And what a stored trace can be made with has the upload's minimum.
     let simulate = &spec["paths"]["/v1/simulate"]["post"]["requestBody"];
     let request = json_ref(simulate);
-    assert_eq!(schemas[&request]["properties"]["samples"]["minimum"], 16);
+    assert_eq!(schemas[&request]["properties"]["samples"]["minimum"], least);
 }
 
 #[test]
