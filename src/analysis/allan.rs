@@ -56,20 +56,29 @@
 //! cut into the same pieces, each summed in a fixed order.
 
 mod ci;
+mod deviation;
 mod edf;
+mod family;
+mod hdev;
 mod kernels;
 mod lag1_sums;
 mod levels;
+mod mdev;
 mod noise_id;
 mod phase;
 mod sums;
+mod tdev;
+mod totdev;
 
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::AnalysisError;
 
 pub use ci::chi2_interval;
+pub use deviation::{Deviation, deviation_factors};
 pub use edf::greenhall_edf;
+pub use family::{DeviationCurve, allan_family, allan_family_pair};
+pub use totdev::totdev_edf;
 
 use phase::{PhaseStore, Prepared};
 
@@ -353,7 +362,28 @@ fn validate(x: &[f64], rate_hz: f64, opts: &AllanOptions) -> Result<(), Analysis
 
 /// The averaging factors of `spec` for `n_phase` phase points (see the module doc).
 pub fn averaging_factors(spec: &TauSpec, n_phase: usize) -> Result<Vec<usize>, AnalysisError> {
-    let m_max = n_phase.saturating_sub(1) / 4;
+    if let TauSpec::Explicit(list) = spec {
+        let largest = n_phase.saturating_sub(1) / 2;
+        if let Some(&bad) = list.iter().find(|&&m| m == 0 || m > largest) {
+            return Err(AnalysisError::InvalidOption {
+                name: "taus",
+                reason: format!(
+                    "averaging factor {bad} leaves no term: need 1 <= m <= {largest} for \
+                     {n_phase} phase points"
+                ),
+            });
+        }
+    }
+    averaging_factors_up_to(spec, n_phase, n_phase.saturating_sub(1) / 4)
+}
+
+/// The factors of `spec`: the named lists up to `m_max`, an explicit list sorted and without
+/// duplicates (its range is the caller's to check). An empty list is an error.
+pub(crate) fn averaging_factors_up_to(
+    spec: &TauSpec,
+    n_phase: usize,
+    m_max: usize,
+) -> Result<Vec<usize>, AnalysisError> {
     let ms: Vec<usize> = match spec {
         TauSpec::Octave => std::iter::successors(Some(1usize), |&m| m.checked_mul(2))
             .take_while(|&m| m <= m_max)
@@ -367,16 +397,6 @@ pub fn averaging_factors(spec: &TauSpec, n_phase: usize) -> Result<Vec<usize>, A
             let mut v = list.clone();
             v.sort_unstable();
             v.dedup();
-            let largest = n_phase.saturating_sub(1) / 2;
-            if let Some(&bad) = v.iter().find(|&&m| m == 0 || m > largest) {
-                return Err(AnalysisError::InvalidOption {
-                    name: "taus",
-                    reason: format!(
-                        "averaging factor {bad} leaves no term: need 1 <= m <= {largest} for \
-                         {n_phase} phase points"
-                    ),
-                });
-            }
             v
         }
     };

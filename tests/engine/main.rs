@@ -7,6 +7,7 @@
 mod allan_analytic;
 mod allan_api;
 mod allan_edf;
+mod allan_family;
 mod allan_fused;
 mod allan_precision;
 mod allan_published;

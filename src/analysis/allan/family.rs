@@ -1,0 +1,266 @@
+//! The Allan family on one record: any of the overlapping Allan, modified Allan, overlapping
+//! Hadamard, time and total deviations, each with its EDF and chi-squared interval, from one
+//! phase store and one noise identification.
+//!
+//! References: W. J. Riley, NIST SP 1065 (2008), sec. 5.2 (definitions, see
+//! `allan/deviation.rs` and the estimator files), 5.3 (intervals); C. A. Greenhall and
+//! W. J. Riley, Proc. 35th PTTI (2003) (EDF of ADEV, MDEV, TDEV: `d = 2`; HDEV: `d = 3`;
+//! `F = 1` for the modified, `F = m` otherwise; `S = m`); D. A. Howe (2000) for TOTDEV's EDF
+//! (`allan/totdev.rs`).
+//!
+//! Conventions: those of [`overlapping_adev`](super::overlapping_adev) (data kinds, units,
+//! taus, confidence). The ADEV curve is exactly what `overlapping_adev` returns. Every other
+//! deviation is computed on the same exact integer phase (`allan/phase.rs`). The noise
+//! exponent at each factor is, in order, [`AllanOptions::alpha_per_m`], [`AllanOptions::alpha`],
+//! or the module's one identification (lag-1 autocorrelation with at least 30 points, else
+//! B1 and R(n); `allan/noise_id.rs`) run once on the union of all requested factors; at a
+//! deviation's last factor, when fewer than 30 points remain there, the previous factor's
+//! exponent (white FM without one), as for ADEV. Units: MDEV, HDEV and TOTDEV as ADEV; TDEV
+//! in ADEV's unit times seconds (`allan/tdev.rs`).
+//!
+//! Cost: ADEV as documented there; the phase store (one O(N) build, 8 bytes per point), the
+//! union's Allan sums (O(N) per tau, shared by TOTDEV and the identification), MDEV and HDEV
+//! one O(N) pass per tau each, TOTDEV O(m) per tau beyond the Allan sum, TDEV O(1) per tau.
+
+use serde::{Deserialize, Serialize};
+
+use super::deviation::{Deviation, deviation_factors};
+use super::phase::{PhaseStore, Prepared};
+use super::totdev::totdev_edf;
+use super::{
+    AllanBuffers, AllanCurve, AllanOptions, AllanPoint, DataKind, chi2_interval, chosen_alpha,
+    curve, greenhall_edf, hdev, mdev, noise_id, sums, tdev, totdev, validate,
+};
+use crate::analysis::AnalysisError;
+
+/// One deviation's curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct DeviationCurve {
+    /// Which deviation.
+    pub deviation: Deviation,
+    /// Its points, with EDF and interval.
+    pub curve: AllanCurve,
+}
+
+/// The requested `deviations` of `x` (in the order given, duplicates removed), see the
+/// module doc. Errors: those of `overlapping_adev`, and an explicit factor that leaves no
+/// term for one of the deviations (the error names it).
+pub fn allan_family(
+    x: &[f64],
+    rate_hz: f64,
+    kind: DataKind,
+    opts: &AllanOptions,
+    deviations: &[Deviation],
+) -> Result<Vec<DeviationCurve>, AnalysisError> {
+    validate(x, rate_hz, opts)?;
+    family(x, rate_hz, kind, opts, deviations)
+}
+
+/// [`allan_family`] of two records of the same rate (e.g. before and after compensation),
+/// on two threads. Each result equals what `allan_family` returns for that record.
+pub fn allan_family_pair(
+    a: &[f64],
+    b: &[f64],
+    rate_hz: f64,
+    kind: DataKind,
+    opts: &AllanOptions,
+    deviations: &[Deviation],
+) -> Result<(Vec<DeviationCurve>, Vec<DeviationCurve>), AnalysisError> {
+    validate(a, rate_hz, opts)?;
+    validate(b, rate_hz, opts)?;
+    let one = |x: &[f64]| family(x, rate_hz, kind, opts, deviations);
+    let (ra, rb) = std::thread::scope(|scope| {
+        let handle = scope.spawn(|| one(b));
+        let ra = one(a);
+        // The worker runs only this module's code; a panic there is a bug, so re-raise it.
+        let rb = handle
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p));
+        (ra, rb)
+    });
+    Ok((ra?, rb?))
+}
+
+fn family(
+    x: &[f64],
+    rate_hz: f64,
+    kind: DataKind,
+    opts: &AllanOptions,
+    deviations: &[Deviation],
+) -> Result<Vec<DeviationCurve>, AnalysisError> {
+    let mut wanted: Vec<Deviation> = Vec::with_capacity(deviations.len());
+    for &d in deviations {
+        if !wanted.contains(&d) {
+            wanted.push(d);
+        }
+    }
+    let np = kind.phase_points(x.len());
+    let factors = wanted
+        .iter()
+        .map(|&d| deviation_factors(d, &opts.taus, np))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut buffers = AllanBuffers::default();
+    let adev = if wanted.contains(&Deviation::Adev) {
+        Some(curve(x, rate_hz, kind, opts, false, &mut buffers)?)
+    } else {
+        None
+    };
+    let others = wanted.iter().any(|&d| d != Deviation::Adev);
+    let shared = if others {
+        Some(Shared::new(x, kind, opts, &factors, buffers)?)
+    } else {
+        None
+    };
+    let mut out = Vec::with_capacity(wanted.len());
+    let mut modified: Option<AllanCurve> = None;
+    for (&d, ms) in wanted.iter().zip(&factors) {
+        let curve = match (d, &shared) {
+            (Deviation::Adev, _) => adev.clone().expect("computed above"),
+            (_, Some(s)) => match d {
+                Deviation::Mdev | Deviation::Tdev => {
+                    let mcurve = match &modified {
+                        Some(c) => c.clone(),
+                        None => {
+                            let c = s.curve(Deviation::Mdev, ms, rate_hz, kind, opts)?;
+                            modified = Some(c.clone());
+                            c
+                        }
+                    };
+                    if d == Deviation::Tdev {
+                        AllanCurve {
+                            points: mcurve.points.iter().map(tdev::from_modified).collect(),
+                            ..mcurve
+                        }
+                    } else {
+                        mcurve
+                    }
+                }
+                _ => s.curve(d, ms, rate_hz, kind, opts)?,
+            },
+            (_, None) => {
+                unreachable!("the shared store exists whenever a non-ADEV deviation is asked")
+            }
+        };
+        out.push(DeviationCurve {
+            deviation: d,
+            curve,
+        });
+    }
+    Ok(out)
+}
+
+/// What the non-ADEV deviations share: the phase store, the union of their factors, the
+/// Allan sums there and the noise exponents identified there.
+struct Shared {
+    store: PhaseStore,
+    union: Vec<usize>,
+    allan: Vec<sums::TauSum>,
+    identified: Vec<Option<i32>>,
+}
+
+impl Shared {
+    fn new(
+        x: &[f64],
+        kind: DataKind,
+        opts: &AllanOptions,
+        factors: &[Vec<usize>],
+        mut buffers: AllanBuffers,
+    ) -> Result<Self, AnalysisError> {
+        let prep = Prepared::new(x, kind)?;
+        let store = PhaseStore::build(x, kind, &prep, buffers.store.take());
+        let mut union: Vec<usize> = factors.iter().flatten().copied().collect();
+        union.sort_unstable();
+        union.dedup();
+        let want: Vec<bool> = union
+            .iter()
+            .map(|&m| chosen_alpha(opts, m).is_none())
+            .collect();
+        let mut identified = noise_id::identify_lag1(x, &prep, kind, &union, &want);
+        let allan = sums::allan_sums(&store, &union, false);
+        noise_id::identify_few_points(&store, &allan, &want, &mut identified);
+        Ok(Self {
+            store,
+            union,
+            allan,
+            identified,
+        })
+    }
+
+    fn index(&self, m: usize) -> usize {
+        self.union
+            .binary_search(&m)
+            .expect("every factor is in the union")
+    }
+
+    /// The curve of `d` (MDEV, HDEV or TOTDEV) at the factors `ms`.
+    fn curve(
+        &self,
+        d: Deviation,
+        ms: &[usize],
+        rate_hz: f64,
+        kind: DataKind,
+        opts: &AllanOptions,
+    ) -> Result<AllanCurve, AnalysisError> {
+        let np = self.store.len();
+        let mut points = Vec::with_capacity(ms.len());
+        let mut previous_alpha = 0;
+        for (index, &m) in ms.iter().enumerate() {
+            let mf = m as f64;
+            let (scaled, terms) = match d {
+                Deviation::Mdev => {
+                    let (sum, terms) = mdev::modified_sum(&self.store, m)
+                        .expect("factors are checked to leave a term");
+                    ((sum / (2.0 * terms as f64)).sqrt() / (mf * mf), terms)
+                }
+                Deviation::Hdev => {
+                    let (sum, terms) = hdev::hadamard_sum(&self.store, m)
+                        .expect("factors are checked to leave a term");
+                    ((sum / (6.0 * terms as f64)).sqrt() / mf, terms)
+                }
+                _ => {
+                    let inner = self.allan[self.index(m)].sum_sq;
+                    let sum = inner + totdev::reflected_sum(&self.store, m);
+                    let terms = np - 2;
+                    ((sum / (2.0 * terms as f64)).sqrt() / mf, terms)
+                }
+            };
+            let deviation = match kind {
+                DataKind::Frequency => self.store.to_sample_units(scaled),
+                DataKind::Phase => self.store.to_sample_units(scaled) * rate_hz,
+            };
+            let last_few = index > 0
+                && index + 1 == ms.len()
+                && noise_id::acf_points(np, kind, m) < noise_id::MIN_POINTS_ACF;
+            let identified = if last_few {
+                None
+            } else {
+                self.identified[self.index(m)]
+            };
+            let alpha = chosen_alpha(opts, m)
+                .or(identified)
+                .unwrap_or(previous_alpha);
+            previous_alpha = alpha;
+            let edf = match d {
+                Deviation::Mdev => greenhall_edf(alpha, 2, m, np, true, true)?,
+                Deviation::Hdev => greenhall_edf(alpha, 3, m, np, true, false)?,
+                _ => totdev_edf(alpha, m, np),
+            };
+            let (lower, upper) = chi2_interval(deviation, edf, opts.confidence)?;
+            points.push(AllanPoint {
+                m,
+                tau_s: mf / rate_hz,
+                deviation,
+                terms,
+                alpha,
+                edf,
+                lower,
+                upper,
+            });
+        }
+        Ok(AllanCurve {
+            kind,
+            confidence: opts.confidence,
+            points,
+        })
+    }
+}
