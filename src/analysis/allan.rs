@@ -177,6 +177,12 @@ pub struct AllanOptions {
     /// Noise exponent for particular averaging factors `(m, alpha)`, taking precedence over
     /// `alpha` (e.g. to reproduce a published table's intervals).
     pub alpha_per_m: Option<Vec<(usize, i32)>>,
+    /// The deviations of the family a report carries, before and after compensation
+    /// (default `["adev"]`; any of `adev`, `mdev`, `hdev`, `tdev`, `totdev`, see
+    /// [`allan_family`]). [`overlapping_adev`] ignores it. Left out of the serialised
+    /// options when it is the default.
+    #[serde(skip_serializing_if = "Deviation::is_default_list")]
+    pub deviations: Vec<Deviation>,
 }
 
 impl Default for AllanOptions {
@@ -186,6 +192,7 @@ impl Default for AllanOptions {
             confidence: 0.683,
             alpha: None,
             alpha_per_m: None,
+            deviations: vec![Deviation::Adev],
         }
     }
 }

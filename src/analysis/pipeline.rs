@@ -324,6 +324,19 @@ pub struct AllanReport {
     /// Deviation at tau = 1 s (nm), where the record is long enough.
     pub at_1s_before_nm: Option<f64>,
     pub at_1s_after_nm: Option<f64>,
+    /// The deviations of `allan.deviations` other than ADEV (which is `before` and `after`),
+    /// in the order asked, each before and after compensation; absent when none is asked.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub family: Vec<FamilyCurves>,
+}
+
+/// One deviation of the Allan family before and after compensation (units in
+/// `allan::family`'s doc: nm, and nm s for `tdev`).
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct FamilyCurves {
+    pub deviation: allan::Deviation,
+    pub before: AllanCurve,
+    pub after: AllanCurve,
 }
 
 /// Where an Allan curve has its minimum.
@@ -384,12 +397,33 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             buffers,
         )
     };
+    // The rest of the family, each with its own phase store next to ADEV's.
+    let extra: Vec<allan::Deviation> = options
+        .allan
+        .deviations
+        .iter()
+        .copied()
+        .filter(|&d| d != allan::Deviation::Adev)
+        .collect();
+    let family_of = |x: &[f64]| {
+        if extra.is_empty() {
+            return Ok(Vec::new());
+        }
+        allan::allan_family(
+            x,
+            trace.rate_hz,
+            DataKind::Frequency,
+            &options.allan,
+            &extra,
+        )
+    };
     let before_curve = |x: &[f64]| {
         let mut buffers = allan::AllanBuffers::default();
         let curve = curve_in(x, &mut buffers)?;
-        Ok::<_, AnalysisError>((curve, buffers))
+        let family = family_of(x)?;
+        Ok::<_, AnalysisError>((curve, buffers, family))
     };
-    let (identification, compensation, before, after) = std::thread::scope(|scope| {
+    let (identification, compensation, before, after, family) = std::thread::scope(|scope| {
         let before_worker =
             (!preprocessing.differenced).then(|| scope.spawn(|| before_curve(&trace.samples)));
 
@@ -409,7 +443,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         timings.compensation_s = stage_start.elapsed().as_secs_f64();
 
         let stage_start = Instant::now();
-        let (before, mut buffers) = match before {
+        let (before, mut buffers, family_before) = match before {
             // The worker runs only the Allan code; a panic there is a bug, so re-raise it.
             BeforeCurve::Running(worker) => worker
                 .join()
@@ -417,13 +451,34 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             BeforeCurve::Done(done) => done,
         };
         control.checkpoint(Stage::Allan, 0.5)?;
-        let after = curve_in(&series, &mut buffers)?;
+        let (after, family_after) = std::thread::scope(|scope| {
+            let family = (!extra.is_empty()).then(|| scope.spawn(|| family_of(&series)));
+            let after = curve_in(&series, &mut buffers);
+            let family_after = match family {
+                // The worker runs only the Allan code; a panic there is a bug, re-raise it.
+                Some(worker) => worker
+                    .join()
+                    .unwrap_or_else(|p| std::panic::resume_unwind(p)),
+                None => Ok(Vec::new()),
+            };
+            (after, family_after)
+        });
+        let (after, family_after) = (after?, family_after?);
         timings.allan_s = stage_start.elapsed().as_secs_f64();
-        Ok::<_, AnalysisError>((identification, compensation, before, after))
+        let family = family_before
+            .into_iter()
+            .zip(family_after)
+            .map(|(b, a)| FamilyCurves {
+                deviation: b.deviation,
+                before: b.curve,
+                after: a.curve,
+            })
+            .collect();
+        Ok::<_, AnalysisError>((identification, compensation, before, after, family))
     })?;
     let compensated = series;
 
-    let allan = allan_report(before, after);
+    let allan = allan_report(before, after, family);
     timings.total_s = started.elapsed().as_secs_f64();
     control.checkpoint(Stage::Allan, 1.0)?;
 
@@ -452,12 +507,15 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
 }
 
 /// The "before" Allan curve and the memory it leaves for the "after" one.
-type BeforeResult = Result<(AllanCurve, allan::AllanBuffers), AnalysisError>;
+type BeforeResult = Result<BeforeCurves, AnalysisError>;
+
+/// The "before" ADEV curve, the memory it leaves, and the rest of the family before.
+type BeforeCurves = (AllanCurve, allan::AllanBuffers, Vec<allan::DeviationCurve>);
 
 /// The "before" Allan curve: still being computed on a worker thread, or already done.
 enum BeforeCurve<'scope> {
     Running(std::thread::ScopedJoinHandle<'scope, BeforeResult>),
-    Done((AllanCurve, allan::AllanBuffers)),
+    Done(BeforeCurves),
 }
 
 /// Step 1: moments, normality and runs tests on the raw samples; returns the series to model
@@ -725,7 +783,7 @@ impl Spread {
 }
 
 /// Step 6: the report of the two curves.
-fn allan_report(before: AllanCurve, after: AllanCurve) -> AllanReport {
+fn allan_report(before: AllanCurve, after: AllanCurve, family: Vec<FamilyCurves>) -> AllanReport {
     let extreme = |curve: &AllanCurve| {
         curve.minimum().map(|p| AllanExtreme {
             tau_s: p.tau_s,
@@ -739,5 +797,6 @@ fn allan_report(before: AllanCurve, after: AllanCurve) -> AllanReport {
         at_1s_after_nm: after.at_tau(1.0),
         before,
         after,
+        family,
     }
 }

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::{Args, ValueEnum};
 
 use super::input::{FormatArg, InputArgs};
-use crate::analysis::allan::TauSpec;
+use crate::analysis::allan::{Deviation, TauSpec};
 use crate::analysis::pipeline::{self, CompensatedOutput, Control, Options};
 use crate::analysis::selection::{CandidateSpec, Criterion};
 use crate::analysis::spectrum::Overlap;
@@ -63,6 +63,10 @@ pub struct AnalyzeArgs {
     /// Averaging factors of the Allan deviation: octave, decade, all, or a comma-separated list.
     #[arg(long, default_value = "octave")]
     pub taus: String,
+    /// Deviations of the Allan family in the report, comma-separated: adev, mdev, hdev,
+    /// tdev, totdev.
+    #[arg(long, default_value = "adev")]
+    pub deviations: String,
     /// Confidence level of the Allan deviation intervals.
     #[arg(long, default_value_t = 0.683)]
     pub confidence: f64,
@@ -146,6 +150,7 @@ impl AnalyzeArgs {
         };
         options.allan.taus = parse_taus(&self.taus)?;
         options.allan.confidence = self.confidence;
+        options.allan.deviations = parse_deviations(&self.deviations)?;
         Ok(options)
     }
 }
@@ -161,6 +166,7 @@ fn flag_of(path: &str) -> Option<&'static str> {
         "compensation.measurement_noise" => "--measurement-noise",
         "allan.taus" => "--taus",
         "allan.confidence" => "--confidence",
+        "allan.deviations" => "--deviations",
         _ => return None,
     })
 }
@@ -194,6 +200,20 @@ fn parse_taus(text: &str) -> Result<TauSpec, String> {
                 )
             }),
     }
+}
+
+fn parse_deviations(text: &str) -> Result<Vec<Deviation>, String> {
+    text.split(',')
+        .map(|name| {
+            Deviation::from_name(name.trim()).ok_or_else(|| {
+                format!(
+                    "--deviations: unknown deviation {:?} (known: {})",
+                    name.trim(),
+                    Deviation::known_names()
+                )
+            })
+        })
+        .collect()
 }
 
 /// Runs `driftlab analyze`.

@@ -13,25 +13,16 @@
 //! TOTDEV, whose term count does not depend on `m`, it must not exceed `floor(Ny / 2)`, where
 //! the reflected record and the noise identification's Allan sum still reach. Cost: O(taus).
 
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize};
 
 use super::{TauSpec, averaging_factors_up_to};
 use crate::analysis::AnalysisError;
 
 /// One deviation of the Allan family (each overlapping where an overlapping form exists).
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Hash,
-    PartialOrd,
-    Ord,
-    Serialize,
-    Deserialize,
-    utoipa::ToSchema,
-)]
+///
+/// Serialised by its [`name`](Deviation::name); an unknown name is refused with the list of
+/// the known ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Deviation {
     /// Overlapping Allan deviation.
@@ -72,6 +63,16 @@ impl Deviation {
         Self::ALL.into_iter().find(|d| d.name() == name)
     }
 
+    /// The known names, comma-separated (for messages).
+    pub fn known_names() -> String {
+        Self::ALL.map(Self::name).join(", ")
+    }
+
+    /// Whether `list` is the default list, `["adev"]`.
+    pub fn is_default_list(list: &[Deviation]) -> bool {
+        list == [Deviation::Adev]
+    }
+
     fn long_name(self) -> &'static str {
         match self {
             Self::Adev => "overlapping Allan deviation",
@@ -108,12 +109,24 @@ impl Deviation {
     }
 
     /// Largest explicit factor that leaves a term.
-    fn explicit_limit(self, n_phase: usize) -> usize {
+    pub fn explicit_limit(self, n_phase: usize) -> usize {
         match self {
             Self::Adev | Self::Totdev => n_phase.saturating_sub(1) / 2,
             Self::Mdev | Self::Tdev => n_phase / 3,
             Self::Hdev => n_phase.saturating_sub(1) / 3,
         }
+    }
+}
+
+impl<'de> Deserialize<'de> for Deviation {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(deserializer)?;
+        Self::from_name(&name).ok_or_else(|| {
+            serde::de::Error::custom(format!(
+                "unknown deviation {name:?} in allan.deviations (known: {})",
+                Self::known_names()
+            ))
+        })
     }
 }
 

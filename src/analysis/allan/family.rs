@@ -20,7 +20,7 @@
 //!
 //! Cost: ADEV as documented there; the phase store (one O(N) build, 8 bytes per point), the
 //! union's Allan sums (O(N) per tau, shared by TOTDEV and the identification), MDEV and HDEV
-//! one O(N) pass per tau each, TOTDEV O(m) per tau beyond the Allan sum, TDEV O(1) per tau.
+//! one O(N) pass per tau for both (`allan/mdev.rs`), TOTDEV O(m) per tau beyond the Allan sum, TDEV O(1) per tau.
 
 use serde::{Deserialize, Serialize};
 
@@ -29,7 +29,7 @@ use super::phase::{PhaseStore, Prepared};
 use super::totdev::totdev_edf;
 use super::{
     AllanBuffers, AllanCurve, AllanOptions, AllanPoint, DataKind, chi2_interval, chosen_alpha,
-    curve, greenhall_edf, hdev, mdev, noise_id, sums, tdev, totdev, validate,
+    curve, greenhall_edf, mdev, noise_id, sums, tdev, totdev, validate,
 };
 use crate::analysis::AnalysisError;
 
@@ -107,7 +107,7 @@ fn family(
     };
     let others = wanted.iter().any(|&d| d != Deviation::Adev);
     let shared = if others {
-        Some(Shared::new(x, kind, opts, &factors, buffers)?)
+        Some(Shared::new(x, kind, opts, &wanted, &factors, buffers)?)
     } else {
         None
     };
@@ -156,6 +156,9 @@ struct Shared {
     union: Vec<usize>,
     allan: Vec<sums::TauSum>,
     identified: Vec<Option<i32>>,
+    /// The modified and Hadamard sums at the union's factors, where MDEV, TDEV or HDEV need
+    /// them (one pass serves both).
+    modified: Vec<Option<mdev::ModifiedSums>>,
 }
 
 impl Shared {
@@ -163,6 +166,7 @@ impl Shared {
         x: &[f64],
         kind: DataKind,
         opts: &AllanOptions,
+        deviations: &[Deviation],
         factors: &[Vec<usize>],
         mut buffers: AllanBuffers,
     ) -> Result<Self, AnalysisError> {
@@ -178,12 +182,33 @@ impl Shared {
         let mut identified = noise_id::identify_lag1(x, &prep, kind, &union, &want);
         let allan = sums::allan_sums(&store, &union, false);
         noise_id::identify_few_points(&store, &allan, &want, &mut identified);
+        let needs_modified: Vec<usize> = deviations
+            .iter()
+            .zip(factors)
+            .filter(|(d, _)| matches!(d, Deviation::Mdev | Deviation::Tdev | Deviation::Hdev))
+            .flat_map(|(_, ms)| ms.iter().copied())
+            .collect();
+        let modified = union
+            .iter()
+            .map(|m| {
+                if needs_modified.contains(m) {
+                    mdev::modified_sums(&store, *m)
+                } else {
+                    None
+                }
+            })
+            .collect();
         Ok(Self {
             store,
             union,
             allan,
             identified,
+            modified,
         })
+    }
+
+    fn modified(&self, m: usize) -> mdev::ModifiedSums {
+        self.modified[self.index(m)].expect("factors are checked to leave a term")
     }
 
     fn index(&self, m: usize) -> usize {
@@ -208,12 +233,13 @@ impl Shared {
             let mf = m as f64;
             let (scaled, terms) = match d {
                 Deviation::Mdev => {
-                    let (sum, terms) = mdev::modified_sum(&self.store, m)
-                        .expect("factors are checked to leave a term");
+                    let (sum, terms) = self.modified(m).modified;
                     ((sum / (2.0 * terms as f64)).sqrt() / (mf * mf), terms)
                 }
                 Deviation::Hdev => {
-                    let (sum, terms) = hdev::hadamard_sum(&self.store, m)
+                    let (sum, terms) = self
+                        .modified(m)
+                        .hadamard
                         .expect("factors are checked to leave a term");
                     ((sum / (6.0 * terms as f64)).sqrt() / mf, terms)
                 }

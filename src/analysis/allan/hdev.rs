@@ -7,45 +7,29 @@
 //! frequency drift); `Np - 3m` is the term count Stable32 reports.
 //!
 //! Exactness: `H_j` is formed from the store's three phase differences over `m` samples
-//! (each an exact `i64`, `allan/phase.rs`) in `i128`, so it is exact; each term is rounded
-//! once to f64 and squared into a plain sum.
+//! (each an exact `i64`, `allan/phase.rs`) in `i128`, so it is exact, and rounded to f64 by
+//! [`to_f64`] before it is squared into a plain sum.
 //!
-//! Contract: `3m < Np`. Cost: O(Np) per tau, memory O(1).
+//! The sum is formed in the pass of the modified Allan sum (`allan/mdev.rs`), whose sliding
+//! window moves by exactly `H_j`. Contract: `3m < Np`. Cost: O(Np) per tau, memory O(1).
 
-use super::phase::PhaseStore;
-
-/// `H_j(m)` exactly, from the phase `p` (see the module doc); needs `j + 3m < p.len()`.
+/// `H_j(m)` exactly, from the phase `p`; needs `j + 3m < p.len()`.
 #[inline(always)]
 pub(super) fn hadamard_term(p: &[i64], j: usize, m: usize) -> i128 {
-    let a = p[j + 3 * m].wrapping_sub(p[j + 2 * m]) as i128;
-    let b = p[j + 2 * m].wrapping_sub(p[j + m]) as i128;
-    let c = p[j + m].wrapping_sub(p[j]) as i128;
+    let a = i128::from(p[j + 3 * m].wrapping_sub(p[j + 2 * m]));
+    let b = i128::from(p[j + 2 * m].wrapping_sub(p[j + m]));
+    let c = i128::from(p[j + m].wrapping_sub(p[j]));
     a - 2 * b + c
 }
 
-/// An exact integer rounded once to the nearest f64 (the common `i64` case by the single
-/// hardware conversion).
+/// An exact integer `|v| < 2^95` as f64, within two roundings (relative error below
+/// `2^-52`): the high part `v >> 32` converts by the hardware's `i64` conversion, the low 32
+/// bits are exact in f64, and `hi 2^32` is exact. The sums here are bounded that way (at
+/// most `m < 2^32` terms of an `i64`). `i128 as f64` rounds once but is a library call, too
+/// slow for a per-term conversion.
 #[inline(always)]
 pub(super) fn to_f64(v: i128) -> f64 {
-    match i64::try_from(v) {
-        Ok(small) => small as f64,
-        Err(_) => v as f64,
-    }
-}
-
-/// `(sum_j H_j(m)^2, Np - 3m)` in the store's integer units; `None` when `3m >= Np`.
-pub(crate) fn hadamard_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)> {
-    let np = store.len();
-    if m == 0 || 3 * m >= np {
-        return None;
-    }
-    let terms = np - 3 * m;
-    let p = store.points();
-    let sum = (0..terms)
-        .map(|j| {
-            let h = to_f64(hadamard_term(p, j, m));
-            h * h
-        })
-        .sum();
-    Some((sum, terms))
+    let hi = (v >> 32) as i64;
+    let lo = (v as u64 & 0xFFFF_FFFF) as f64;
+    hi as f64 * 4_294_967_296.0 + lo
 }

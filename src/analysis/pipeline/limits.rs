@@ -23,7 +23,7 @@ use std::collections::HashSet;
 use thiserror::Error;
 
 use super::{CompensationOptions, Options, PreprocessingOptions};
-use crate::analysis::allan::{AllanOptions, TauSpec};
+use crate::analysis::allan::{AllanOptions, Deviation, TauSpec};
 use crate::analysis::ar::is_stationary;
 use crate::analysis::arma::{MAX_AR_ORDER, MAX_MA_ORDER};
 use crate::analysis::selection::SelectionOptions;
@@ -319,6 +319,7 @@ fn validate_allan(o: &AllanOptions, samples: usize) -> Result<(), OptionError> {
             ));
         }
     }
+    validate_deviations(o, samples)?;
     let cap = max_allan_factors(samples);
     let allowed = || {
         format!(
@@ -356,6 +357,48 @@ fn validate_allan(o: &AllanOptions, samples: usize) -> Result<(), OptionError> {
             }
         }
     }
+}
+
+/// `allan.deviations`: 1 to 5 distinct deviations, and with explicit `allan.taus` every
+/// factor leaving a term of each of them beyond ADEV (`N + 1` phase points; the error names the
+/// deviation).
+fn validate_deviations(o: &AllanOptions, samples: usize) -> Result<(), OptionError> {
+    const PATH: &str = "allan.deviations";
+    let list = &o.deviations;
+    if list.is_empty() {
+        return Err(bad(
+            PATH,
+            "[]",
+            format!("1 to 5 of {}", Deviation::known_names()),
+        ));
+    }
+    for (i, d) in list.iter().enumerate() {
+        if list[..i].contains(d) {
+            return Err(bad(
+                PATH,
+                format!("{} twice", d.name()),
+                "distinct deviations",
+            ));
+        }
+    }
+    if let TauSpec::Explicit(factors) = &o.taus {
+        let n_phase = samples + 1;
+        // ADEV's own range is checked with `allan.taus` below.
+        for d in list.iter().filter(|&&d| d != Deviation::Adev) {
+            let largest = d.explicit_limit(n_phase);
+            if let Some(&m) = factors.iter().find(|&&m| m == 0 || m > largest) {
+                return Err(bad(
+                    "allan.taus",
+                    m,
+                    format!(
+                        "factors in 1..={largest}: {m} leaves no term of {} on {samples} samples",
+                        d.name()
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
