@@ -1,5 +1,6 @@
 //! Benchmark of the overlapping Allan deviation (octave taus with confidence intervals) on
-//! 1e7 samples: one curve, and the before/after pair on two threads. Plain `main`, timed
+//! 1e7 samples: one curve, and the before/after pair on two threads; and of the whole
+//! family (ADEV, MDEV, HDEV, TDEV, TOTDEV) before and after, on two threads. Plain `main`, timed
 //! with `Instant`; prints the best of several runs (the machine is shared).
 //!
 //! The last line printed is the host's speed at the start and at the end and the steal
@@ -12,7 +13,9 @@ use std::time::Instant;
 
 use common::{HostWatch, process_cpu_s};
 
-use driftlab::analysis::allan::{AllanOptions, DataKind, overlapping_adev, overlapping_adev_pair};
+use driftlab::analysis::allan::{
+    AllanOptions, DataKind, Deviation, allan_family_pair, overlapping_adev, overlapping_adev_pair,
+};
 
 /// A tweezer-like trace: AR(1)-correlated bead motion, white detector noise and a slow
 /// drift on a large offset (SplitMix64 + Box-Muller, seeded).
@@ -87,6 +90,19 @@ fn main() {
     report(
         "one curve, phase data:",
         time(3, || overlapping_adev(&before, 1e5, DataKind::Phase, &opts)),
+    );
+    report(
+        "family pair (5 deviations):",
+        time(5, || {
+            allan_family_pair(
+                &before,
+                &after,
+                1e5,
+                DataKind::Frequency,
+                &opts,
+                &Deviation::ALL,
+            )
+        }),
     );
     println!("{}", host.finish());
 }

@@ -401,3 +401,66 @@ fn factor_without_terms_names_the_deviation() {
         deviation_factors(Deviation::Totdev, &TauSpec::Explicit(vec![np / 2 + 1]), np).is_err()
     );
 }
+
+/// MDEV and HDEV on frequency data of large integers with a steep drift, where the sliding
+/// window outgrows `i64` from m = 64 and the Hadamard term from m = 1024, against the
+/// definitions (SP 1065 eqs. 14 and 20) evaluated directly, every window summed afresh in
+/// `i128` from the exact integer phase. The samples are integers below 2^40, which the
+/// phase store holds to 2^-52 of their range, so the two agree to rounding (1e-12).
+#[test]
+fn wide_integers_match_the_definitions() {
+    let n = 4000;
+    let mut rng = crate::allan_support::Rng::new(7);
+    let y: Vec<f64> = (0..n)
+        .map(|k| {
+            let noise = (rng.uniform() * 2f64.powi(30)).floor();
+            (1u64 << 39) as f64 + noise + (k as f64) * 2f64.powi(28)
+        })
+        .collect();
+    let phase: Vec<i128> = std::iter::once(0)
+        .chain(y.iter().scan(0i128, |acc, &v| {
+            *acc += v as i128;
+            Some(*acc)
+        }))
+        .collect();
+    let np = phase.len();
+    let ms = vec![1, 16, 64, 256, 1024, 1300];
+    let opts = AllanOptions {
+        taus: TauSpec::Explicit(ms.clone()),
+        alpha: Some(0),
+        ..AllanOptions::default()
+    };
+    let out = allan_family(
+        &y,
+        1.0,
+        DataKind::Frequency,
+        &opts,
+        &[Deviation::Mdev, Deviation::Hdev],
+    )
+    .unwrap();
+    for (i, &m) in ms.iter().enumerate() {
+        let d = |i: usize| phase[i + 2 * m] - 2 * phase[i + m] + phase[i];
+        let n_mod = np - 3 * m + 1;
+        let mut s = 0.0;
+        for j in 0..n_mod {
+            let w: i128 = (j..j + m).map(d).sum();
+            s += (w as f64) * (w as f64);
+        }
+        let mdev = (s / (2.0 * n_mod as f64)).sqrt() / (m * m) as f64;
+        let n_had = np - 3 * m;
+        let h: f64 = (0..n_had)
+            .map(|j| {
+                let v =
+                    (phase[j + 3 * m] - 3 * phase[j + 2 * m] + 3 * phase[j + m] - phase[j]) as f64;
+                v * v
+            })
+            .sum();
+        let hdev = (h / (6.0 * n_had as f64)).sqrt() / m as f64;
+        let (gm, gh) = (
+            out[0].curve.points[i].deviation,
+            out[1].curve.points[i].deviation,
+        );
+        assert!(rel_err(gm, mdev) <= 1e-12, "m = {m}: mdev {gm} vs {mdev}");
+        assert!(rel_err(gh, hdev) <= 1e-12, "m = {m}: hdev {gh} vs {hdev}");
+    }
+}

@@ -192,7 +192,7 @@ impl Shared {
             .iter()
             .map(|m| {
                 if needs_modified.contains(m) {
-                    mdev::modified_sums(&store, *m)
+                    mdev::modified_sums(&store, kind, *m)
                 } else {
                     None
                 }

@@ -7,8 +7,9 @@
 //! frequency drift); `Np - 3m` is the term count Stable32 reports.
 //!
 //! Exactness: `H_j` is formed from the store's three phase differences over `m` samples
-//! (each an exact `i64`, `allan/phase.rs`) in `i128`, so it is exact, and rounded to f64 by
-//! [`to_f64`] before it is squared into a plain sum.
+//! (each an exact `i64`, `allan/phase.rs`), in `i64` where the store's bounds keep every
+//! `|H_j| < 2^63` and in `i128` otherwise, so it is exact, and rounded to f64 before it is
+//! squared into the sum.
 //!
 //! The sum is formed in the pass of the modified Allan sum (`allan/mdev.rs`), whose sliding
 //! window moves by exactly `H_j`. Contract: `3m < Np`. Cost: O(Np) per tau, memory O(1).
@@ -20,6 +21,16 @@ pub(super) fn hadamard_term(p: &[i64], j: usize, m: usize) -> i128 {
     let b = i128::from(p[j + 2 * m].wrapping_sub(p[j + m]));
     let c = i128::from(p[j + m].wrapping_sub(p[j]));
     a - 2 * b + c
+}
+
+/// `H_j(m)` in wrapping `i64` arithmetic: exact when `|H_j| < 2^63`, which the caller
+/// guarantees from the store's bounds; needs `j + 3m < p.len()`.
+#[inline(always)]
+pub(super) fn hadamard_term_i64(p: &[i64], j: usize, m: usize) -> i64 {
+    let a = p[j + 3 * m].wrapping_sub(p[j + 2 * m]);
+    let b = p[j + 2 * m].wrapping_sub(p[j + m]);
+    let c = p[j + m].wrapping_sub(p[j]);
+    a.wrapping_sub(b.wrapping_add(b)).wrapping_add(c)
 }
 
 /// An exact integer `|v| < 2^95` as f64, within two roundings (relative error below

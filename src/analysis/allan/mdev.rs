@@ -8,16 +8,22 @@
 //!
 //! Algorithm: the inner window slides, `W_{j+1} = W_j + D_{j+m} - D_j`, and
 //! `D_{j+m} - D_j` is the Hadamard term `H_j(m)` (`allan/hdev.rs`), so after the first
-//! window (O(m)) each term costs one exact `i128` addition (the loop-unrolled form of
+//! window (O(m)) each term costs one exact integer addition (the loop-unrolled form of
 //! allantools, after `adev_lib.c`), and the Hadamard terms `H_0..H_{Np-3m-1}` pass through
-//! the same loop: their squares are the Hadamard sum. `W_j` stays exact (`|W_j| < m 2^63`),
-//! so no rounding accumulates along the slide; each `W_j` and `H_j` is rounded to f64
-//! (`hdev::to_f64`) and squared into a plain sum.
+//! the same loop: their squares are the Hadamard sum. `W_j` stays exact (`i64` where the
+//! store's bounds keep `|W_j| < 2^63`, else `i128`; `|W_j| < m 2^63`), so no rounding
+//! accumulates along the slide; each `W_j` and `H_j` is rounded to f64
+//! (`hdev::to_f64`) and squared into one of four lane sums (term `j` into lane `j mod 4`),
+//! added pairwise at the end.
 //!
 //! Contract: `3m <= Np`. Cost: O(Np) per tau for both sums, memory O(1).
 
-use super::hdev::{hadamard_term, to_f64};
+use super::DataKind;
+use super::hdev::{hadamard_term, hadamard_term_i64, to_f64};
 use super::phase::PhaseStore;
+
+/// Independent accumulators of each sum.
+const LANES: usize = 4;
 
 /// The modified Allan and overlapping Hadamard sums at one factor, in the store's integer
 /// units.
@@ -29,32 +35,90 @@ pub(crate) struct ModifiedSums {
     pub(crate) hadamard: Option<(f64, usize)>,
 }
 
-/// Both sums at factor `m`; `None` when `m = 0` or `3m > Np`.
-pub(crate) fn modified_sums(store: &PhaseStore, m: usize) -> Option<ModifiedSums> {
+/// Both sums at factor `m` of the store's phase read as `kind`; `None` when `m = 0` or
+/// `3m > Np`.
+pub(crate) fn modified_sums(store: &PhaseStore, kind: DataKind, m: usize) -> Option<ModifiedSums> {
     let np = store.len();
     if m == 0 || 3 * m > np {
         return None;
     }
     let had_terms = np - 3 * m;
     let p = store.points();
-    let mut window: i128 = (0..m)
+    let window: i128 = (0..m)
         .map(|i| {
             let a = i128::from(p[i + 2 * m].wrapping_sub(p[i + m]));
             let b = i128::from(p[i + m].wrapping_sub(p[i]));
             a - b
         })
         .sum();
-    let first = to_f64(window);
-    let (mut wsum, mut hsum) = (first * first, 0.0);
-    for j in 0..had_terms {
-        let h = hadamard_term(p, j, m);
-        window += h;
-        let (hf, wf) = (to_f64(h), to_f64(window));
-        hsum += hf * hf;
-        wsum += wf * wf;
-    }
+    // |D_i| <= 2 s and |H_j| <= 4 s, s the bound of a phase difference over m points, and
+    // every window is at most m |D|: the narrowest exact integer type for each.
+    let span = store.span_bound(kind, m);
+    let fits = |bound: u128| bound < 1 << 63;
+    let h64 = fits(4 * span);
+    let w64 = fits(2 * m as u128 * span + 4 * span);
+    let (wsum, hsum) = if h64 && w64 {
+        pass(had_terms, window as i64, |j| hadamard_term_i64(p, j, m))
+    } else if h64 {
+        pass(had_terms, window, |j| hadamard_term_i64(p, j, m))
+    } else {
+        pass(had_terms, window, |j| hadamard_term(p, j, m))
+    };
     Some(ModifiedSums {
         modified: (wsum, had_terms + 1),
         hadamard: (had_terms > 0).then_some((hsum, had_terms)),
     })
+}
+
+/// An exact integer type of the loop and its rounding to f64.
+trait Exact: Copy + std::ops::AddAssign {
+    fn to_f64(self) -> f64;
+}
+
+impl Exact for i64 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl Exact for i128 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        to_f64(self)
+    }
+}
+
+/// `(sum_j W_j^2, sum_j H_j^2)`: the window starts at `W_0` and moves by `term(j)` for
+/// `j < terms`, both sums over four lanes.
+#[inline(always)]
+fn pass<H: Exact, W: Exact + From<H>>(
+    terms: usize,
+    mut window: W,
+    term: impl Fn(usize) -> H,
+) -> (f64, f64) {
+    let first = window.to_f64();
+    // Four lanes of each sum, so that the additions do not wait on one another.
+    let (mut wsum, mut hsum) = ([first * first, 0.0, 0.0, 0.0], [0.0; LANES]);
+    let full = terms - terms % LANES;
+    for j0 in (0..full).step_by(LANES) {
+        for lane in 0..LANES {
+            let h = term(j0 + lane);
+            window += W::from(h);
+            let (hf, wf) = (h.to_f64(), window.to_f64());
+            hsum[lane] += hf * hf;
+            wsum[lane] += wf * wf;
+        }
+    }
+    for j in full..terms {
+        let h = term(j);
+        window += W::from(h);
+        let (hf, wf) = (h.to_f64(), window.to_f64());
+        hsum[0] += hf * hf;
+        wsum[0] += wf * wf;
+    }
+    (
+        (wsum[0] + wsum[1]) + (wsum[2] + wsum[3]),
+        (hsum[0] + hsum[1]) + (hsum[2] + hsum[3]),
+    )
 }

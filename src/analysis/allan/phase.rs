@@ -203,6 +203,16 @@ impl PhaseStore {
         v / self.to_integer / self.scale
     }
 
+    /// A bound on `|P_{i+k} - P_i|` for every `i`: `k 2^(F-1)` for frequency data (a sum of
+    /// `k` quantised samples, each at most `2^(F-1)`), `2^F` for phase data.
+    pub(crate) fn span_bound(&self, kind: DataKind, k: usize) -> u128 {
+        let half = self.to_integer as u128 / 2;
+        match kind {
+            DataKind::Frequency => k as u128 * half,
+            DataKind::Phase => 2 * half,
+        }
+    }
+
     /// Number of phase points.
     pub(crate) fn len(&self) -> usize {
         self.points.len
