@@ -177,10 +177,9 @@ pub struct AllanOptions {
     /// Noise exponent for particular averaging factors `(m, alpha)`, taking precedence over
     /// `alpha` (e.g. to reproduce a published table's intervals).
     pub alpha_per_m: Option<Vec<(usize, i32)>>,
-    /// The deviations of the family a report carries, before and after compensation
-    /// (default `["adev"]`; any of `adev`, `mdev`, `hdev`, `tdev`, `totdev`, see
-    /// [`allan_family`]). [`overlapping_adev`] ignores it. Left out of the serialised
-    /// options when it is the default.
+    /// The deviations of the Allan family a report carries, before and after compensation:
+    /// 1 to 5 distinct of `adev`, `mdev`, `hdev`, `tdev`, `totdev` (default `["adev"]`; left
+    /// out of the serialised options then). The single-curve functions ignore it.
     #[serde(skip_serializing_if = "Deviation::is_default_list")]
     pub deviations: Vec<Deviation>,
 }

@@ -141,6 +141,18 @@ pub fn options_json(options: Option<Value>) -> Result<String, ApiError> {
     serde_json::to_string(&options).map_err(|e| ApiError::internal("serialising options", e))
 }
 
+/// Refuses, at submission, options the pipeline would refuse on this trace
+/// ([`Options::validate`]: limits that depend on its length, such as averaging factors that
+/// leave no term of a requested deviation).
+fn validate_for_trace(options: &str, samples: u64, rate_hz: f64) -> Result<(), ApiError> {
+    let options: Options = serde_json::from_str(options)
+        .map_err(|e| ApiError::internal("re-reading validated options", e))?;
+    let samples = usize::try_from(samples).unwrap_or(usize::MAX);
+    options
+        .validate(samples, rate_hz)
+        .map_err(|e| ApiError::unprocessable("invalid-options", e.to_string()))
+}
+
 /// The problem for a refused submission.
 pub fn submit_error(e: SubmitError, trace_id: Uuid) -> ApiError {
     match e {
@@ -201,6 +213,7 @@ pub async fn create_job(
         .get_trace(req.trace_id)
         .await?
         .ok_or_else(|| ApiError::not_found("trace", &req.trace_id.to_string()))?;
+    validate_for_trace(&options, trace.samples, trace.rate_hz)?;
     let job = state
         .jobs
         .submit(&trace, options)

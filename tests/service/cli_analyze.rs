@@ -277,6 +277,10 @@ fn options_beyond_their_limits_are_refused_before_any_work() {
     assert_one_line_error(&run(&["--segments", "0"]), "preprocessing.segments");
     assert_one_line_error(&run(&["--confidence", "5"]), "allan.confidence");
     assert_one_line_error(&run(&["--taus", "1,100000"]), "allan.taus");
+    assert_one_line_error(&run(&["--deviations", "adev,xdev"]), "xdev");
+    let out = run(&["--deviations", "adev,mdev", "--taus", "1,25000"]);
+    assert_one_line_error(&out, "allan.taus");
+    assert_one_line_error(&out, "mdev");
 
     let options = dir.join("options.json");
     let phi = vec!["0.001"; 200].join(",");

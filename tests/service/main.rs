@@ -4,6 +4,7 @@
 //! shared servers and encoders).
 //! One binary instead of one per file keeps the link step of `cargo test` short.
 
+mod allan_family_api;
 mod cli_analyze;
 mod dashboard_routes;
 mod report_frozen;

@@ -20,8 +20,8 @@ use crate::analysis::AnalysisError;
 
 /// One deviation of the Allan family (each overlapping where an overlapping form exists).
 ///
-/// Serialised by its [`name`](Deviation::name); an unknown name is refused with the list of
-/// the known ones.
+/// Serialised by its name (`adev`, `mdev`, `hdev`, `tdev`, `totdev`); an unknown name is
+/// refused with the list of the known ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Deviation {
