@@ -17,7 +17,9 @@
 //! 4. Allan deviation after compensation (+8N, the "before" store is gone by then).
 //!
 //! Peak: the trace, the working copy and one phase store, 24N bytes, unless identification
-//! needs more.
+//! needs more. When `allan.deviations` asks for more than ADEV, the rest of the family of
+//! each trace follows its ADEV curve with a phase store of its own (the "after" one on a
+//! second thread beside the "after" ADEV), so up to two stores are alive, 32N bytes.
 //!
 //! Defaults are the paper's settings: 20 runs-test segments at 5 %, lags to 50, the five
 //! candidates AR(1..3), ARMA(1,1), ARMA(2,1) scored by AIC, the paper's state space with
@@ -121,7 +123,9 @@ impl Control<'_> {
 ///   stationary, `sigma2` in (0, 1e100] nm^2; `kalman.convergence_tolerance` in [0, 1);
 /// - `allan.confidence` in (0, 1); `alpha` and the alphas of `alpha_per_m` in -2..=2,
 ///   `alpha_per_m` at most 10000 entries; `taus` at most max(64, 2^32 / N) averaging factors
-///   (`"all"` gives N/4 of them), explicit factors in 1..=N/2;
+///   (`"all"` gives N/4 of them), explicit factors in 1..=N/2; `deviations` 1 to 5 distinct
+///   of adev, mdev, hdev, tdev, totdev, and explicit factors leaving a term of each
+///   (1..=(N+1)/3 for mdev and tdev, 1..=N/3 for hdev, 1..=N/2 for totdev);
 /// - the trace's rate in 1e-3..=1e9 Hz.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
