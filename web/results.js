@@ -180,16 +180,44 @@ function allanLayers(points, color, label, dash) {
   ];
 }
 
+/** The deviations a report may carry (`allan.family`, beside ADEV's before/after). */
+const DEVIATIONS = {
+  adev: { title: 'Allan deviation', axis: 'Allan deviation (nm)', unit: 'nm', note: 'Overlapping Allan deviation' },
+  mdev: { title: 'Modified Allan deviation', axis: 'modified Allan deviation (nm)', unit: 'nm', note: 'Modified Allan deviation' },
+  hdev: { title: 'Hadamard deviation', axis: 'Hadamard deviation (nm)', unit: 'nm', note: 'Overlapping Hadamard deviation (blind to a linear drift)' },
+  tdev: { title: 'Time deviation', axis: 'time deviation (nm s)', unit: 'nm s', note: 'Time deviation, \u03c4 MDEV / \u221a3,' },
+  totdev: { title: 'Total deviation', axis: 'total deviation (nm)', unit: 'nm', note: 'Total deviation' },
+};
+let allanChoice = 'adev';
+
 function renderAllan(report) {
   const a = get(report, 'allan') || {};
-  const before = get(a, 'before.points') || (Array.isArray(a.before) ? a.before : []);
-  const after = get(a, 'after.points') || (Array.isArray(a.after) ? a.after : []);
+  const family = arr(a.family).filter((f) => f && DEVIATIONS[f.deviation]);
+  const names = ['adev', ...family.map((f) => f.deviation)];
+  if (!names.includes(allanChoice)) allanChoice = 'adev';
+  const select = $('#allan-deviation');
+  if (select) {
+    select.replaceChildren(...names.map((n) => h('option', { value: n, text: n.toUpperCase() })));
+    select.value = allanChoice;
+    select.hidden = names.length < 2;
+    select.onchange = () => {
+      allanChoice = select.value;
+      renderAllan(report);
+    };
+  }
+  const chosen = family.find((f) => f.deviation === allanChoice);
+  const side = (k) => (chosen ? get(chosen, `${k}.points`) : get(a, `${k}.points`) || (Array.isArray(a[k]) ? a[k] : [])) || [];
+  const d = DEVIATIONS[allanChoice];
+  const title = $('#fig-allan .fig-title');
+  if (title) title.textContent = d.title;
+  const note = $('#allan-note');
+  if (note) note.textContent = `${d.note} with confidence intervals (error bars).`;
   fig('fig-allan', {
-    xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: 'Allan deviation (nm)', height: 320,
-    readout: { x: (v) => `\u03c4 = ${fmtDuration(v)}`, yunit: 'nm' },
+    xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: d.axis, height: 320,
+    readout: { x: (v) => `\u03c4 = ${fmtDuration(v)}`, yunit: d.unit },
   }).setData([
-    ...allanLayers(before, COLORS.before, 'raw'),
-    ...allanLayers(after, COLORS.after, 'compensated'),
+    ...allanLayers(side('before'), COLORS.before, 'raw'),
+    ...allanLayers(side('after'), COLORS.after, 'compensated'),
   ]);
 }
 
