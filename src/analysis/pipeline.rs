@@ -17,7 +17,9 @@
 //! 4. Allan deviation after compensation (+8N, the "before" store is gone by then).
 //!
 //! Peak: the trace, the working copy and one phase store, 24N bytes, unless identification
-//! needs more.
+//! needs more. When `allan.deviations` asks for more than ADEV, the rest of the family of
+//! each trace follows its ADEV curve with a phase store of its own (the "after" one on a
+//! second thread beside the "after" ADEV), so up to two stores are alive, 32N bytes.
 //!
 //! Defaults are the paper's settings: 20 runs-test segments at 5 %, lags to 50, the five
 //! candidates AR(1..3), ARMA(1,1), ARMA(2,1) scored by AIC, the paper's state space with
@@ -121,7 +123,9 @@ impl Control<'_> {
 ///   stationary, `sigma2` in (0, 1e100] nm^2; `kalman.convergence_tolerance` in [0, 1);
 /// - `allan.confidence` in (0, 1); `alpha` and the alphas of `alpha_per_m` in -2..=2,
 ///   `alpha_per_m` at most 10000 entries; `taus` at most max(64, 2^32 / N) averaging factors
-///   (`"all"` gives N/4 of them), explicit factors in 1..=N/2;
+///   (`"all"` gives N/4 of them), explicit factors in 1..=N/2; `deviations` 1 to 5 distinct
+///   of adev, mdev, hdev, tdev, totdev, and explicit factors leaving a term of each
+///   (1..=(N+1)/3 for mdev and tdev, 1..=N/3 for hdev, 1..=N/2 for totdev);
 /// - the trace's rate in 1e-3..=1e9 Hz.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
@@ -324,6 +328,19 @@ pub struct AllanReport {
     /// Deviation at tau = 1 s (nm), where the record is long enough.
     pub at_1s_before_nm: Option<f64>,
     pub at_1s_after_nm: Option<f64>,
+    /// The deviations of `allan.deviations` other than ADEV (which is `before` and `after`),
+    /// in the order asked, each before and after compensation; absent when none is asked.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub family: Vec<FamilyCurves>,
+}
+
+/// One deviation of the Allan family before and after compensation (units in
+/// `allan::family`'s doc: nm, and nm s for `tdev`).
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct FamilyCurves {
+    pub deviation: allan::Deviation,
+    pub before: AllanCurve,
+    pub after: AllanCurve,
 }
 
 /// Where an Allan curve has its minimum.
@@ -384,12 +401,33 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             buffers,
         )
     };
+    // The rest of the family, each with its own phase store next to ADEV's.
+    let extra: Vec<allan::Deviation> = options
+        .allan
+        .deviations
+        .iter()
+        .copied()
+        .filter(|&d| d != allan::Deviation::Adev)
+        .collect();
+    let family_of = |x: &[f64]| {
+        if extra.is_empty() {
+            return Ok(Vec::new());
+        }
+        allan::allan_family(
+            x,
+            trace.rate_hz,
+            DataKind::Frequency,
+            &options.allan,
+            &extra,
+        )
+    };
     let before_curve = |x: &[f64]| {
         let mut buffers = allan::AllanBuffers::default();
         let curve = curve_in(x, &mut buffers)?;
-        Ok::<_, AnalysisError>((curve, buffers))
+        let family = family_of(x)?;
+        Ok::<_, AnalysisError>((curve, buffers, family))
     };
-    let (identification, compensation, before, after) = std::thread::scope(|scope| {
+    let (identification, compensation, before, after, family) = std::thread::scope(|scope| {
         let before_worker =
             (!preprocessing.differenced).then(|| scope.spawn(|| before_curve(&trace.samples)));
 
@@ -409,7 +447,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         timings.compensation_s = stage_start.elapsed().as_secs_f64();
 
         let stage_start = Instant::now();
-        let (before, mut buffers) = match before {
+        let (before, mut buffers, family_before) = match before {
             // The worker runs only the Allan code; a panic there is a bug, so re-raise it.
             BeforeCurve::Running(worker) => worker
                 .join()
@@ -417,13 +455,34 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             BeforeCurve::Done(done) => done,
         };
         control.checkpoint(Stage::Allan, 0.5)?;
-        let after = curve_in(&series, &mut buffers)?;
+        let (after, family_after) = std::thread::scope(|scope| {
+            let family = (!extra.is_empty()).then(|| scope.spawn(|| family_of(&series)));
+            let after = curve_in(&series, &mut buffers);
+            let family_after = match family {
+                // The worker runs only the Allan code; a panic there is a bug, re-raise it.
+                Some(worker) => worker
+                    .join()
+                    .unwrap_or_else(|p| std::panic::resume_unwind(p)),
+                None => Ok(Vec::new()),
+            };
+            (after, family_after)
+        });
+        let (after, family_after) = (after?, family_after?);
         timings.allan_s = stage_start.elapsed().as_secs_f64();
-        Ok::<_, AnalysisError>((identification, compensation, before, after))
+        let family = family_before
+            .into_iter()
+            .zip(family_after)
+            .map(|(b, a)| FamilyCurves {
+                deviation: b.deviation,
+                before: b.curve,
+                after: a.curve,
+            })
+            .collect();
+        Ok::<_, AnalysisError>((identification, compensation, before, after, family))
     })?;
     let compensated = series;
 
-    let allan = allan_report(before, after);
+    let allan = allan_report(before, after, family);
     timings.total_s = started.elapsed().as_secs_f64();
     control.checkpoint(Stage::Allan, 1.0)?;
 
@@ -452,12 +511,15 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
 }
 
 /// The "before" Allan curve and the memory it leaves for the "after" one.
-type BeforeResult = Result<(AllanCurve, allan::AllanBuffers), AnalysisError>;
+type BeforeResult = Result<BeforeCurves, AnalysisError>;
+
+/// The "before" ADEV curve, the memory it leaves, and the rest of the family before.
+type BeforeCurves = (AllanCurve, allan::AllanBuffers, Vec<allan::DeviationCurve>);
 
 /// The "before" Allan curve: still being computed on a worker thread, or already done.
 enum BeforeCurve<'scope> {
     Running(std::thread::ScopedJoinHandle<'scope, BeforeResult>),
-    Done((AllanCurve, allan::AllanBuffers)),
+    Done(BeforeCurves),
 }
 
 /// Step 1: moments, normality and runs tests on the raw samples; returns the series to model
@@ -725,7 +787,7 @@ impl Spread {
 }
 
 /// Step 6: the report of the two curves.
-fn allan_report(before: AllanCurve, after: AllanCurve) -> AllanReport {
+fn allan_report(before: AllanCurve, after: AllanCurve, family: Vec<FamilyCurves>) -> AllanReport {
     let extreme = |curve: &AllanCurve| {
         curve.minimum().map(|p| AllanExtreme {
             tau_s: p.tau_s,
@@ -739,5 +801,6 @@ fn allan_report(before: AllanCurve, after: AllanCurve) -> AllanReport {
         at_1s_after_nm: after.at_tau(1.0),
         before,
         after,
+        family,
     }
 }
