@@ -25,7 +25,13 @@ Written to tests/data/drift/uc_llevel_ar1.json:
 - `smoothed_level`: the smoothed drift state at the fitted parameters, every STRIDE-th
   sample (index k, value), and its smoothed variance at those samples;
 - `lltrend_loglike`: the local-linear-trend model's log-likelihood at stated parameters
-  (default initialisation), a check of the trend states' likelihood without a fit.
+  (default initialisation), a check of the trend states' likelihood without a fit; beside it
+  the same with statsmodels' switch to a frozen covariance turned off (`ssm.tolerance = 0`)
+  under the default (`loglike_full_recursion`) and the exact diffuse initialisation
+  (`exact_diffuse_full_recursion`). The switch fires when the covariance changes by less than
+  an absolute 1e-19 between samples, which the slope's variance (near 1e-10 nm^2, shrinking
+  slowly) does long before it has converged; the default value is then off by about 2.5e-8
+  relative. The full-recursion values are the exact Kalman filter's.
 
 Run: python3 scripts/reference/drift_uc.py (statsmodels and numpy from PyPI; the versions used
 are written into the output).
@@ -89,6 +95,12 @@ def main():
     trend_params = dict(truth)
     trend_params["sigma2.trend"] = 1e-10
     trend_vec = np.array([trend_params[n] for n in trend.param_names])
+    trend_default_ll = float(trend.loglike(trend_vec))
+    trend.ssm.tolerance = 0
+    trend_exact = UnobservedComponents(
+        y, level="lltrend", autoregressive=1, irregular=True, use_exact_diffuse=True
+    )
+    trend_exact.ssm.tolerance = 0
 
     result = {
         "generator": "scripts/reference/drift_uc.py",
@@ -124,8 +136,10 @@ def main():
         "lltrend_loglike": {
             "param_names": list(trend.param_names),
             "params": dict(zip(trend.param_names, map(float, trend_vec))),
-            "loglike": float(trend.loglike(trend_vec)),
+            "loglike": trend_default_ll,
             "loglikelihood_burn": int(trend.loglikelihood_burn),
+            "loglike_full_recursion": float(trend.loglike(trend_vec)),
+            "exact_diffuse_full_recursion": float(trend_exact.loglike(trend_vec)),
         },
     }
     (OUT / "uc_llevel_ar1.json").write_text(json.dumps(result, indent=1) + "\n")

@@ -13,6 +13,7 @@ pub(crate) mod ar_residual_sums;
 pub mod arma;
 pub mod correlation;
 pub mod cpu;
+pub mod drift;
 pub mod error;
 pub mod kalman;
 pub mod likelihood;

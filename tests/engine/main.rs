@@ -12,6 +12,8 @@ mod allan_precision;
 mod allan_published;
 mod allan_stable32;
 mod allan_support;
+mod drift_recovery;
+mod drift_statsmodels;
 mod identification_analytic;
 mod identification_edge;
 mod identification_ljung_box;
