@@ -174,7 +174,15 @@ pub(crate) fn forward(
     let mut att = vec![0.0; m];
     let mut converged_at = None;
     let mut i = start;
-    while i < y.len() {
+    if m == 2 && d == 1 && rec.is_none() {
+        let phi = t[3];
+        let (k0, k1, at) =
+            transient_level_ar1(phi, q[0], q[3], h, burn, y, &mut i, &mut a, &mut p, &mut ll)?;
+        k[0] = k0;
+        k[1] = k1;
+        converged_at = at;
+    }
+    while converged_at.is_none() && i < y.len() {
         // P Z' = column 0 + column d (Z has ones there).
         for r in 0..m {
             k[r] = p[r * m] + p[r * m + d];
@@ -229,6 +237,70 @@ pub(crate) fn forward(
         loglik: ll,
         converged_at,
     })
+}
+
+/// The transient of the level + AR(1) model on scalars (the covariance recursion of the
+/// general loop with `T = diag(1, phi)`, `Q = diag(q_level, q_ar)`, `Z = [1, 1]`), from sample
+/// `*i`; the logarithms of F are summed as logarithms of running products. Returns the last
+/// update gain and the sample where the gain converged, if it did.
+#[allow(clippy::too_many_arguments)]
+fn transient_level_ar1(
+    phi: f64,
+    q_level: f64,
+    q_ar: f64,
+    h: f64,
+    burn: usize,
+    y: &[f64],
+    i: &mut usize,
+    a: &mut [f64],
+    p: &mut [f64],
+    ll: &mut f64,
+) -> Result<(f64, f64, Option<usize>), AnalysisError> {
+    let (mut a0, mut a1) = (a[0], a[1]);
+    let (mut p00, mut p01, mut p11) = (p[0], p[1], p[3]);
+    let mut monitor = Monitor::default();
+    let (mut k_prev, mut f_prev) = ([0.0; 2], f64::NAN);
+    let (mut k0, mut k1) = (0.0, 0.0);
+    let (mut log_f, mut product, mut ssq, mut counted) = (0.0, 1.0_f64, 0.0, 0usize);
+    let mut converged = None;
+    while *i < y.len() {
+        let m0 = p00 + p01;
+        let m1 = p01 + p11;
+        let f = m0 + m1 + h;
+        if !(f > 0.0 && f.is_finite()) {
+            return Err(degenerate(*i));
+        }
+        let v = y[*i] - a0 - a1;
+        if *i >= burn {
+            product *= f;
+            if !(1e-200..=1e200).contains(&product) {
+                log_f += product.ln();
+                product = 1.0;
+            }
+            ssq += v * v / f;
+            counted += 1;
+        }
+        k0 = m0 / f;
+        k1 = m1 / f;
+        a0 += k0 * v;
+        a1 = phi * (a1 + k1 * v);
+        p00 = p00 - m0 * k0 + q_level;
+        p01 = phi * (p01 - m0 * k1);
+        p11 = phi * phi * (p11 - m1 * k1) + q_ar;
+        *i += 1;
+        if monitor.converged(&[k0, k1], &k_prev, f, f_prev) {
+            converged = Some(*i);
+            break;
+        }
+        k_prev = [k0, k1];
+        f_prev = f;
+    }
+    log_f += product.ln();
+    *ll -= 0.5 * (counted as f64 * LN_2PI + log_f + ssq);
+    a[0] = a0;
+    a[1] = a1;
+    p.copy_from_slice(&[p00, p01, p01, p11]);
+    Ok((k0, k1, converged))
 }
 
 /// `a = T att`, `P = T P T' + Q`.

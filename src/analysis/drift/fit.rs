@@ -19,11 +19,19 @@
 //! `1/m` term: the two are separated from the overlapping Allan variance at m = N/16 and
 //! N/8).
 //!
+//! Strategy: the simplex maximises the likelihood of the first 2^18 samples (the whole record
+//! when shorter); Newton steps on the numerical gradient and Hessian of the whole record's
+//! likelihood then finish the fit (the prefix's optimum lies within a few of the whole
+//! record's standard errors, where the likelihood is close to quadratic in the unconstrained
+//! parameters). The drift-free model is fitted the same way, its Newton steps on the full
+//! model's curvature in the remaining parameters and its own gradient.
+//!
 //! Contract: the series is demeaned by the caller or not (the level absorbs the mean); at
 //! least [`min_samples`] finite samples. A fit that does not converge is an error carrying
 //! the optimiser's reason. Complexity: one filter pass (O(N m^2) once the gain has
-//! converged) per likelihood evaluation; a few hundred evaluations for the simplex, `1 + 2k
-//! + 2k(k-1)` for the Hessian (k parameters), as many again for the drift-free model.
+//! converged) per likelihood evaluation; a few hundred evaluations of the prefix for the
+//! simplex, `1 + 2k + 2k(k-1)` of the whole record per Newton step (k parameters), `2k` per
+//! step of the drift-free model.
 
 use argmin::core::{CostFunction, Executor, State, TerminationReason, TerminationStatus};
 use argmin::solver::neldermead::NelderMead;
@@ -107,7 +115,8 @@ struct Objective<'a> {
     init: Initialisation,
     /// Parameters held at zero (the drift variances of the drift-free model).
     fixed_zero: Vec<bool>,
-    evaluations: std::cell::Cell<u64>,
+    /// Likelihood evaluations, shared by every objective of one fit.
+    evaluations: &'a std::cell::Cell<u64>,
 }
 
 impl Objective<'_> {
@@ -172,37 +181,46 @@ pub fn fit(y: &[f64], options: &FitOptions) -> Result<Fit, AnalysisError> {
     let start = start_params(y, &spec, options.start_model.as_ref())?;
     let n_var = spec.n_params() - spec.ar_order;
 
-    let full = Objective {
+    // The simplex runs on a prefix of a long record; Newton steps on the whole record then
+    // finish the fit (the prefix's optimum is within a few standard errors of the whole
+    // record's, inside Newton's quadratic region).
+    let prefix = &y[..y.len().min(SIMPLEX_PREFIX)];
+    let evaluations = std::cell::Cell::new(0);
+    let objective = |y, fixed_zero: Vec<bool>| Objective {
         y,
         spec,
         init: options.initialisation,
-        fixed_zero: vec![false; spec.n_params()],
-        evaluations: 0.into(),
+        fixed_zero,
+        evaluations: &evaluations,
     };
-    let (u, iterations) = minimise(&full, start.to_unconstrained(&spec), options.max_iterations)?;
-    let (u, se) = polish_and_errors(&full, u, n_var);
+    let no_fixed = vec![false; spec.n_params()];
+    let (u, iterations) = minimise(
+        &objective(prefix, no_fixed.clone()),
+        start.to_unconstrained(&spec),
+        options.max_iterations,
+    )?;
+    let full = objective(y, no_fixed);
+    let (u, hessian) = newton(&full, u, None);
+    let se = standard_errors(&full, &u, &hessian, n_var);
     let ll = full.loglik(&u);
     let params = full.params(&u);
 
-    // The drift-free model: the drift variances held at zero, the rest refitted.
+    // The drift-free model: the drift variances held at zero, the rest refitted, with the
+    // full model's curvature in the other parameters for its Newton steps.
     let mut fixed_zero = vec![false; spec.n_params()];
     for z in fixed_zero.iter_mut().skip(1).take(spec.drift.states()) {
         *z = true;
     }
-    let restricted = Objective {
-        y,
-        spec,
-        init: options.initialisation,
-        fixed_zero: fixed_zero.clone(),
-        evaluations: 0.into(),
-    };
-    let u0: Vec<f64> = u
-        .iter()
-        .zip(&fixed_zero)
-        .filter(|(_, z)| !**z)
-        .map(|(v, _)| *v)
-        .collect();
-    let (u_r, _) = minimise(&restricted, u0, options.max_iterations)?;
+    let free: Vec<usize> = (0..spec.n_params()).filter(|&i| !fixed_zero[i]).collect();
+    let u0: Vec<f64> = free.iter().map(|&i| u[i]).collect();
+    let (u_r, _) = minimise(
+        &objective(prefix, fixed_zero.clone()),
+        u0,
+        options.max_iterations,
+    )?;
+    let restricted = objective(y, fixed_zero);
+    let sub = DMatrix::from_fn(free.len(), free.len(), |a, b| hessian[(free[a], free[b])]);
+    let (u_r, _) = newton(&restricted, u_r, Some(sub));
     let ll0 = restricted.loglik(&u_r);
     let statistic = (2.0 * (ll - ll0)).max(0.0);
     let drift_free = DriftFreeTest {
@@ -221,7 +239,7 @@ pub fn fit(y: &[f64], options: &FitOptions) -> Result<Fit, AnalysisError> {
         loglik: ll,
         start,
         iterations,
-        evaluations: full.evaluations.get() + restricted.evaluations.get(),
+        evaluations: evaluations.get(),
         termination: "converged: the simplex's cost spread fell below the tolerance".into(),
         drift_free,
     })
@@ -271,58 +289,100 @@ fn minimise(
     Ok((best, state.get_iter()))
 }
 
-/// Step of the numerical derivatives in the unconstrained parameters.
-const STEP: f64 = 1e-3;
+/// Records up to this length are fitted by the simplex whole; longer ones on this prefix,
+/// then by Newton steps on the whole.
+const SIMPLEX_PREFIX: usize = 1 << 18;
 
-/// Newton steps from the simplex's optimum on the numerical gradient and Hessian (accepted
-/// while they raise the likelihood), then the standard errors in the natural parameters.
-fn polish_and_errors(
+/// Newton steps on the numerical gradient and Hessian (or on the given fixed curvature
+/// `hessian`, with the gradient alone), accepted while they raise the likelihood; returns the
+/// point and the curvature there.
+fn newton(
     obj: &Objective,
     mut u: Vec<f64>,
-    n_var: usize,
-) -> (Vec<f64>, Option<Vec<f64>>) {
+    hessian: Option<DMatrix<f64>>,
+) -> (Vec<f64>, DMatrix<f64>) {
     let mut best = obj.loglik(&u);
-    let mut hessian;
-    let mut rounds = 0;
-    loop {
-        let (g, h) = gradient_hessian(obj, &u, best);
-        hessian = h;
-        rounds += 1;
-        if rounds > 3 {
-            break;
-        }
-        let Some(step) = (-&hessian).cholesky().map(|c| c.solve(&g)) else {
-            break;
-        };
-        let cand: Vec<f64> = u.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
-        let ll = obj.loglik(&cand);
-        if ll > best {
-            let gain = ll - best;
-            u = cand;
-            best = ll;
-            if gain < 1e-9 * best.abs() {
-                let (_, h) = gradient_hessian(obj, &u, best);
-                hessian = h;
+    let derivatives = |u: &[f64], f0: f64| match &hessian {
+        Some(h) => (gradient(obj, u), h.clone()),
+        None => gradient_hessian(obj, u, f0),
+    };
+    let (mut g, mut h) = derivatives(&u, best);
+    for _ in 0..NEWTON_ROUNDS {
+        let step = ascent_step(&h, &g);
+        // Halve the step until it raises the likelihood (a variance running to its bound
+        // makes the surface far from quadratic along it).
+        let mut accepted = None;
+        for halving in 0..STEP_HALVINGS {
+            let scale = 0.5_f64.powi(halving);
+            let cand: Vec<f64> = u
+                .iter()
+                .zip(step.iter())
+                .map(|(a, b)| a + scale * b)
+                .collect();
+            let ll = obj.loglik(&cand);
+            if ll > best {
+                accepted = Some((cand, ll));
                 break;
             }
-        } else {
+        }
+        let Some((cand, ll)) = accepted else {
+            break;
+        };
+        let gain = ll - best;
+        u = cand;
+        best = ll;
+        (g, h) = derivatives(&u, best);
+        if gain < 1e-9 * best.abs() {
             break;
         }
     }
-    let Some(cov_u) = (-&hessian).cholesky().map(|c| c.inverse()) else {
-        return (u, None);
-    };
+    (u, h)
+}
+
+/// Most Newton steps after the simplex.
+const NEWTON_ROUNDS: usize = 3;
+
+/// Most halvings of one Newton step.
+const STEP_HALVINGS: i32 = 6;
+
+/// The Newton step `(-H)^-1 g`, with the eigenvalues of `-H` replaced by their magnitudes
+/// and floored at 1e-8 of the largest where `-H` is not positive definite (Nocedal & Wright,
+/// *Numerical Optimization*, 2nd ed. 2006, sec. 3.4), so the step always ascends.
+fn ascent_step(h: &DMatrix<f64>, g: &nalgebra::DVector<f64>) -> nalgebra::DVector<f64> {
+    let neg = -h;
+    if let Some(c) = neg.clone().cholesky() {
+        return c.solve(g);
+    }
+    let eig = neg.symmetric_eigen();
+    let top = eig.eigenvalues.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    let floor = (1e-8 * top).max(f64::MIN_POSITIVE);
+    let q = &eig.eigenvectors;
+    let coords = q.transpose() * g;
+    let scaled = nalgebra::DVector::from_fn(coords.len(), |i, _| {
+        coords[i] / eig.eigenvalues[i].abs().max(floor)
+    });
+    q * scaled
+}
+
+/// Standard errors in the natural parameters from the unconstrained Hessian `hessian` at
+/// `u`; None when it is not negative definite.
+fn standard_errors(
+    obj: &Objective,
+    u: &[f64],
+    hessian: &DMatrix<f64>,
+    n_var: usize,
+) -> Option<Vec<f64>> {
+    let cov_u = (-hessian).cholesky().map(|c| c.inverse())?;
     // Delta method: J = d(natural) / d(unconstrained), numerically for the AR block.
     let k = u.len();
     let natural = |u: &[f64]| obj.params(u).to_vec();
     let mut jac = DMatrix::zeros(k, k);
-    let base = natural(&u);
+    let base = natural(u);
     for j in 0..k {
         if j < n_var {
             jac[(j, j)] = base[j];
         } else {
-            let mut up = u.clone();
-            let mut dn = u.clone();
+            let (mut up, mut dn) = (u.to_vec(), u.to_vec());
             up[j] += 1e-6;
             dn[j] -= 1e-6;
             let (a, b) = (natural(&up), natural(&dn));
@@ -332,9 +392,21 @@ fn polish_and_errors(
         }
     }
     let cov = &jac * cov_u * jac.transpose();
-    let se = (0..k).map(|i| cov[(i, i)].max(0.0).sqrt()).collect();
-    (u, Some(se))
+    Some((0..k).map(|i| cov[(i, i)].max(0.0).sqrt()).collect())
 }
+
+/// Central-difference gradient of the log-likelihood at `u`.
+fn gradient(obj: &Objective, u: &[f64]) -> nalgebra::DVector<f64> {
+    nalgebra::DVector::from_fn(u.len(), |i, _| {
+        let (mut up, mut dn) = (u.to_vec(), u.to_vec());
+        up[i] += STEP;
+        dn[i] -= STEP;
+        (obj.loglik(&up) - obj.loglik(&dn)) / (2.0 * STEP)
+    })
+}
+
+/// Step of the numerical derivatives in the unconstrained parameters.
+const STEP: f64 = 1e-3;
 
 /// Central-difference gradient and Hessian of the log-likelihood at `u` (`f0 = lnL(u)`).
 fn gradient_hessian(obj: &Objective, u: &[f64], f0: f64) -> (nalgebra::DVector<f64>, DMatrix<f64>) {
@@ -436,4 +508,39 @@ fn allan_variance(y: &[f64], m: usize) -> f64 {
         }
     }
     sum / (2.0 * terms as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn boundary_p_value_halves_the_chi2_tail() {
+        // chi2_1's upper 10 % point is 2.7055; half of it is the 5 % level of the mixture.
+        assert!((boundary_p_value(2.705_543_454_095_404, 1) - 0.05).abs() < 1e-9);
+        // chi2_1 and chi2_2 upper 5 % points 3.8415 and 5.9915 (mixture 1/4, 1/2, 1/4).
+        let p = boundary_p_value(5.991_464_547_107_979, 2);
+        let want = 0.5 * ChiSquared::new(1.0).unwrap().sf(5.991_464_547_107_979) + 0.25 * 0.05;
+        assert!((p - want).abs() < 1e-12, "{p} vs {want}");
+        assert_eq!(boundary_p_value(0.0, 1), 1.0);
+    }
+
+    #[test]
+    fn allan_variance_of_a_ramp_is_half_the_squared_step() {
+        // y_k = k: consecutive m-averages differ by exactly m.
+        let y: Vec<f64> = (0..1000).map(|k| k as f64).collect();
+        for m in [1, 7, 100] {
+            assert!((allan_variance(&y, m) - (m * m) as f64 / 2.0).abs() < 1e-9 * (m * m) as f64);
+        }
+    }
+
+    #[test]
+    fn short_or_non_finite_records_are_refused() {
+        let options = FitOptions::default();
+        let short = vec![1.0; 20];
+        assert!(matches!(fit(&short, &options), Err(AnalysisError::TooFewSamples { .. })));
+        let mut bad: Vec<f64> = (0..200).map(|k| (k as f64).sin()).collect();
+        bad[50] = f64::NAN;
+        assert!(matches!(fit(&bad, &options), Err(AnalysisError::InvalidOption { .. })));
+    }
 }

@@ -9,8 +9,8 @@
 //! sec. 3.3), `sigma2_ar / (1 - phi^2)` for AR(1); the bead's AR parameters after removal are
 //! Yule-Walker's on `y - d` (the detector noise stays in it, as in any record).
 //!
-//! Contract: `compensated = y - d` of the same length as `y`. Complexity: O(N) time, O(1)
-//! memory besides the inputs.
+//! Contract: `compensated = y - d`, `variance_before` the variance of `y`. Complexity: O(N)
+//! time, O(1) memory besides the inputs.
 
 use serde::{Deserialize, Serialize};
 
@@ -57,10 +57,10 @@ pub struct DriftReport {
     pub verdict: String,
 }
 
-/// The figures of `fit` and `smoothed` on `y` recorded at `rate_hz`; `compensated` is
-/// `y - d`.
+/// The figures of `fit` and `smoothed` on a series `y` of variance `variance_before`
+/// recorded at `rate_hz`; `compensated` is `y - d`.
 pub fn summarise(
-    y: &[f64],
+    variance_before: f64,
     compensated: &[f64],
     fit: Fit,
     smoothed: &Smoothed,
@@ -78,7 +78,6 @@ pub fn summarise(
         let mean = x.iter().sum::<f64>() / n;
         x.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n
     };
-    let variance_before = variance(y);
     let variance_after = variance(compensated);
     let drift_variance = variance(&smoothed.drift);
     let acov = correlation::autocovariance(compensated, spec.ar_order, true);
