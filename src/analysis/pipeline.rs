@@ -28,6 +28,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind};
+use crate::analysis::drift::{self, DriftKind, DriftReport};
 use crate::analysis::kalman::{self, KalmanOptions};
 use crate::analysis::moments::{self, Moments, Normality};
 use crate::analysis::selection::{self, Identification, SelectionOptions};
@@ -171,10 +172,40 @@ pub enum CompensatedOutput {
     Residual,
 }
 
-/// Step 5: the Kalman compensation.
+/// How step 5 compensates the trace.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum CompensationMethod {
+    /// The Kalman filter on the identified model (the paper's method; default).
+    #[default]
+    Kalman,
+    /// The structural drift model (`analysis::drift`): the smoothed drift is subtracted.
+    Drift,
+}
+
+impl CompensationMethod {
+    fn is_kalman(&self) -> bool {
+        *self == CompensationMethod::Kalman
+    }
+}
+
+fn is_level(kind: &DriftKind) -> bool {
+    *kind == DriftKind::Level
+}
+
+/// Step 5: the Kalman compensation, or the drift model's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct CompensationOptions {
+    /// `kalman` (default) or `drift`.
+    #[serde(skip_serializing_if = "CompensationMethod::is_kalman")]
+    pub method: CompensationMethod,
+    /// Drift method: `level` (a random walk, default) or `trend` (a local linear trend).
+    #[serde(skip_serializing_if = "is_level")]
+    pub drift_model: DriftKind,
+    /// Drift method: AR order of the bead, 1..=4 (default 1, the overdamped bead).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub drift_ar_order: Option<usize>,
     /// State-space form (default the paper's).
     pub form: Form,
     /// Q = q_scale * sigma_a^2 (paper form; default 10; in (0, 1e12]).
@@ -194,6 +225,9 @@ pub struct CompensationOptions {
 impl Default for CompensationOptions {
     fn default() -> Self {
         CompensationOptions {
+            method: CompensationMethod::Kalman,
+            drift_model: DriftKind::Level,
+            drift_ar_order: None,
             form: Form::Paper,
             q_scale: 10.0,
             measurement_noise: MeasurementNoise::SigmaA2,
@@ -217,7 +251,12 @@ pub struct Report {
     pub preprocessing: Preprocessing,
     /// Steps 2-4: correlogram, every candidate, the selected model.
     pub identification: Identification,
-    pub compensation: Compensation,
+    /// The Kalman compensation (`compensation.method: kalman`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub compensation: Option<Compensation>,
+    /// The drift model's compensation (`compensation.method: drift`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift: Option<DriftReport>,
     pub allan: AllanReport,
     pub timings: Timings,
 }
@@ -404,8 +443,26 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             None => BeforeCurve::Done(before_curve(&series)?),
         };
         let stage_start = Instant::now();
-        let compensation =
-            compensate(&mut series, &identification, &options.compensation, control)?;
+        let compensation = match options.compensation.method {
+            CompensationMethod::Kalman => (
+                Some(compensate(
+                    &mut series,
+                    &identification,
+                    &options.compensation,
+                    control,
+                )?),
+                None,
+            ),
+            CompensationMethod::Drift => (
+                None,
+                Some(compensate_drift(
+                    &mut series,
+                    &identification,
+                    &options.compensation,
+                    trace.rate_hz,
+                )?),
+            ),
+        };
         timings.compensation_s = stage_start.elapsed().as_secs_f64();
 
         let stage_start = Instant::now();
@@ -422,6 +479,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         Ok::<_, AnalysisError>((identification, compensation, before, after))
     })?;
     let compensated = series;
+    let (compensation, drift) = compensation;
 
     let allan = allan_report(before, after);
     timings.total_s = started.elapsed().as_secs_f64();
@@ -442,6 +500,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         preprocessing,
         identification,
         compensation,
+        drift,
         allan,
         timings,
     };
@@ -669,6 +728,43 @@ fn compensate(
         steady_state_gain: kf.gain().to_vec(),
         state_space,
     })
+}
+
+/// Step 5 with the drift model: fit, smooth, and subtract the smoothed drift from the
+/// demeaned series in place. The bead's AR order is `drift_ar_order` (default 1); the
+/// identified model starts its AR part when its AR order is the same.
+fn compensate_drift(
+    series: &mut [f64],
+    selection: &Identification,
+    options: &CompensationOptions,
+    rate_hz: f64,
+) -> Result<DriftReport, AnalysisError> {
+    let ar_order = options.drift_ar_order.unwrap_or(1);
+    let start_model = chosen_model(selection, options)
+        .ok()
+        .map(|(m, _)| m)
+        .filter(|m| m.p() == ar_order);
+    let fit_options = drift::FitOptions {
+        drift: options.drift_model,
+        ar_order,
+        start_model,
+        ..drift::FitOptions::default()
+    };
+    let fitted = drift::fit(series, &fit_options)?;
+    let spec = drift::Spec {
+        drift: fitted.drift,
+        ar_order: fitted.ar_order,
+    };
+    let ss = drift::StructuralStateSpace::new(&spec, &fitted.params)?;
+    let smoothed = drift::smooth(&ss, series, false)?;
+    let mut before = Spread::default();
+    for block in series.chunks(FILTER_BLOCK) {
+        before.merge(Spread::of(block));
+    }
+    for (y, d) in series.iter_mut().zip(&smoothed.drift) {
+        *y -= d;
+    }
+    drift::summarise(before.variance(), series, fitted, &smoothed, rate_hz)
 }
 
 /// Count, mean and sum of squared deviations of a set of values; blocks merge exactly in

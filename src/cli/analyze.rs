@@ -7,7 +7,8 @@ use clap::{Args, ValueEnum};
 
 use super::input::{FormatArg, InputArgs};
 use crate::analysis::allan::TauSpec;
-use crate::analysis::pipeline::{self, CompensatedOutput, Control, Options};
+use crate::analysis::drift::DriftKind;
+use crate::analysis::pipeline::{self, CompensatedOutput, CompensationMethod, Control, Options};
 use crate::analysis::selection::{CandidateSpec, Criterion};
 use crate::analysis::spectrum::Overlap;
 use crate::analysis::state_space::{Form, MeasurementNoise};
@@ -60,6 +61,14 @@ pub struct AnalyzeArgs {
     /// measurement minus the estimate.
     #[arg(long, value_enum, default_value_t = OutputArg::Estimate)]
     pub output: OutputArg,
+    /// Compensation method: the Kalman filter on the identified model (the paper's), or the
+    /// structural drift model (bead AR(1) + drift + white noise by maximum likelihood), whose
+    /// smoothed drift is subtracted (--corrected then writes y - d).
+    #[arg(long, value_enum, default_value_t = MethodArg::Kalman)]
+    pub method: MethodArg,
+    /// Drift model of --method drift: a random walk (level) or a local linear trend (trend).
+    #[arg(long, value_enum, default_value_t = DriftModelArg::Level)]
+    pub drift_model: DriftModelArg,
     /// Averaging factors of the Allan deviation: octave, decade, all, or a comma-separated list.
     #[arg(long, default_value = "octave")]
     pub taus: String,
@@ -99,6 +108,20 @@ pub enum OverlapArg {
 pub enum FormArg {
     Paper,
     Harvey,
+}
+
+/// Compensation methods on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    Kalman,
+    Drift,
+}
+
+/// Drift models on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DriftModelArg {
+    Level,
+    Trend,
 }
 
 /// Compensated-output choices on the command line.
@@ -144,6 +167,14 @@ impl AnalyzeArgs {
             OutputArg::Estimate => CompensatedOutput::Estimate,
             OutputArg::Residual => CompensatedOutput::Residual,
         };
+        compensation.method = match self.method {
+            MethodArg::Kalman => CompensationMethod::Kalman,
+            MethodArg::Drift => CompensationMethod::Drift,
+        };
+        compensation.drift_model = match self.drift_model {
+            DriftModelArg::Level => DriftKind::Level,
+            DriftModelArg::Trend => DriftKind::Trend,
+        };
         options.allan.taus = parse_taus(&self.taus)?;
         options.allan.confidence = self.confidence;
         Ok(options)
@@ -159,6 +190,7 @@ fn flag_of(path: &str) -> Option<&'static str> {
         "identification.parsimony_threshold" => "--parsimony",
         "compensation.q_scale" => "--q-scale",
         "compensation.measurement_noise" => "--measurement-noise",
+        "compensation.method" => "--method",
         "allan.taus" => "--taus",
         "allan.confidence" => "--confidence",
         _ => return None,

@@ -12,7 +12,7 @@ use clap::Args;
 
 use crate::analysis::allan::{self, AllanOptions, DataKind, TauSpec};
 use crate::analysis::kalman::{self, KalmanOptions};
-use crate::analysis::pipeline::{self, CompensatedOutput, Control, Options, Report};
+use crate::analysis::pipeline::{self, CompensatedOutput, Compensation, Control, Options, Report};
 use crate::analysis::selection::{self, Identification};
 use crate::analysis::simulate;
 use crate::analysis::state_space::{Form, MeasurementNoise, StateSpace};
@@ -95,19 +95,26 @@ fn replicate(args: &ReplicateArgs) -> Result<(), String> {
     )
     .map_err(|e| e.to_string())?;
 
-    let model = report.compensation.model.clone();
+    let kalman_section = |r: &Report| {
+        r.compensation
+            .clone()
+            .ok_or_else(|| "the run has no Kalman compensation".to_string())
+    };
+    let comp = kalman_section(&report)?;
+    let model = comp.model.clone();
     let settings = r_scan(&series, trace.rate_hz, &model).map_err(|e| e.to_string())?;
     let reproducing = reproducing_r(&series, &model).map_err(|e| e.to_string())?;
     let harvey = harvey_run(&trace).map_err(|e| e.to_string())?;
+    let harvey_comp = kalman_section(&harvey)?;
 
     let text = document(
         args,
-        &report,
+        (&report, &comp),
         &table,
         excerpt_len,
         &settings,
         &reproducing,
-        &harvey,
+        (&harvey, &harvey_comp),
     );
     if let Some(dir) = args.output.parent() {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
@@ -252,16 +259,15 @@ fn coefficient_list(values: &[f64]) -> String {
 
 fn document(
     args: &ReplicateArgs,
-    report: &Report,
+    (report, comp): (&Report, &Compensation),
     table: &Identification,
     excerpt_len: usize,
     settings: &[Setting],
     reproducing: &[(CompensatedOutput, Option<f64>); 2],
-    harvey: &Report,
+    (harvey, hc): (&Report, &Compensation),
 ) -> String {
     let mut md = String::new();
     let pre = &report.preprocessing;
-    let comp = &report.compensation;
     let _ = writeln!(md, "# Replicating Wang et al. (2014) on simulated data\n");
     let _ = writeln!(
         md,
@@ -409,7 +415,6 @@ fn document(
         };
     }
 
-    let hc = &harvey.compensation;
     let _ = writeln!(md, "\n## The correct ARMA state space\n");
     let _ = writeln!(
         md,

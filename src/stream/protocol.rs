@@ -187,6 +187,7 @@ impl KalmanSettings {
             model: None,
             output: self.output,
             kalman: self.kalman_options(),
+            ..CompensationOptions::default()
         }
     }
 

@@ -75,7 +75,12 @@ pub fn identify(
         cancelled: &is_cancelled,
     };
     let report = pipeline::run(&trace, &settings.pipeline_options(), &control)?.report;
-    let comp = report.compensation;
+    let comp = report
+        .compensation
+        .ok_or_else(|| AnalysisError::UnusableModel {
+            model: "warm-up".into(),
+            reason: "the warm-up analysis ran no Kalman compensation".into(),
+        })?;
     if report.preprocessing.differenced {
         // Not reachable with the default preprocessing; the stream filters level-removed
         // samples and cannot follow a differenced model.

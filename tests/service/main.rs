@@ -6,6 +6,7 @@
 
 mod cli_analyze;
 mod dashboard_routes;
+mod drift_compensation;
 mod report_frozen;
 mod service_api;
 mod service_auth;

@@ -47,7 +47,11 @@ fn pipeline_on(samples: &[f64], options: &Options) -> Output {
 
 /// `ready` names the pipeline's selected model with its parameters, R, mean, form, q_scale.
 fn assert_same_model(ready: &serde_json::Value, report: &Report) {
-    let model = &report.compensation.model;
+    let model = &report
+        .compensation
+        .as_ref()
+        .expect("Kalman compensation")
+        .model;
     assert_eq!(ready["model_name"], report.identification.selected);
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1e-300);
     let list =
@@ -64,16 +68,34 @@ fn assert_same_model(ready: &serde_json::Value, report: &Report) {
     ));
     assert!(close(
         num("measurement_variance_nm2"),
-        report.compensation.measurement_variance_nm2
+        report
+            .compensation
+            .as_ref()
+            .expect("Kalman compensation")
+            .measurement_variance_nm2
     ));
     assert!(close(
         num("offset_nm"),
         report.preprocessing.mean_removed_nm
     ));
-    assert!(close(num("q_scale"), report.compensation.q_scale));
+    assert!(close(
+        num("q_scale"),
+        report
+            .compensation
+            .as_ref()
+            .expect("Kalman compensation")
+            .q_scale
+    ));
     assert_eq!(
         ready["form"],
-        serde_json::to_value(report.compensation.form).expect("form")
+        serde_json::to_value(
+            report
+                .compensation
+                .as_ref()
+                .expect("Kalman compensation")
+                .form
+        )
+        .expect("form")
     );
 }
 
@@ -153,7 +175,11 @@ async fn auto_identifies_the_batch_model_and_answers_every_warmup_frame() {
     // The batch pipeline, default options, on the same warm-up samples.
     let batch = pipeline_on(&x[..WARMUP], &Options::default());
     let report = &batch.report;
-    let model = &report.compensation.model;
+    let model = &report
+        .compensation
+        .as_ref()
+        .expect("Kalman compensation")
+        .model;
     eprintln!(
         "pipeline selected {} {:?}; stream {}",
         report.identification.selected, model, ready["model"]
@@ -177,7 +203,11 @@ async fn auto_identifies_the_batch_model_and_answers_every_warmup_frame() {
     );
     let shifted: Vec<f64> = x.iter().map(|v| v - mean).collect();
     let whole = filter(
-        &report.compensation.state_space,
+        &report
+            .compensation
+            .as_ref()
+            .expect("Kalman compensation")
+            .state_space,
         &shifted,
         &KalmanOptions::default(),
         None,

@@ -131,6 +131,7 @@ impl Options {
         self.preprocessing.validate(samples)?;
         validate_identification(&self.identification, samples)?;
         self.compensation.validate()?;
+        validate_drift(&self.compensation, samples)?;
         // The "after" curve runs on the working copy, one shorter when differenced.
         let after = if self.preprocessing.difference_if_nonstationary {
             samples.saturating_sub(1)
@@ -222,6 +223,33 @@ fn validate_identification(o: &SelectionOptions, samples: usize) -> Result<(), O
 
 fn orders_allowed() -> String {
     format!("AR order p <= {MAX_AR_ORDER}, MA order q <= {MAX_MA_ORDER}")
+}
+
+/// The drift method's AR order in 1..=4 and a trace long enough for its model.
+fn validate_drift(c: &CompensationOptions, samples: usize) -> Result<(), OptionError> {
+    use crate::analysis::drift::{MAX_AR_ORDER as MAX_DRIFT_AR_ORDER, Spec, fit::min_samples};
+    if c.method != super::CompensationMethod::Drift {
+        return Ok(());
+    }
+    let ar_order = c.drift_ar_order.unwrap_or(1);
+    within(
+        "compensation.drift_ar_order",
+        ar_order,
+        1,
+        MAX_DRIFT_AR_ORDER,
+    )?;
+    let needed = min_samples(&Spec {
+        drift: c.drift_model,
+        ar_order,
+    });
+    if samples < needed {
+        return Err(bad(
+            "compensation.method",
+            format!("drift on a trace of {samples} samples"),
+            format!("a trace of at least {needed} samples for the drift model"),
+        ));
+    }
+    Ok(())
 }
 
 impl CompensationOptions {
