@@ -90,12 +90,14 @@ fn analyse(path: &Path, samples: usize) {
         3.0 * samples_mb + 50.0,
         4.0 * samples_mb + 50.0
     );
-    println!(
-        "  selected {}, variance {:.2} -> {:.2} nm^2",
-        output.report.identification.selected,
-        output.report.compensation.variance_before_nm2,
-        output.report.compensation.variance_after_nm2
-    );
+    if let Some(comp) = &output.report.compensation {
+        println!(
+            "  selected {}, variance {:.2} -> {:.2} nm^2",
+            output.report.identification.selected,
+            comp.variance_before_nm2,
+            comp.variance_after_nm2
+        );
+    }
 }
 
 fn main() {

@@ -356,8 +356,7 @@ fn diffuse_step(
     let f_star = m_star[0] + m_star[d] + h;
     let v = y - a[0] - a[d];
     let mut att = a.to_vec();
-    let term;
-    if f_inf > 1e-10 {
+    let term = if f_inf > 1e-10 {
         for r in 0..m {
             att[r] += m_inf[r] * v / f_inf;
         }
@@ -369,7 +368,7 @@ fn diffuse_step(
                 p_inf[r * m + c] -= i * j / f_inf;
             }
         }
-        term = -0.5 * (LN_2PI + f_inf.ln());
+        -0.5 * (LN_2PI + f_inf.ln())
     } else {
         for r in 0..m {
             att[r] += m_star[r] * v / f_star;
@@ -379,8 +378,8 @@ fn diffuse_step(
                 p_star[r * m + c] -= m_star[r] * m_star[c] / f_star;
             }
         }
-        term = -0.5 * (LN_2PI + f_star.ln() + v * v / f_star);
-    }
+        -0.5 * (LN_2PI + f_star.ln() + v * v / f_star)
+    };
     let mut tp = vec![0.0; m * m];
     let zero = vec![0.0; m * m];
     let mut scratch = vec![0.0; m];
