@@ -538,9 +538,15 @@ mod tests {
     fn short_or_non_finite_records_are_refused() {
         let options = FitOptions::default();
         let short = vec![1.0; 20];
-        assert!(matches!(fit(&short, &options), Err(AnalysisError::TooFewSamples { .. })));
+        assert!(matches!(
+            fit(&short, &options),
+            Err(AnalysisError::TooFewSamples { .. })
+        ));
         let mut bad: Vec<f64> = (0..200).map(|k| (k as f64).sin()).collect();
         bad[50] = f64::NAN;
-        assert!(matches!(fit(&bad, &options), Err(AnalysisError::InvalidOption { .. })));
+        assert!(matches!(
+            fit(&bad, &options),
+            Err(AnalysisError::InvalidOption { .. })
+        ));
     }
 }
