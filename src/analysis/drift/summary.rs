@@ -49,8 +49,6 @@ pub struct DriftReport {
     pub ar_after_sigma2_nm2: f64,
     /// The fitted bead's corner frequency for AR(1), `-rate ln(phi) / (2 pi)`, Hz.
     pub corner_frequency_hz: Option<f64>,
-    /// The smoothed drift's standard deviation in the middle of the record, nm.
-    pub drift_uncertainty_nm: Option<f64>,
     /// False when the likelihood-ratio test's p-value is at or above 0.05 or the drift
     /// variance sits at its bound: then `verdict` says "no drift detected".
     pub drift_detected: bool,
@@ -89,11 +87,17 @@ pub fn summarise(
             .is_none_or(|s| s <= 1e-12 * fit.params.sigma2_ar);
     let p = fit.drift_free.p_value;
     let detected = !at_bound && p < DRIFT_TEST_LEVEL;
+    // A p-value below the smallest double prints as 0; say so.
+    let p_text = if p > 0.0 {
+        format!("{p:.3e}")
+    } else {
+        "0 (below 1e-300)".into()
+    };
     let verdict = if detected {
-        format!("drift detected: likelihood-ratio test against the drift-free model, p = {p:.3e}")
+        format!("drift detected: likelihood-ratio test against the drift-free model, p = {p_text}")
     } else {
         format!(
-            "no drift detected: likelihood-ratio test against the drift-free model, p = {p:.3e}{}",
+            "no drift detected: likelihood-ratio test against the drift-free model, p = {p_text}{}",
             if at_bound {
                 " (the drift variance is at its bound 0)"
             } else {
@@ -102,11 +106,6 @@ pub fn summarise(
         )
     };
     let slope = (spec.drift == DriftKind::Trend).then(|| smoothed.mean_state[1] * rate_hz);
-    let uncertainty = smoothed
-        .drift_variance
-        .as_ref()
-        .and_then(|v| v.get(v.len() / 2))
-        .map(|v| v.max(0.0).sqrt());
     let corner = (spec.ar_order == 1 && fit.params.ar[0] > 0.0)
         .then(|| -rate_hz * fit.params.ar[0].ln() / (2.0 * std::f64::consts::PI));
     Ok(DriftReport {
@@ -121,7 +120,6 @@ pub fn summarise(
         ar_after: after.phi,
         ar_after_sigma2_nm2: after.sigma2,
         corner_frequency_hz: corner,
-        drift_uncertainty_nm: uncertainty,
         drift_detected: detected,
         verdict,
         fit,
