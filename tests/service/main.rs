@@ -7,6 +7,7 @@
 mod allan_family_api;
 mod cli_analyze;
 mod dashboard_routes;
+mod drift_compensation;
 mod report_frozen;
 mod service_api;
 mod service_auth;
