@@ -93,12 +93,25 @@ function renderCards(report, job) {
   box.appendChild(card('Duration',
     h('div', { class: 'big' }, num(t.duration_s, 'trace.duration_s'), h('span', { class: 'sub', text: ' s' })),
     h('div', { class: 'sub', text: job && isNum(job.run_s) ? `analysed in ${fmtSeconds(job.run_s)}` : '' })));
-  const c = get(report, 'compensation') || {};
+  // The Kalman method reports under `compensation`, the drift method under `drift`.
+  const drift = get(report, 'drift');
+  const section = get(report, 'compensation') ? 'compensation' : (drift ? 'drift' : 'compensation');
+  const c = get(report, section) || {};
   const vs = varianceSentence(c.variance_before_nm2, c.variance_after_nm2);
   box.appendChild(card('Variance raw \u2192 compensated',
-    beforeAfter(c.variance_before_nm2, c.variance_after_nm2, 'compensation.variance_before_nm2', 'compensation.variance_after_nm2', 'nm\u00b2'),
-    note(vs && vs.text, vs && vs.warn, 'negligible-reduction'),
-    h('div', { class: 'sub' }, 'reduction ratio (raw/compensated) ', num(c.reduction_ratio, 'compensation.reduction_ratio'))));
+    beforeAfter(c.variance_before_nm2, c.variance_after_nm2, `${section}.variance_before_nm2`, `${section}.variance_after_nm2`, 'nm\u00b2'),
+    section === 'compensation' ? note(vs && vs.text, vs && vs.warn, 'negligible-reduction') : null,
+    section === 'compensation'
+      ? h('div', { class: 'sub' }, 'reduction ratio (raw/compensated) ', num(c.reduction_ratio, 'compensation.reduction_ratio'))
+      : h('div', { class: 'sub', text: 'the drift estimated by the structural model, subtracted; the bead\u2019s own motion stays' })));
+  if (drift) {
+    box.appendChild(card('Drift',
+      h('div', { class: 'big' }, num(drift.diffusion_nm_per_sqrt_s, 'drift.diffusion_nm_per_sqrt_s'), h('span', { class: 'sub', text: ' nm/\u221as' })),
+      h('div', { class: 'sub' }, 'diffusion ', num(drift.diffusion_nm2_per_s, 'drift.diffusion_nm2_per_s'), ' nm\u00b2/s; ',
+        num(isNum(drift.drift_variance_share) ? drift.drift_variance_share * 100 : null, 'drift.drift_variance_share_pct'), ' % of the variance'),
+      isNum(drift.slope_nm_per_s) ? h('div', { class: 'sub' }, 'slope ', num(drift.slope_nm_per_s, 'drift.slope_nm_per_s'), ' nm/s') : null,
+      note(drift.verdict, !drift.drift_detected, 'no-drift')));
+  }
   const { cand, name } = selectedCandidate(report);
   const model = get(report, 'compensation.model');
   const mfield = model ? 'compensation.model' : null;
