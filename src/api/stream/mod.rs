@@ -42,8 +42,8 @@ use axum::response::Response;
 use axum::routing::get;
 use tokio::sync::OwnedSemaphorePermit;
 
+use crate::stream::protocol::MAX_ALLAN_M;
 use crate::stream::protocol::{ErrorCode, ErrorMessage, ServerMessage};
-use crate::stream::running_allan::MAX_M_LIMIT;
 
 pub use hub::StreamHub;
 pub use models::{JobModelFuture, JobModels, StoreJobModels, model_from_report};
@@ -64,7 +64,7 @@ pub struct StreamConfig {
     pub max_warmup_samples: usize,
     /// Smallest `warmup_samples` (default 1,000).
     pub min_warmup_samples: usize,
-    /// Largest `allan_max_m` a client may ask for (default 2^20).
+    /// Largest `allan_max_m` a client may ask for (default and at most 2^18).
     pub max_allan_m: usize,
     /// Interval of the `stats` messages (default 500 ms).
     pub stats_interval: Duration,
@@ -86,7 +86,7 @@ impl Default for StreamConfig {
             max_frame_samples: 65_536,
             max_warmup_samples: 1_000_000,
             min_warmup_samples: 1_000,
-            max_allan_m: MAX_M_LIMIT,
+            max_allan_m: MAX_ALLAN_M,
             stats_interval: Duration::from_millis(500),
             lookup_timeout: Duration::from_secs(10),
             memory_budget_bytes: 1 << 30,

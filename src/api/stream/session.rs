@@ -26,8 +26,8 @@ use crate::analysis::state_space::MeasurementNoise;
 use crate::stream::StreamError;
 use crate::stream::corrector::{Codec, Corrector, CorrectorSettings, state_space};
 use crate::stream::protocol::{
-    ClientMessage, DEFAULT_WARMUP_SAMPLES, ErrorCode, ErrorMessage, ModelSource, ModelSpec,
-    ReadyMessage, ServerMessage, StartMessage, StreamStats, SummaryMessage,
+    ClientMessage, DEFAULT_WARMUP_SAMPLES, ErrorCode, ErrorMessage, MAX_ALLAN_M, ModelSource,
+    ModelSpec, ReadyMessage, ServerMessage, StartLimits, StartMessage, StreamStats, SummaryMessage,
 };
 use crate::stream::running_allan::{DEFAULT_MAX_M, RunningAllan};
 use crate::stream::warmup::{Identified, Warmup, identify};
@@ -203,6 +203,13 @@ impl Session {
         let bad = |e: &dyn std::fmt::Display| {
             error(ErrorCode::BadStart, format!("invalid start message: {e}"))
         };
+        // Every field against the protocol's documented caps and this server's limits.
+        let limits = StartLimits {
+            max_allan_m: cfg.max_allan_m.min(MAX_ALLAN_M),
+            min_warmup_samples: cfg.min_warmup_samples,
+            max_warmup_samples: cfg.max_warmup_samples,
+        };
+        start.validate(&limits).map_err(|e| bad(&e))?;
         if !(start.rate_hz.is_finite() && start.rate_hz > 0.0) {
             return Err(bad(&format!(
                 "rate_hz must be finite and > 0, got {}",
