@@ -65,7 +65,7 @@ pub struct Spec {
 }
 
 impl Spec {
-    /// Number of parameters: the variances (irregular, level, [trend], ar) and p coefficients.
+    /// Number of parameters: the variances (irregular, level, (trend), ar) and p coefficients.
     pub fn n_params(&self) -> usize {
         2 + self.drift.states() + self.ar_order
     }

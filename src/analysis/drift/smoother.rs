@@ -30,7 +30,7 @@ pub struct Smoothed {
     pub drift: Vec<f64>,
     /// Its variance per sample, nm^2, when asked for.
     pub drift_variance: Option<Vec<f64>>,
-    /// The mean over the record of every smoothed state (level, [slope], AR states).
+    /// The mean over the record of every smoothed state (level, (slope), AR states).
     pub mean_state: Vec<f64>,
     /// The log-likelihood of the forward pass (approximate diffuse initialisation).
     pub loglik: f64,
