@@ -21,10 +21,9 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::server::Server;
 use common::{HostWatch, load_average, pid_cpu_s};
 use serde_json::Value;
 
@@ -45,54 +44,6 @@ fn ar1(n: usize, seed: u64) -> Vec<f64> {
 
 fn bytes(samples: &[f64]) -> Vec<u8> {
     samples.iter().flat_map(|x| x.to_le_bytes()).collect()
-}
-
-fn rss_mb(pid: u32) -> f64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
-
-struct Server {
-    child: Child,
-    base: String,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn start(dir: &std::path::Path) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_driftlab"))
-        .args(["serve", "--port", "0", "--log-level", "warn", "--data-dir"])
-        .arg(dir)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn driftlab");
-    let mut reader = BufReader::new(child.stdout.take().expect("stdout"));
-    let mut line = String::new();
-    reader.read_line(&mut line).expect("listening line");
-    let base = line
-        .trim()
-        .rsplit_once("listening on ")
-        .expect("listening")
-        .1
-        .to_string();
-    std::thread::spawn(move || {
-        let mut sink = String::new();
-        while reader.read_line(&mut sink).map(|n| n > 0).unwrap_or(false) {
-            sink.clear();
-        }
-    });
-    Server { child, base }
 }
 
 async fn upload(c: &reqwest::Client, base: &str, body: Vec<u8>) -> Result<String, String> {
@@ -148,8 +99,8 @@ async fn main() {
     let host = HostWatch::start();
     let dir = std::env::temp_dir().join(format!("driftlab-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let server = start(&dir);
-    let base = server.base.clone();
+    let server = Server::start(&dir, &[]);
+    let base = server.base();
     let pid = server.child.id();
     tokio::time::sleep(Duration::from_secs(1)).await;
     println!(
@@ -158,7 +109,7 @@ async fn main() {
     );
     println!(
         "idle RSS at start: {:.1} MB; load average {}",
-        rss_mb(pid),
+        server.status_mb("VmRSS:"),
         load_average()
     );
 
@@ -267,7 +218,7 @@ async fn main() {
         tokio::time::sleep(Duration::from_secs(2)).await;
         println!(
             "idle RSS after burst {burst}: {:.1} MB; load average {}",
-            rss_mb(pid),
+            server.status_mb("VmRSS:"),
             load_average()
         );
     }

@@ -13,63 +13,15 @@
 //! Prints figures only, no assertion on time (the tests assert the outcomes); the figures go
 //! to BENCHMARKS.md.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::TcpStream;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::server::Server;
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message;
-
-struct Server {
-    child: Child,
-    addr: String,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn start(dir: &std::path::Path) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_driftlab"))
-        .args(["serve", "--port", "0", "--log-level", "warn"])
-        .args(["--header-timeout-s", "3", "--data-dir"])
-        .arg(dir)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn driftlab");
-    let mut reader = BufReader::new(child.stdout.take().expect("stdout"));
-    let mut line = String::new();
-    reader.read_line(&mut line).expect("listening line");
-    let addr = line
-        .trim()
-        .rsplit_once("listening on http://")
-        .expect("listening")
-        .1
-        .to_string();
-    std::thread::spawn(move || {
-        let mut sink = String::new();
-        while reader.read_line(&mut sink).map(|n| n > 0).unwrap_or(false) {
-            sink.clear();
-        }
-    });
-    Server { child, addr }
-}
-
-/// A field of /proc/<pid>/status in MB (VmRSS, VmHWM).
-fn status_mb(pid: u32, field: &str) -> f64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix(field))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
 
 /// Seconds to the status line of `GET /healthz` on a fresh connection (NaN on failure).
 fn healthz_s(addr: &str) -> f64 {
@@ -122,13 +74,12 @@ fn half_headers(server: &Server) {
         socks.len(),
         during * 1e3,
         healthz_s(&server.addr) * 1e3,
-        status_mb(server.child.id(), "VmRSS:")
+        server.status_mb("VmRSS:")
     );
 }
 
 fn long_line(server: &Server) {
-    let pid = server.child.id();
-    let hwm_before = status_mb(pid, "VmHWM:");
+    let hwm_before = server.status_mb("VmHWM:");
     let body = "1.5,".repeat(50_000_000 / 4);
     let t = Instant::now();
     let mut s = TcpStream::connect(&server.addr).expect("connect");
@@ -151,13 +102,12 @@ fn long_line(server: &Server) {
          {hwm_before:.1} MB before, {:.1} MB after; /healthz {:.1} ms",
         response.len(),
         t.elapsed().as_secs_f64(),
-        status_mb(pid, "VmHWM:"),
+        server.status_mb("VmHWM:"),
         healthz_s(&server.addr) * 1e3
     );
 }
 
 async fn many_streams(server: &Server) {
-    let pid = server.child.id();
     let start = r#"{"type":"start","rate_hz":100000,"sample_format":"f32le","model":{"phi":[0.7],"theta":[],"sigma2":1},"allan_max_m":262144}"#;
     let mut open = Vec::new();
     let (mut ready, mut full, mut other) = (0, 0, 0);
@@ -184,7 +134,7 @@ async fn many_streams(server: &Server) {
     })
     .await
     .unwrap_or(f64::NAN);
-    let rss_open = status_mb(pid, "VmRSS:");
+    let rss_open = server.status_mb("VmRSS:");
     for mut ws in open {
         let _ = ws.close(None).await;
     }
@@ -194,16 +144,16 @@ async fn many_streams(server: &Server) {
          other; /healthz {:.1} ms while open; RSS {rss_open:.1} MB open, {:.1} MB 2 s after \
          they closed",
         health * 1e3,
-        status_mb(pid, "VmRSS:")
+        server.status_mb("VmRSS:")
     );
 }
 
 fn main() {
     let dir = std::env::temp_dir().join(format!("driftlab-soak-{}", std::process::id()));
-    let server = start(&dir);
+    let server = Server::start(&dir, &["--header-timeout-s", "3"]);
     println!(
         "idle: RSS {:.1} MB; /healthz {:.1} ms",
-        status_mb(server.child.id(), "VmRSS:"),
+        server.status_mb("VmRSS:"),
         healthz_s(&server.addr) * 1e3
     );
     half_headers(&server);

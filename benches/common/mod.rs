@@ -23,6 +23,8 @@
 // Each bench uses a subset of these helpers.
 #![allow(dead_code)]
 
+pub mod server;
+
 use std::hint::black_box;
 use std::time::Instant;
 
