@@ -15,7 +15,9 @@ use utoipa_axum::routes;
 
 use super::AppState;
 use super::error::{ApiError, ApiQuery};
-use super::jobs::{check_against_trace, json_text, not_done, options_json, submit_error};
+use super::jobs::{
+    SubmittedOptions, check_against_trace, json_text, not_done, options_json, submit_error,
+};
 use super::traces::{EXAMPLE_CSV, JsonTrace, RawBytes};
 use super::upload::{self, Dtype, FormatParam, UnitParam, UploadForm, UploadQuery};
 use crate::analysis::pipeline::Report;
@@ -51,7 +53,7 @@ pub struct AnalyzeQuery {
     pub options: Option<String>,
 }
 
-fn parse_options(text: Option<&str>) -> Result<String, ApiError> {
+fn parse_options(text: Option<&str>) -> Result<SubmittedOptions, ApiError> {
     let value = match text {
         None => None,
         Some(t) if t.trim().is_empty() => None,
@@ -140,12 +142,12 @@ pub async fn analyze(
         (None, None) => options_json(None)?,
     };
     let trace = upload::store(&state, spooled).await?;
-    if let Err(e) = check_against_trace(&options, &trace) {
+    if let Err(e) = check_against_trace(&options.parsed, &trace) {
         // The options do not fit this trace: nothing of the request stays behind.
         super::traces::discard(&state, trace.id).await;
         return Err(e);
     }
-    let job = match state.jobs.submit(&trace, options).await {
+    let job = match state.jobs.submit(&trace, options.json).await {
         Ok(job) => job,
         Err(e) => {
             // Refused (queue filled meanwhile, server stopping): the upload is removed again,

@@ -127,9 +127,17 @@ pub struct JobListQuery {
     pub status: Option<JobStatus>,
 }
 
+/// Options a client sent, validated against the pipeline's schema: parsed, and as the JSON
+/// (with defaults written out) that the job row stores.
+#[derive(Debug)]
+pub struct SubmittedOptions {
+    pub parsed: Options,
+    pub json: String,
+}
+
 /// Validates options against the pipeline's schema; returns them with defaults written out.
-pub fn options_json(options: Option<Value>) -> Result<String, ApiError> {
-    let options: Options = match options {
+pub fn options_json(options: Option<Value>) -> Result<SubmittedOptions, ApiError> {
+    let parsed: Options = match options {
         None | Some(Value::Null) => Options::default(),
         Some(mut v) => {
             // JSON Schema's integers include `2056.0`; serde's do not.
@@ -138,17 +146,17 @@ pub fn options_json(options: Option<Value>) -> Result<String, ApiError> {
                 .map_err(|e| ApiError::unprocessable("invalid-options", format!("options: {e}")))?
         }
     };
-    serde_json::to_string(&options).map_err(|e| ApiError::internal("serialising options", e))
+    let json =
+        serde_json::to_string(&parsed).map_err(|e| ApiError::internal("serialising options", e))?;
+    Ok(SubmittedOptions { parsed, json })
 }
 
-/// Checks validated options (the JSON [`options_json`] returned) against the trace they will
-/// run on: every cap of `pipeline::limits`, so a job that could not run, or would run
-/// unbounded, is refused at submit with the option's path instead of failing later.
-pub fn check_against_trace(options: &str, trace: &TraceRecord) -> Result<(), ApiError> {
-    let parsed: Options = serde_json::from_str(options)
-        .map_err(|e| ApiError::internal("reading validated options", e))?;
+/// Checks validated options against the trace they will run on: every cap of
+/// `pipeline::limits`, so a job that could not run, or would run unbounded, is refused at
+/// submit with the option's path instead of failing later.
+pub fn check_against_trace(options: &Options, trace: &TraceRecord) -> Result<(), ApiError> {
     let samples = usize::try_from(trace.samples).unwrap_or(usize::MAX);
-    parsed.validate(samples, trace.rate_hz).map_err(|e| {
+    options.validate(samples, trace.rate_hz).map_err(|e| {
         ApiError::unprocessable(
             "invalid-options",
             format!(
@@ -220,10 +228,10 @@ pub async fn create_job(
         .get_trace(req.trace_id)
         .await?
         .ok_or_else(|| ApiError::not_found("trace", &req.trace_id.to_string()))?;
-    check_against_trace(&options, &trace)?;
+    check_against_trace(&options.parsed, &trace)?;
     let job = state
         .jobs
-        .submit(&trace, options)
+        .submit(&trace, options.json)
         .await
         .map_err(|e| submit_error(e, req.trace_id))?;
     let response = (StatusCode::ACCEPTED, axum::Json(JobInfo::new(&job, None))).into_response();
@@ -463,7 +471,7 @@ mod tests {
     use super::*;
 
     fn accepted(v: Value) -> Options {
-        serde_json::from_str(&options_json(Some(v)).unwrap()).unwrap()
+        serde_json::from_str(&options_json(Some(v)).unwrap().json).unwrap()
     }
 
     #[test]
