@@ -435,39 +435,49 @@ fn bracket(host: &str) -> String {
     }
 }
 
-/// Resolves on SIGINT (Ctrl-C) or SIGTERM.
-pub async fn shutdown_signal() {
-    let ctrl_c = async {
+/// Registers the SIGINT (Ctrl-C) and SIGTERM handlers now and returns a future that resolves
+/// on the first of them. Registering before the listening line matters: a signal that
+/// arrives after it but before a lazily polled handler exists would kill the process with
+/// the default action instead of shutting it down.
+pub fn shutdown_signal() -> impl std::future::Future<Output = ()> + Send + 'static {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        let term = signal(SignalKind::terminate());
+        let int = signal(SignalKind::interrupt());
+        async move {
+            let wait = |s: std::io::Result<tokio::signal::unix::Signal>| async move {
+                match s {
+                    Ok(mut s) => {
+                        s.recv().await;
+                    }
+                    Err(_) => std::future::pending::<()>().await,
+                }
+            };
+            tokio::select! {
+                _ = wait(term) => {},
+                _ = wait(int) => {},
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    async {
         if tokio::signal::ctrl_c().await.is_err() {
             std::future::pending::<()>().await;
         }
-    };
-    #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => {},
-        _ = term => {},
     }
 }
 
 /// Starts the server, announces the address, and runs until SIGINT/SIGTERM.
 pub async fn run(config: Config) -> Result<(), ServerError> {
     let running = start(config).await?;
+    let on_signal = shutdown_signal();
     // One line on stdout that scripts and tests can wait for.
     println!("driftlab: listening on http://{}", running.addr);
     tracing::info!(addr = %running.addr, "listening");
     let signal = running.shutdown_signal();
     tokio::spawn(async move {
-        shutdown_signal().await;
+        on_signal.await;
         signal.trigger();
     });
     running.wait().await
