@@ -2,14 +2,19 @@
 //!
 //! WAL journal (readers never block the writer), `synchronous=FULL` (a committed row survives
 //! a power cut, not only a process crash), foreign keys on, a 5 s busy timeout. The schema is
-//! in `migrations/`, embedded in the binary with `sqlx::migrate!` and applied at open.
+//! in `migrations/`, embedded in the binary with `include_str!` and applied at open by sqlx's
+//! migrator (the same versions, descriptions and checksums `sqlx::migrate!` would record, without
+//! building sqlx's proc-macros and a second SQLite for the host).
 //! Queries use sqlx's runtime-checked functions, so building needs no database.
 
+use std::borrow::Cow;
 use std::path::Path;
 use std::str::FromStr;
 use std::time::Duration;
 
 use sqlx::Row;
+use sqlx::SqlSafeStr;
+use sqlx::migrate::{Migration, MigrationType, Migrator};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteRow,
     SqliteSynchronous,
@@ -21,8 +26,21 @@ use super::{
     StoreFuture, StoreResult, TraceRecord,
 };
 
-/// The embedded migrations (`migrations/*.sql`).
-static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+/// The embedded migrations (`migrations/*.sql`): version and description as the file name
+/// states them (`<version>_<description>.sql`).
+fn migrator() -> Migrator {
+    let init = Migration::new(
+        20260101000000,
+        Cow::Borrowed("init"),
+        MigrationType::Simple,
+        include_str!("../../migrations/20260101000000_init.sql").into_sql_str(),
+        false,
+    );
+    Migrator {
+        migrations: Cow::Owned(vec![init]),
+        ..Migrator::DEFAULT
+    }
+}
 
 /// SQLite-backed metadata store.
 #[derive(Debug, Clone)]
@@ -77,7 +95,7 @@ impl SqliteStore {
             .max_connections(1)
             .connect_with(options)
             .await?;
-        MIGRATOR.run(&pool).await?;
+        migrator().run(&pool).await?;
         Ok(SqliteStore { pool })
     }
 
@@ -87,7 +105,7 @@ impl SqliteStore {
             .min_connections(1)
             .connect_with(options)
             .await?;
-        MIGRATOR.run(&pool).await?;
+        migrator().run(&pool).await?;
         Ok(SqliteStore { pool })
     }
 }
