@@ -21,6 +21,10 @@ pub enum AnalysisError {
     /// A model is not usable for the requested step (e.g. non-stationary AR part).
     #[error("model {model} is not usable: {reason}")]
     UnusableModel { model: String, reason: String },
+    /// A trap calibration could not be made or trusted (too few blocks, no convergence, a
+    /// corner frequency near Nyquist, ...).
+    #[error("calibration failed: {reason}")]
+    Calibration { reason: String },
     /// The caller asked the computation to stop.
     #[error("cancelled")]
     Cancelled,

@@ -11,6 +11,7 @@ pub mod allan;
 pub mod ar;
 pub(crate) mod ar_residual_sums;
 pub mod arma;
+pub mod calibration;
 pub mod correlation;
 pub mod cpu;
 pub mod drift;

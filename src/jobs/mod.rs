@@ -631,6 +631,7 @@ pub fn analysis_kind(e: &AnalysisError) -> &'static str {
         AnalysisError::InvalidOption { .. } => "invalid-option",
         AnalysisError::ZeroVariance => "zero-variance",
         AnalysisError::UnusableModel { .. } => "unusable-model",
+        AnalysisError::Calibration { .. } => "calibration-failed",
         AnalysisError::Cancelled => "cancelled",
     }
 }

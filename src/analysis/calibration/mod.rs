@@ -1,0 +1,384 @@
+//! Trap calibration from the trace itself: the blocked power spectrum fitted with an
+//! (aliased) Lorentzian times the photodiode filter, the physics that turns `fc` and `D` into
+//! a stiffness and sensitivities, and the equipartition stiffness.
+//!
+//! One estimator per file: [`blocked`] (the blocked periodogram), [`model`] (Lorentzian,
+//! aliasing, diode filter), [`fit`] (weighted least squares, errors, support), [`physics`]
+//! (viscosity, drag, kappa, Rd, Rf), [`equipartition`]. References are in each file; the
+//! method and conventions in `docs/calibration.md`. [`calibrate`] runs them in order.
+//!
+//! Contract: `samples` are the recorded signal in one unit (volts, or nm for a trace already
+//! scaled), `rate_hz` the sampling rate. Errors: options out of range (`InvalidOption`),
+//! a fit that cannot be made or trusted (`Calibration`). Complexity: one real FFT of the
+//! whole record, O(N log N) time and O(N) memory, then O(blocks) per fit iteration.
+
+pub mod blocked;
+pub mod equipartition;
+pub mod fit;
+pub mod model;
+pub mod physics;
+
+use serde::{Deserialize, Serialize};
+
+pub use blocked::{BlockedSpectrum, blocked_spectrum};
+pub use equipartition::Equipartition;
+pub use fit::{SpectrumFit, fit_spectrum};
+pub use model::{Diode, SpectrumModel};
+pub use physics::{Physics, Sensitivity, water_viscosity_pa_s};
+
+use crate::analysis::AnalysisError;
+
+/// Fit range used when none is given: pylake's default, clipped to Nyquist.
+pub const DEFAULT_FIT_RANGE_HZ: [f64; 2] = [100.0, 23_000.0];
+
+/// The known diode filter of `diode: "fixed"`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FixedDiode {
+    /// -3 dB frequency of the diode's slow part, Hz (> 0).
+    pub f_diode_hz: f64,
+    /// Fraction of the signal passed instantly, in [0, 1].
+    pub alpha: f64,
+}
+
+/// Calibration options (job option `calibration`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationOptions {
+    /// Bead diameter, um (required, > 0).
+    pub bead_diameter_um: f64,
+    /// Temperature, C (default 20; -20 to 150).
+    pub temperature_c: f64,
+    /// Viscosity of the medium, Pa s (default: water's at `temperature_c`, Kestin et al.
+    /// 1978, accepted for 0-100 C).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub viscosity_pa_s: Option<f64>,
+    /// Distance from the surface to the bead's centre, um (Faxen's correction; more than
+    /// the radius). Absent: far from any surface.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distance_to_surface_um: Option<f64>,
+    /// `[low, high)` in Hz, `0 < low < high <= fs/2` (default 100-23,000 Hz, the upper end
+    /// clipped to fs/2).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fit_range_hz: Option<[f64; 2]>,
+    /// Ranges `[a, b)` in Hz left out of the fit (e.g. electrical noise peaks).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub excluded_ranges_hz: Vec<[f64; 2]>,
+    /// Periodogram points averaged per block (default 100, at least 1).
+    pub points_per_block: usize,
+    /// The photodiode filter: fitted (default), fixed (`fixed_diode`), or none.
+    pub diode: Diode,
+    /// The filter of `diode: "fixed"`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fixed_diode: Option<FixedDiode>,
+    /// Fit the aliased Lorentzian of the sampled position (default false: the plain
+    /// Lorentzian, pylake's model).
+    pub aliasing: bool,
+    /// Multiply D by n_b / (n_b + 1) (default false).
+    pub bias_correction: bool,
+}
+
+impl Default for CalibrationOptions {
+    fn default() -> Self {
+        CalibrationOptions {
+            bead_diameter_um: 0.0,
+            temperature_c: 20.0,
+            viscosity_pa_s: None,
+            distance_to_surface_um: None,
+            fit_range_hz: None,
+            excluded_ranges_hz: Vec::new(),
+            points_per_block: 100,
+            diode: Diode::Fitted,
+            fixed_diode: None,
+            aliasing: false,
+            bias_correction: false,
+        }
+    }
+}
+
+fn invalid(name: &'static str, reason: String) -> AnalysisError {
+    AnalysisError::InvalidOption { name, reason }
+}
+
+impl CalibrationOptions {
+    /// The fit range at sampling rate `rate_hz` (the default clipped to fs/2).
+    pub fn fit_range(&self, rate_hz: f64) -> (f64, f64) {
+        match self.fit_range_hz {
+            Some([lo, hi]) => (lo, hi),
+            None => (
+                DEFAULT_FIT_RANGE_HZ[0],
+                DEFAULT_FIT_RANGE_HZ[1].min(rate_hz / 2.0),
+            ),
+        }
+    }
+
+    /// The viscosity used: the given one or water's.
+    pub fn viscosity(&self) -> f64 {
+        self.viscosity_pa_s
+            .unwrap_or_else(|| water_viscosity_pa_s(self.temperature_c))
+    }
+
+    fn model(&self, rate_hz: f64) -> SpectrumModel {
+        SpectrumModel {
+            rate_hz,
+            aliasing: self.aliasing,
+            diode: self.diode,
+            fixed_diode: self
+                .fixed_diode
+                .map_or((f64::INFINITY, 1.0), |d| (d.f_diode_hz, d.alpha)),
+        }
+    }
+
+    /// Checks the options against a trace of `samples` points at `rate_hz`, before any
+    /// computation: ranges, and enough blocks in the fit range for the fit.
+    pub fn validate(&self, samples: usize, rate_hz: f64) -> Result<(), AnalysisError> {
+        let d = self.bead_diameter_um;
+        if !(d.is_finite() && d > 0.0 && d <= 1e3) {
+            return Err(invalid(
+                "calibration.bead_diameter_um",
+                format!("must be in (0, 1000] um, got {d}"),
+            ));
+        }
+        let t = self.temperature_c;
+        if !(-20.0..=150.0).contains(&t) {
+            return Err(invalid(
+                "calibration.temperature_c",
+                format!("must be in [-20, 150] C, got {t}"),
+            ));
+        }
+        match self.viscosity_pa_s {
+            Some(eta) if !(eta.is_finite() && eta > 0.0 && eta < 1e3) => {
+                return Err(invalid(
+                    "calibration.viscosity_pa_s",
+                    format!("must be in (0, 1000) Pa s, got {eta}"),
+                ));
+            }
+            None if !(0.0..=100.0).contains(&t) => {
+                return Err(invalid(
+                    "calibration.viscosity_pa_s",
+                    format!(
+                        "water's viscosity is known here for 0-100 C; at {t} C give \
+                         viscosity_pa_s"
+                    ),
+                ));
+            }
+            _ => {}
+        }
+        if let Some(h) = self.distance_to_surface_um
+            && !(h.is_finite() && h > d / 2.0)
+        {
+            return Err(invalid(
+                "calibration.distance_to_surface_um",
+                format!(
+                    "the bead centre must be farther than its radius {} um, got {h}",
+                    d / 2.0
+                ),
+            ));
+        }
+        match (self.diode, self.fixed_diode) {
+            (Diode::Fixed, None) => {
+                return Err(invalid(
+                    "calibration.fixed_diode",
+                    "diode \"fixed\" needs fixed_diode {f_diode_hz, alpha}".into(),
+                ));
+            }
+            (Diode::Fixed, Some(fd))
+                if !(fd.f_diode_hz.is_finite()
+                    && fd.f_diode_hz > 0.0
+                    && (0.0..=1.0).contains(&fd.alpha)) =>
+            {
+                return Err(invalid(
+                    "calibration.fixed_diode",
+                    "f_diode_hz must be > 0 and alpha in [0, 1]".into(),
+                ));
+            }
+            _ => {}
+        }
+        if self.excluded_ranges_hz.len() > 1000 {
+            return Err(invalid(
+                "calibration.excluded_ranges_hz",
+                "at most 1000 ranges".into(),
+            ));
+        }
+        let excluded: Vec<(f64, f64)> = self
+            .excluded_ranges_hz
+            .iter()
+            .map(|r| (r[0], r[1]))
+            .collect();
+        let range = self.fit_range(rate_hz);
+        blocked::check_range(rate_hz, range, &excluded, self.points_per_block)?;
+        // Periodogram points in the range (exclusions make it an upper bound; the fit
+        // checks the exact count).
+        let df = rate_hz / samples as f64;
+        let points = ((range.1 - range.0) / df).floor() as usize;
+        let blocks = points / self.points_per_block;
+        let needed = self.model(rate_hz).parameters() + 1;
+        if blocks < needed {
+            return Err(AnalysisError::Calibration {
+                reason: format!(
+                    "the fit range holds about {blocks} blocks of {} periodogram points, the \
+                     fit needs at least {needed}; widen the fit range, lower points_per_block \
+                     or record longer (the point spacing is fs/N = {df:.4} Hz)",
+                    self.points_per_block
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The power-spectrum calibration (report section `calibration`).
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Calibration {
+    /// Unit of the calibrated signal: "V" or "nm".
+    pub signal_unit: String,
+    /// Corner frequency, Hz.
+    pub fc_hz: f64,
+    pub fc_std_error: f64,
+    /// Diffusion coefficient in signal units, V^2/s or nm^2/s.
+    pub diffusion: f64,
+    pub diffusion_std_error: f64,
+    /// Diode filter frequency, Hz (fitted or fixed; absent without a filter).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub f_diode_hz: Option<f64>,
+    /// Standard error of `f_diode_hz` when fitted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub f_diode_std_error: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alpha_std_error: Option<f64>,
+    /// chi^2 per degree of freedom of the fit (1 for a good fit).
+    pub chi2_per_dof: f64,
+    pub dof: usize,
+    /// The support: P(chi2_dof >= observed chi^2).
+    pub support: f64,
+    pub iterations: usize,
+    pub physics: Physics,
+    /// The sensitivities (volt traces only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensitivity: Option<Sensitivity>,
+    /// Stiffness by equipartition.
+    pub equipartition: Equipartition,
+    /// The blocked spectrum, the fitted model at its frequencies, and the residuals
+    /// `sqrt(n_b) (P_data/P_model - 1)`.
+    pub spectrum: CalibrationSpectrum,
+}
+
+/// The fitted spectrum, for plots.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct CalibrationSpectrum {
+    pub frequency_hz: Vec<f64>,
+    /// Blocked power, signal unit^2/Hz.
+    pub power: Vec<f64>,
+    pub model: Vec<f64>,
+    pub residual: Vec<f64>,
+    pub points_per_block: usize,
+}
+
+/// Calibrates `samples` (recorded at `rate_hz`, in `signal_unit`: volts unless
+/// `signal_is_nm`) with `options` (module doc).
+pub fn calibrate(
+    samples: &[f64],
+    rate_hz: f64,
+    signal_is_nm: bool,
+    options: &CalibrationOptions,
+) -> Result<Calibration, AnalysisError> {
+    options.validate(samples.len(), rate_hz)?;
+    let excluded: Vec<(f64, f64)> = options
+        .excluded_ranges_hz
+        .iter()
+        .map(|r| (r[0], r[1]))
+        .collect();
+    let spectrum = blocked_spectrum(
+        samples,
+        rate_hz,
+        options.fit_range(rate_hz),
+        &excluded,
+        options.points_per_block,
+    )?;
+    let model = options.model(rate_hz);
+    let fit = fit_spectrum(&model, &spectrum)?;
+    let mut params = fit.params.clone();
+    let mut cov = fit.covariance.clone();
+    if options.bias_correction {
+        let nb = options.points_per_block as f64;
+        let b = nb / (nb + 1.0);
+        params[1] *= b;
+        for i in 0..params.len() {
+            cov[(1, i)] *= b;
+            cov[(i, 1)] *= b;
+        }
+    }
+    let se = |i: usize| cov[(i, i)].max(0.0).sqrt();
+    let (fc, d) = (params[0], params[1]);
+    let physics = physics::physics(
+        fc,
+        se(0),
+        options.bead_diameter_um,
+        options.temperature_c,
+        options.viscosity(),
+        options.distance_to_surface_um,
+    );
+    let sensitivity = (!signal_is_nm)
+        .then(|| physics::sensitivity(&physics, fc, d, cov[(0, 0)], cov[(1, 1)], cov[(0, 1)]));
+    let (nm_per_unit, scale_rel_se) = match &sensitivity {
+        Some(s) => (s.rd_um_per_v * 1e3, s.rd_std_error / s.rd_um_per_v),
+        None => (1.0, 0.0),
+    };
+    let equipartition = equipartition::equipartition(
+        samples,
+        nm_per_unit,
+        scale_rel_se,
+        &model,
+        &params,
+        physics.kt_j,
+    );
+    let fitted_values: Vec<f64> = spectrum
+        .frequency_hz
+        .iter()
+        .map(|&f| model.value(f, &fit.params))
+        .collect();
+    let sn = (spectrum.points_per_block as f64).sqrt();
+    let residual = spectrum
+        .power
+        .iter()
+        .zip(&fitted_values)
+        .map(|(p, m)| sn * (p / m - 1.0))
+        .collect();
+    let (f_diode_hz, f_diode_std_error, alpha, alpha_std_error) = match options.diode {
+        Diode::Fitted => (Some(params[2]), Some(se(2)), Some(params[3]), Some(se(3))),
+        Diode::Fixed => (
+            Some(model.fixed_diode.0),
+            None,
+            Some(model.fixed_diode.1),
+            None,
+        ),
+        Diode::None => (None, None, None, None),
+    };
+    Ok(Calibration {
+        signal_unit: if signal_is_nm { "nm" } else { "V" }.into(),
+        fc_hz: fc,
+        fc_std_error: se(0),
+        diffusion: d,
+        diffusion_std_error: se(1),
+        f_diode_hz,
+        f_diode_std_error,
+        alpha,
+        alpha_std_error,
+        chi2_per_dof: fit.chi2_per_dof,
+        dof: fit.dof,
+        support: fit.support,
+        iterations: fit.iterations,
+        physics,
+        sensitivity,
+        equipartition,
+        spectrum: CalibrationSpectrum {
+            frequency_hz: spectrum.frequency_hz,
+            power: spectrum.power,
+            model: fitted_values,
+            residual,
+            points_per_block: spectrum.points_per_block,
+        },
+    })
+}
