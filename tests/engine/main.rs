@@ -14,6 +14,7 @@ mod allan_published;
 mod allan_stable32;
 mod allan_support;
 mod calibration_pylake;
+mod calibration_recovery;
 mod drift_recovery;
 mod drift_statsmodels;
 mod identification_analytic;

@@ -1,6 +1,6 @@
 //! Seeded, reproducible generators of synthetic tweezer traces for demos, tests and benchmarks.
 //!
-//! Two generators:
+//! Three generators:
 //! - [`simulate_arma`]: a zero-mean ARMA(p, q) series in the "+" MA convention of
 //!   [`ArmaModel`](crate::analysis::ArmaModel),
 //!   `x(k) = sum_i phi_i x(k-i) + a(k) + sum_j theta_j a(k-j)`, `a(k) ~ N(0, sigma2)`.
@@ -9,6 +9,8 @@
 //!   averaged over each sample interval by the detector), plus slow drift (a random walk and a
 //!   1/f-like component) and white detector noise. [`paper_preset`] sets it up to resemble the
 //!   record of Wang et al. 2014 (see `docs/method.md`).
+//! - [`simulate_calibration_trace`]: a point-sampled (aliased) trapped bead in volts, with
+//!   an optional photodiode filter, the truth for trap calibration.
 //!
 //! # References
 //! - D. T. Gillespie, "Exact numerical simulation of the Ornstein-Uhlenbeck process and its
@@ -60,10 +62,12 @@
 
 mod arma;
 mod bead;
+mod calibration;
 mod ou;
 mod preset;
 mod streams;
 
 pub use arma::simulate_arma;
 pub use bead::{BOLTZMANN_J_PER_K, BeadParams, Output, simulate_bead};
+pub use calibration::{CalibrationTrace, simulate_calibration_trace};
 pub use preset::{paper_preset, paper_preset_with};
