@@ -30,6 +30,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind};
+use crate::analysis::calibration::{Calibration, CalibrationOptions};
 use crate::analysis::drift::{self, DriftKind, DriftReport};
 use crate::analysis::kalman::{self, KalmanOptions};
 use crate::analysis::moments::{self, Moments, Normality};
@@ -39,6 +40,7 @@ use crate::analysis::stationarity::{self, RunsTest};
 use crate::analysis::{AnalysisError, ArmaModel};
 use crate::trace::{Source, Trace, Unit};
 
+mod calibrate;
 mod limits;
 
 pub use limits::{
@@ -136,6 +138,9 @@ pub struct Options {
     pub identification: SelectionOptions,
     pub compensation: CompensationOptions,
     pub allan: AllanOptions,
+    /// Trap calibration from the same trace (report section `calibration`); absent: none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<CalibrationOptions>,
 }
 
 /// Step 1: checks and transformations before identification.
@@ -262,6 +267,9 @@ pub struct Report {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub drift: Option<DriftReport>,
     pub allan: AllanReport,
+    /// Trap calibration (`calibration` option).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Calibration>,
     pub timings: Timings,
 }
 
@@ -416,6 +424,17 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     let started = Instant::now();
     let mut timings = Timings::default();
     options.validate(trace.samples.len(), trace.rate_hz)?;
+    // Calibration first: a volt trace without a scale is analysed in nm from here on.
+    let rescaled;
+    let (calibration, trace) = match &options.calibration {
+        None => (None, trace),
+        Some(o) => {
+            control.checkpoint(Stage::Preprocessing, 0.0)?;
+            let (c, scaled) = calibrate::calibrate_trace(trace, o)?;
+            rescaled = scaled;
+            (Some(c), rescaled.as_ref().unwrap_or(trace))
+        }
+    };
 
     control.checkpoint(Stage::Preprocessing, 0.0)?;
     let (preprocessing, mut series) = preprocess(&trace.samples, &options.preprocessing)?;
@@ -561,6 +580,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         compensation,
         drift,
         allan,
+        calibration,
         timings,
     };
     Ok(Output {

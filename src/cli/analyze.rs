@@ -7,6 +7,7 @@ use clap::{Args, ValueEnum};
 
 use super::input::{FormatArg, InputArgs};
 use crate::analysis::allan::{Deviation, TauSpec};
+use crate::analysis::calibration::{CalibrationOptions, Diode};
 use crate::analysis::drift::DriftKind;
 use crate::analysis::pipeline::{self, CompensatedOutput, CompensationMethod, Control, Options};
 use crate::analysis::selection::{CandidateSpec, Criterion};
@@ -79,6 +80,31 @@ pub struct AnalyzeArgs {
     /// Confidence level of the Allan deviation intervals.
     #[arg(long, default_value_t = 0.683)]
     pub confidence: f64,
+    /// Calibrate the trap from the trace's power spectrum first (needs --bead-diameter-um);
+    /// a volt trace without a scale is then analysed in nm through the calibrated Rd.
+    #[arg(long)]
+    pub calibrate: bool,
+    /// Bead diameter for --calibrate, um.
+    #[arg(long, value_name = "UM")]
+    pub bead_diameter_um: Option<f64>,
+    /// Temperature for --calibrate, C.
+    #[arg(long, value_name = "C", default_value_t = 20.0)]
+    pub temperature_c: f64,
+    /// Viscosity for --calibrate, Pa s (default: water's at --temperature-c).
+    #[arg(long, value_name = "ETA")]
+    pub viscosity_pa_s: Option<f64>,
+    /// Fit range of --calibrate, Hz (default 100,23000 clipped to fs/2).
+    #[arg(long, value_name = "LO,HI", value_delimiter = ',', num_args = 2)]
+    pub fit_range_hz: Option<Vec<f64>>,
+    /// Periodogram points per block for --calibrate.
+    #[arg(long, value_name = "N", default_value_t = 100)]
+    pub points_per_block: usize,
+    /// Photodiode filter of --calibrate: fitted or none.
+    #[arg(long, value_enum, default_value_t = DiodeArg::Fitted)]
+    pub diode: DiodeArg,
+    /// Fit the aliased Lorentzian (point-sampled position) in --calibrate.
+    #[arg(long)]
+    pub aliasing: bool,
     /// Full options as JSON (the REST API's `options` object); flags above are ignored.
     #[arg(long, value_name = "FILE")]
     pub options: Option<PathBuf>,
@@ -91,6 +117,13 @@ pub struct AnalyzeArgs {
     /// Pretty-print the JSON report.
     #[arg(long)]
     pub pretty: bool,
+}
+
+/// Photodiode filter choices on the command line (a fixed filter needs --options).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DiodeArg {
+    Fitted,
+    None,
 }
 
 /// Criterion names on the command line.
@@ -182,7 +215,33 @@ impl AnalyzeArgs {
         options.allan.taus = parse_taus(&self.taus)?;
         options.allan.confidence = self.confidence;
         options.allan.deviations = parse_deviations(&self.deviations)?;
+        options.calibration = self.calibration()?;
         Ok(options)
+    }
+
+    fn calibration(&self) -> Result<Option<CalibrationOptions>, String> {
+        if !self.calibrate {
+            if self.bead_diameter_um.is_some() || self.fit_range_hz.is_some() {
+                return Err("--bead-diameter-um and --fit-range-hz need --calibrate".into());
+            }
+            return Ok(None);
+        }
+        let bead_diameter_um = self
+            .bead_diameter_um
+            .ok_or("--calibrate needs --bead-diameter-um")?;
+        Ok(Some(CalibrationOptions {
+            bead_diameter_um,
+            temperature_c: self.temperature_c,
+            viscosity_pa_s: self.viscosity_pa_s,
+            fit_range_hz: self.fit_range_hz.as_ref().map(|r| [r[0], r[1]]),
+            points_per_block: self.points_per_block,
+            diode: match self.diode {
+                DiodeArg::Fitted => Diode::Fitted,
+                DiodeArg::None => Diode::None,
+            },
+            aliasing: self.aliasing,
+            ..CalibrationOptions::default()
+        }))
     }
 }
 
@@ -199,6 +258,11 @@ fn flag_of(path: &str) -> Option<&'static str> {
         "allan.taus" => "--taus",
         "allan.confidence" => "--confidence",
         "allan.deviations" => "--deviations",
+        "calibration.bead_diameter_um" => "--bead-diameter-um",
+        "calibration.temperature_c" => "--temperature-c",
+        "calibration.viscosity_pa_s" => "--viscosity-pa-s",
+        "calibration.fit_range_hz" => "--fit-range-hz",
+        "calibration.points_per_block" => "--points-per-block (or --fit-range-hz)",
         _ => return None,
     })
 }

@@ -13,6 +13,7 @@ mod allan_precision;
 mod allan_published;
 mod allan_stable32;
 mod allan_support;
+mod calibration_errors;
 mod calibration_pylake;
 mod calibration_recovery;
 mod drift_recovery;

@@ -13,7 +13,7 @@
 //!
 //! O(N) for the variance, O(1) otherwise (a fixed number of model evaluations).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::model::{Diode, SpectrumModel};
 
@@ -21,7 +21,7 @@ use super::model::{Diode, SpectrumModel};
 const RATIO_POINTS: usize = 1 << 14;
 
 /// The equipartition stiffness.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Equipartition {
     /// Variance of the position (filter loss undone), nm^2.
     pub variance_nm2: f64,

@@ -27,6 +27,10 @@ pub use model::{Diode, SpectrumModel};
 pub use physics::{Physics, Sensitivity, water_viscosity_pa_s};
 
 use crate::analysis::AnalysisError;
+use crate::analysis::pipeline::OptionError;
+
+/// Most entries of `excluded_ranges_hz`.
+pub const MAX_EXCLUDED_RANGES: usize = 1000;
 
 /// Fit range used when none is given: pylake's default, clipped to Nyquist.
 pub const DEFAULT_FIT_RANGE_HZ: [f64; 2] = [100.0, 23_000.0];
@@ -96,10 +100,6 @@ impl Default for CalibrationOptions {
     }
 }
 
-fn invalid(name: &'static str, reason: String) -> AnalysisError {
-    AnalysisError::InvalidOption { name, reason }
-}
-
 impl CalibrationOptions {
     /// The fit range at sampling rate `rate_hz` (the default clipped to fs/2).
     pub fn fit_range(&self, rate_hz: f64) -> (f64, f64) {
@@ -130,36 +130,43 @@ impl CalibrationOptions {
     }
 
     /// Checks the options against a trace of `samples` points at `rate_hz`, before any
-    /// computation: ranges, and enough blocks in the fit range for the fit.
-    pub fn validate(&self, samples: usize, rate_hz: f64) -> Result<(), AnalysisError> {
+    /// computation: ranges, and enough blocks in the fit range for the fit. The error names
+    /// the option by its path inside the job options (`calibration.fit_range_hz`).
+    pub fn validate(&self, samples: usize, rate_hz: f64) -> Result<(), OptionError> {
+        let bad = |path: &'static str, found: String, allowed: String| OptionError {
+            path,
+            found,
+            allowed,
+        };
         let d = self.bead_diameter_um;
         if !(d.is_finite() && d > 0.0 && d <= 1e3) {
-            return Err(invalid(
+            return Err(bad(
                 "calibration.bead_diameter_um",
-                format!("must be in (0, 1000] um, got {d}"),
+                d.to_string(),
+                "a diameter in (0, 1000] um (required)".into(),
             ));
         }
         let t = self.temperature_c;
         if !(-20.0..=150.0).contains(&t) {
-            return Err(invalid(
+            return Err(bad(
                 "calibration.temperature_c",
-                format!("must be in [-20, 150] C, got {t}"),
+                t.to_string(),
+                "-20..=150 C".into(),
             ));
         }
         match self.viscosity_pa_s {
             Some(eta) if !(eta.is_finite() && eta > 0.0 && eta < 1e3) => {
-                return Err(invalid(
+                return Err(bad(
                     "calibration.viscosity_pa_s",
-                    format!("must be in (0, 1000) Pa s, got {eta}"),
+                    eta.to_string(),
+                    "a viscosity in (0, 1000) Pa s".into(),
                 ));
             }
             None if !(0.0..=100.0).contains(&t) => {
-                return Err(invalid(
+                return Err(bad(
                     "calibration.viscosity_pa_s",
-                    format!(
-                        "water's viscosity is known here for 0-100 C; at {t} C give \
-                         viscosity_pa_s"
-                    ),
+                    format!("none at {t} C"),
+                    "a given viscosity outside 0-100 C (water's is known there only)".into(),
                 ));
             }
             _ => {}
@@ -167,19 +174,18 @@ impl CalibrationOptions {
         if let Some(h) = self.distance_to_surface_um
             && !(h.is_finite() && h > d / 2.0)
         {
-            return Err(invalid(
+            return Err(bad(
                 "calibration.distance_to_surface_um",
-                format!(
-                    "the bead centre must be farther than its radius {} um, got {h}",
-                    d / 2.0
-                ),
+                h.to_string(),
+                format!("more than the bead's radius, {} um", d / 2.0),
             ));
         }
         match (self.diode, self.fixed_diode) {
             (Diode::Fixed, None) => {
-                return Err(invalid(
+                return Err(bad(
                     "calibration.fixed_diode",
-                    "diode \"fixed\" needs fixed_diode {f_diode_hz, alpha}".into(),
+                    "none".into(),
+                    "{f_diode_hz, alpha} with diode \"fixed\"".into(),
                 ));
             }
             (Diode::Fixed, Some(fd))
@@ -187,51 +193,74 @@ impl CalibrationOptions {
                     && fd.f_diode_hz > 0.0
                     && (0.0..=1.0).contains(&fd.alpha)) =>
             {
-                return Err(invalid(
+                return Err(bad(
                     "calibration.fixed_diode",
-                    "f_diode_hz must be > 0 and alpha in [0, 1]".into(),
+                    format!("f_diode_hz {}, alpha {}", fd.f_diode_hz, fd.alpha),
+                    "f_diode_hz > 0 and alpha in [0, 1]".into(),
                 ));
             }
             _ => {}
         }
-        if self.excluded_ranges_hz.len() > 1000 {
-            return Err(invalid(
+        if self.excluded_ranges_hz.len() > MAX_EXCLUDED_RANGES {
+            return Err(bad(
                 "calibration.excluded_ranges_hz",
-                "at most 1000 ranges".into(),
+                format!("{} ranges", self.excluded_ranges_hz.len()),
+                format!("at most {MAX_EXCLUDED_RANGES}"),
             ));
         }
-        let excluded: Vec<(f64, f64)> = self
-            .excluded_ranges_hz
-            .iter()
-            .map(|r| (r[0], r[1]))
-            .collect();
-        let range = self.fit_range(rate_hz);
-        blocked::check_range(rate_hz, range, &excluded, self.points_per_block)?;
+        let nyquist = rate_hz / 2.0;
+        let (lo, hi) = self.fit_range(rate_hz);
+        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi > lo && hi <= nyquist) {
+            return Err(bad(
+                "calibration.fit_range_hz",
+                format!("[{lo}, {hi}] Hz"),
+                format!("0 < low < high <= fs/2 = {nyquist} Hz"),
+            ));
+        }
+        for r in &self.excluded_ranges_hz {
+            if !(r[0].is_finite() && r[1].is_finite() && r[1] > r[0]) {
+                return Err(bad(
+                    "calibration.excluded_ranges_hz",
+                    format!("[{}, {}]", r[0], r[1]),
+                    "ranges [a, b) with a < b".into(),
+                ));
+            }
+        }
         // Periodogram points in the range (exclusions make it an upper bound; the fit
         // checks the exact count).
-        let df = rate_hz / samples as f64;
-        let points = ((range.1 - range.0) / df).floor() as usize;
-        let blocks = points / self.points_per_block;
+        let df = rate_hz / samples.max(1) as f64;
+        let points = ((hi - lo) / df).floor() as usize;
         let needed = self.model(rate_hz).parameters() + 1;
-        if blocks < needed {
-            return Err(AnalysisError::Calibration {
-                reason: format!(
-                    "the fit range holds about {blocks} blocks of {} periodogram points, the \
-                     fit needs at least {needed}; widen the fit range, lower points_per_block \
-                     or record longer (the point spacing is fs/N = {df:.4} Hz)",
-                    self.points_per_block
+        let nb = self.points_per_block;
+        if nb == 0 || points / nb < needed {
+            return Err(bad(
+                "calibration.points_per_block",
+                format!(
+                    "{nb} (about {} blocks in the fit range)",
+                    points / nb.max(1)
                 ),
-            });
+                format!(
+                    "1..={} so that the fit has at least {needed} blocks (the fit range holds \
+                     about {points} periodogram points, spaced fs/N = {df:.4} Hz; widen the \
+                     range or record longer)",
+                    points / needed
+                ),
+            ));
         }
         Ok(())
     }
 }
 
 /// The power-spectrum calibration (report section `calibration`).
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Calibration {
     /// Unit of the calibrated signal: "V" or "nm".
     pub signal_unit: String,
+    /// Where the nm scale of the analysed trace came from: "trace" (the recorded
+    /// `scale_nm_per_v`), "calibration" (this section's Rd, for a volt trace without a
+    /// scale) or "nm" (the trace was recorded in length units).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale_source: Option<String>,
     /// Corner frequency, Hz.
     pub fc_hz: f64,
     pub fc_std_error: f64,
@@ -266,7 +295,7 @@ pub struct Calibration {
 }
 
 /// The fitted spectrum, for plots.
-#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CalibrationSpectrum {
     pub frequency_hz: Vec<f64>,
     /// Blocked power, signal unit^2/Hz.
@@ -285,6 +314,13 @@ pub fn calibrate(
     options: &CalibrationOptions,
 ) -> Result<Calibration, AnalysisError> {
     options.validate(samples.len(), rate_hz)?;
+    if samples.len() < 2 {
+        return Err(AnalysisError::TooFewSamples {
+            step: "calibration",
+            needed: 2,
+            got: samples.len(),
+        });
+    }
     let excluded: Vec<(f64, f64)> = options
         .excluded_ranges_hz
         .iter()
@@ -358,6 +394,7 @@ pub fn calibrate(
     };
     Ok(Calibration {
         signal_unit: if signal_is_nm { "nm" } else { "V" }.into(),
+        scale_source: None,
         fc_hz: fc,
         fc_std_error: se(0),
         diffusion: d,

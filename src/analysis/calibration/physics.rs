@@ -19,7 +19,7 @@
 //! Errors: first-order propagation from the fit's covariance of `(fc, D)`; the bead
 //! diameter, temperature and viscosity are taken as exact. O(1).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::analysis::simulate::BOLTZMANN_J_PER_K;
 
@@ -41,7 +41,7 @@ pub fn faxen_factor(radius: f64, height: f64) -> f64 {
 }
 
 /// The trap's physics from a fit.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Physics {
     /// Viscosity used, Pa s.
     pub viscosity_pa_s: f64,
@@ -57,7 +57,7 @@ pub struct Physics {
 }
 
 /// The sensitivities of a volt trace.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Sensitivity {
     /// Displacement sensitivity `sqrt(D_phys / D_volts)`, um/V.
     pub rd_um_per_v: f64,

@@ -138,7 +138,11 @@ impl Options {
         } else {
             samples
         };
-        validate_allan(&self.allan, after)
+        validate_allan(&self.allan, after)?;
+        if let Some(c) = &self.calibration {
+            c.validate(samples, rate_hz)?;
+        }
+        Ok(())
     }
 }
 
