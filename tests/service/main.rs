@@ -5,6 +5,7 @@
 //! One binary instead of one per file keeps the link step of `cargo test` short.
 
 mod allan_family_api;
+mod calibration_api;
 mod cli_analyze;
 mod dashboard_routes;
 mod drift_compensation;

@@ -1,0 +1,135 @@
+//! Trap calibration where a user meets it: `POST /v1/analyze` with the `calibration` option
+//! on a simulated volt trace (the report's `calibration` section against the simulation's
+//! truth), a fit range beyond Nyquist refused at submit (422 naming the option), a spectrum
+//! with no corner below Nyquist failing the job (422 with the reason), and
+//! `driftlab analyze --calibrate` without a bead diameter (one-line error, non-zero exit).
+
+use crate::service_support as support;
+
+use std::process::Command;
+
+use driftlab::analysis::calibration::physics;
+use driftlab::analysis::simulate::{CalibrationTrace, simulate_calibration_trace};
+use serde_json::{Value, json};
+use support::*;
+
+const RATE: f64 = 100_000.0;
+const NM_PER_V: f64 = 800.0;
+
+fn truth() -> CalibrationTrace {
+    let eta = physics::water_viscosity_pa_s(20.0);
+    CalibrationTrace {
+        rate_hz: RATE,
+        kappa_pn_per_nm: 0.05,
+        gamma_kg_per_s: 3.0 * std::f64::consts::PI * eta * 1e-6,
+        temperature_k: 20.0 + physics::ZERO_CELSIUS_K,
+        nm_per_v: NM_PER_V,
+        diode: None,
+    }
+}
+
+fn escape(text: &str) -> String {
+    text.bytes()
+        .map(|b| match b {
+            b'a'..=b'z' | b'A'..=b'Z' | b'0'..=b'9' | b'-' | b'_' | b'.' => (b as char).to_string(),
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
+}
+
+async fn analyze(srv: &TestServer, volts: &[f64], options: &Value) -> reqwest::Response {
+    let query = format!(
+        "/v1/analyze?rate_hz={RATE}&unit=V&scale_nm_per_v={NM_PER_V}&options={}",
+        escape(&options.to_string())
+    );
+    srv.client
+        .post(srv.url(&query))
+        .header("content-type", "application/octet-stream")
+        .body(f64_bytes(volts))
+        .send()
+        .await
+        .expect("request")
+}
+
+#[tokio::test]
+async fn a_job_with_calibration_reports_the_trap() {
+    let srv = TestServer::start().await;
+    let p = truth();
+    let volts = simulate_calibration_trace(&p, 1 << 17, 7);
+    let options = json!({"calibration": {
+        "bead_diameter_um": 1.0, "diode": "none", "aliasing": true,
+        "fit_range_hz": [100.0, 45000.0], "bias_correction": true
+    }});
+    let resp = analyze(&srv, &volts, &options).await;
+    assert_eq!(resp.status(), 200);
+    let report: Value = resp.json().await.expect("json");
+    let c = &report["calibration"];
+    assert_eq!(c["scale_source"], "trace", "{c}");
+    assert_eq!(c["signal_unit"], "V");
+    // Within 5 standard errors of the simulation's truth (a check of the wiring; coverage
+    // is tested in the engine's calibration_recovery).
+    let near = |got: &Value, se: &Value, want: f64| {
+        let (g, s) = (got.as_f64().unwrap(), se.as_f64().unwrap());
+        assert!((g - want).abs() <= 5.0 * s, "{g} +- {s} vs {want}");
+    };
+    near(&c["fc_hz"], &c["fc_std_error"], p.fc_hz());
+    near(
+        &c["diffusion"],
+        &c["diffusion_std_error"],
+        p.diffusion_v2_per_s(),
+    );
+    let s = &c["sensitivity"];
+    near(&s["rd_um_per_v"], &s["rd_std_error"], NM_PER_V / 1e3);
+    let k = &c["physics"];
+    near(
+        &k["kappa_pn_per_nm"],
+        &k["kappa_std_error"],
+        p.kappa_pn_per_nm,
+    );
+    let n = c["spectrum"]["frequency_hz"].as_array().unwrap().len();
+    assert!(n > 100);
+    assert_eq!(c["spectrum"]["model"].as_array().unwrap().len(), n);
+    assert_eq!(c["spectrum"]["residual"].as_array().unwrap().len(), n);
+    srv.stop().await;
+}
+
+#[tokio::test]
+async fn a_fit_range_beyond_nyquist_is_a_422() {
+    let srv = TestServer::start().await;
+    let volts = simulate_calibration_trace(&truth(), 1 << 14, 1);
+    let options =
+        json!({"calibration": {"bead_diameter_um": 1.0, "fit_range_hz": [100.0, 60000.0]}});
+    let resp = analyze(&srv, &volts, &options).await;
+    assert_problem(resp, 422, &["calibration.fit_range_hz", "fs/2 = 50000"]).await;
+    let options = json!({"calibration": {"bead_diameter_um": 1.0, "points_per_block": 5000}});
+    let resp = analyze(&srv, &volts, &options).await;
+    assert_problem(resp, 422, &["calibration.points_per_block", "blocks"]).await;
+    srv.stop().await;
+}
+
+#[tokio::test]
+async fn a_corner_frequency_near_nyquist_fails_the_job_with_a_422() {
+    let srv = TestServer::start().await;
+    // A stiff trap: fc = 35 kHz at 100 kHz sampling, above a quarter of the rate.
+    let p = CalibrationTrace {
+        kappa_pn_per_nm: 35_000.0 * std::f64::consts::TAU * truth().gamma_kg_per_s * 1e3,
+        ..truth()
+    };
+    let volts = simulate_calibration_trace(&p, 1 << 16, 3);
+    let options =
+        json!({"calibration": {"bead_diameter_um": 1.0, "diode": "none", "aliasing": true}});
+    let resp = analyze(&srv, &volts, &options).await;
+    assert_problem(resp, 422, &["calibration failed", "Nyquist"]).await;
+    srv.stop().await;
+}
+
+#[test]
+fn calibrate_without_a_bead_diameter_is_a_cli_error() {
+    let out = Command::new(env!("CARGO_BIN_EXE_driftlab"))
+        .args(["analyze", "missing.f64", "--rate-hz", "1000", "--calibrate"])
+        .output()
+        .expect("run driftlab");
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--bead-diameter-um"), "{stderr}");
+}
