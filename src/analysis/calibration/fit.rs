@@ -17,7 +17,9 @@
 //! `J^T J`) on the analytic Jacobian of [`super::model`], from several starts of the diode
 //! parameters (the chi-squared surface in `f_diode` is flat and has local minima when the
 //! corner frequency is far below the fit range's end); the lowest minimum is kept. Steps that
-//! would leave `fc, D, f_diode > 0`, `0 <= alpha <= 1` are refused (more damping).
+//! would leave `fc, D, f_diode > 0`, `0 <= alpha <= 1` are refused (more damping). On a
+//! spectrum of more than [`COARSE_BLOCKS`] blocks the starts are tried on the spectrum
+//! re-blocked to about that many, and the best minimum is refined on the full spectrum.
 //! Standard errors: square roots of the diagonal of `(J^T W J)^-1` at the minimum (the
 //! weights taken as known, as `scipy.optimize.curve_fit(absolute_sigma=True)` does).
 //!
@@ -37,6 +39,29 @@ pub const MAX_ITERATIONS: usize = 500;
 /// The fitted corner frequency must lie below this fraction of the Nyquist frequency: above
 /// it the aliased spectrum is nearly flat over the band and `fc` is not determined.
 pub const MAX_FC_OVER_NYQUIST: f64 = 0.5;
+
+/// Blocks above which the starts are searched on a coarser blocking.
+pub const COARSE_BLOCKS: usize = 512;
+
+/// The spectrum re-blocked to at most about `target` blocks (consecutive blocks merged), or
+/// `None` when it is already that short.
+fn coarsen(spectrum: &BlockedSpectrum, target: usize) -> Option<BlockedSpectrum> {
+    let n = spectrum.power.len();
+    if n <= target {
+        return None;
+    }
+    let group = n.div_ceil(target);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let full = n / group * group;
+    Some(BlockedSpectrum {
+        frequency_hz: spectrum.frequency_hz[..full]
+            .chunks(group)
+            .map(mean)
+            .collect(),
+        power: spectrum.power[..full].chunks(group).map(mean).collect(),
+        points_per_block: spectrum.points_per_block * group,
+    })
+}
 
 /// The result of a spectrum fit.
 #[derive(Debug, Clone, PartialEq)]
@@ -218,13 +243,20 @@ pub fn fit_spectrum(
             .collect(),
         _ => vec![vec![fc0, d0]],
     };
+    // The starts are searched on a coarser blocking when the spectrum is long (the minimum
+    // moves little, and each run costs O(n)); the best is then refined on the full one.
+    let coarse = coarsen(spectrum, COARSE_BLOCKS);
+    let search = coarse.as_ref().unwrap_or(spectrum);
     let mut best: Option<(Vec<f64>, f64, usize)> = None;
     for start in &starts {
-        if let Some(run) = levenberg_marquardt(model, spectrum, start)
+        if let Some(run) = levenberg_marquardt(model, search, start)
             && best.as_ref().is_none_or(|b| run.1 < b.1)
         {
             best = Some(run);
         }
+    }
+    if coarse.is_some() {
+        best = best.and_then(|b| levenberg_marquardt(model, spectrum, &b.0));
     }
     let (params, chi2, iterations) = best.ok_or_else(|| {
         calibration_error(format!(
