@@ -86,7 +86,7 @@ pub fn simulate_calibration_trace(p: &CalibrationTrace, n: usize, seed: u64) -> 
         // The inverse needs a real DC (and Nyquist) bin; rounding may leave a tiny
         // imaginary part.
         spectrum[0].im = 0.0;
-        if n % 2 == 0 {
+        if n.is_multiple_of(2) {
             spectrum[n / 2].im = 0.0;
         }
         inverse
