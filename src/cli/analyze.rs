@@ -94,7 +94,7 @@ pub struct AnalyzeArgs {
     #[arg(long, value_name = "ETA")]
     pub viscosity_pa_s: Option<f64>,
     /// Fit range of --calibrate, Hz (default 100,23000 clipped to fs/2).
-    #[arg(long, value_name = "LO,HI", value_delimiter = ',', num_args = 2)]
+    #[arg(long, value_name = "LO,HI", value_delimiter = ',')]
     pub fit_range_hz: Option<Vec<f64>>,
     /// Periodogram points per block for --calibrate.
     #[arg(long, value_name = "N", default_value_t = 100)]
@@ -229,11 +229,21 @@ impl AnalyzeArgs {
         let bead_diameter_um = self
             .bead_diameter_um
             .ok_or("--calibrate needs --bead-diameter-um")?;
+        let fit_range_hz = match self.fit_range_hz.as_deref() {
+            None => None,
+            Some(&[lo, hi]) => Some([lo, hi]),
+            Some(other) => {
+                return Err(format!(
+                    "--fit-range-hz: expected LO,HI (two numbers), got {} values",
+                    other.len()
+                ));
+            }
+        };
         Ok(Some(CalibrationOptions {
             bead_diameter_um,
             temperature_c: self.temperature_c,
             viscosity_pa_s: self.viscosity_pa_s,
-            fit_range_hz: self.fit_range_hz.as_ref().map(|r| [r[0], r[1]]),
+            fit_range_hz,
             points_per_block: self.points_per_block,
             diode: match self.diode {
                 DiodeArg::Fitted => Diode::Fitted,
