@@ -166,7 +166,13 @@ fn preprocessing_and_identification() {
     // The same stage with the fused two-thread preprocessing (`stationarity::prepare`).
     for _ in 0..3 {
         let (c0, t0) = (process_cpu_s().unwrap_or(f64::NAN), Instant::now());
-        let p = driftlab::analysis::stationarity::prepare(&raw, 20, 0.05).unwrap();
+        let p = driftlab::analysis::stationarity::prepare(
+            &raw,
+            20,
+            0.05,
+            driftlab::analysis::interrupt::Interrupt::NEVER,
+        )
+        .unwrap();
         black_box(normality(&p.moments, 0.05).unwrap());
         let (c1, t1) = (
             process_cpu_s().unwrap_or(f64::NAN),

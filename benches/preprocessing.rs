@@ -15,6 +15,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use common::{HostWatch, thread_cpu_s};
+use driftlab::analysis::interrupt::Interrupt;
 use driftlab::analysis::moments::moments;
 use driftlab::analysis::spectrum::welch;
 use driftlab::analysis::stationarity::{SegmentStatistic, prepare, remove_mean, runs_test};
@@ -121,7 +122,7 @@ fn main() {
     report(
         "the same by prepare() (2 threads)",
         time(|| {
-            black_box(prepare(black_box(&x), 20, 0.05).ok());
+            black_box(prepare(black_box(&x), 20, 0.05, Interrupt::NEVER).ok());
         }),
     );
     report(

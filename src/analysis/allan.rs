@@ -73,11 +73,12 @@ mod totdev;
 use serde::{Deserialize, Serialize};
 
 use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 pub use ci::chi2_interval;
 pub use deviation::{Deviation, deviation_factors};
 pub use edf::greenhall_edf;
-pub use family::{DeviationCurve, allan_family, allan_family_pair};
+pub use family::{DeviationCurve, allan_family, allan_family_interruptible, allan_family_pair};
 pub use totdev::totdev_edf;
 
 use phase::{PhaseStore, Prepared};
@@ -280,7 +281,15 @@ pub fn overlapping_adev(
     opts: &AllanOptions,
 ) -> Result<AllanCurve, AnalysisError> {
     validate(x, rate_hz, opts)?;
-    curve(x, rate_hz, kind, opts, true, &mut AllanBuffers::default())
+    curve(
+        x,
+        rate_hz,
+        kind,
+        opts,
+        true,
+        &mut AllanBuffers::default(),
+        Interrupt::NEVER,
+    )
 }
 
 /// Memory one Allan curve leaves for the next: the phase store's buffer (8 bytes per phase
@@ -292,16 +301,18 @@ pub struct AllanBuffers {
 }
 
 /// [`overlapping_adev`], building the phase in `buffers` when they are large enough and
-/// leaving its own there for the next curve. The curve is the same either way.
+/// leaving its own there for the next curve, and stopping with `Cancelled` when `interrupt`
+/// is raised. The curve is the same either way.
 pub fn overlapping_adev_reusing(
     x: &[f64],
     rate_hz: f64,
     kind: DataKind,
     opts: &AllanOptions,
     buffers: &mut AllanBuffers,
+    interrupt: Interrupt,
 ) -> Result<AllanCurve, AnalysisError> {
     validate(x, rate_hz, opts)?;
-    curve(x, rate_hz, kind, opts, true, buffers)
+    curve(x, rate_hz, kind, opts, true, buffers, interrupt)
 }
 
 /// The overlapping Allan deviations of two traces of the same rate (e.g. before and after
@@ -316,7 +327,17 @@ pub fn overlapping_adev_pair(
 ) -> Result<(AllanCurve, AllanCurve), AnalysisError> {
     validate(a, rate_hz, opts)?;
     validate(b, rate_hz, opts)?;
-    let one = |x: &[f64]| curve(x, rate_hz, kind, opts, false, &mut AllanBuffers::default());
+    let one = |x: &[f64]| {
+        curve(
+            x,
+            rate_hz,
+            kind,
+            opts,
+            false,
+            &mut AllanBuffers::default(),
+            Interrupt::NEVER,
+        )
+    };
     let (ca, cb) = std::thread::scope(|scope| {
         let handle = scope.spawn(|| one(b));
         let ca = one(a);
@@ -418,7 +439,8 @@ pub(crate) fn averaging_factors_up_to(
 
 /// One curve; on two threads when `parallel` (the lag-1 noise identification runs while
 /// the phase store is built, then the Allan sums are split). The phase store is built in
-/// `buffers` and left there. The result depends on neither.
+/// `buffers` and left there. The result depends on neither. `interrupt` is polled every
+/// [`POLL_STRIDE`] phase points of the one-thread build and between the steps of the other.
 fn curve(
     x: &[f64],
     rate_hz: f64,
@@ -426,7 +448,9 @@ fn curve(
     opts: &AllanOptions,
     parallel: bool,
     buffers: &mut AllanBuffers,
+    interrupt: Interrupt,
 ) -> Result<AllanCurve, AnalysisError> {
+    interrupt.check()?;
     let prep = Prepared::new(x, kind)?;
     let np = kind.phase_points(x.len());
     let ms = averaging_factors(&opts.taus, np)?;
@@ -442,7 +466,7 @@ fn curve(
     let wanted: Vec<bool> = (0..n_taus)
         .map(|i| given[i].is_none() && !keep_previous(i))
         .collect();
-    let lag1 = || noise_id::identify_lag1(x, &prep, kind, &ms, &wanted);
+    let lag1 = || noise_id::identify_lag1(x, &prep, kind, &ms, &wanted, interrupt);
     let spare = buffers.store.take();
     let (store, sums, mut identified) = if !parallel {
         // One thread: the near Allan sums run inside the build, on the newest points while
@@ -451,11 +475,24 @@ fn curve(
         let mut lag = noise_id::Lag1Stream::new(x.len(), &prep, kind, &ms, &wanted);
         // Phase point `k` of frequency data needs the samples `..k - 1`.
         let lead = usize::from(kind == DataKind::Frequency);
+        // The build cannot be left early, so once interrupted the visits do nothing and the
+        // (cheap) rest of the build runs out.
+        let (mut stopped, mut since_poll) = (false, 0);
         let store = PhaseStore::build_visiting(x, kind, &prep, spare, &mut |points| {
-            fused.advance(points);
-            lag.feed(x, points.len() - lead);
+            since_poll += points.len();
+            if since_poll >= POLL_STRIDE {
+                since_poll = 0;
+                stopped = stopped || interrupt.is_raised();
+            }
+            if !stopped {
+                fused.advance(points);
+                lag.feed(x, points.len() - lead);
+            }
         });
-        let sums = fused.finish(&store);
+        if stopped {
+            return Err(AnalysisError::Cancelled);
+        }
+        let sums = fused.finish(&store, interrupt);
         (store, sums, lag.finish(x))
     } else if x.len() >= PARALLEL_MIN_SAMPLES {
         let (store, identified) = std::thread::scope(|scope| {
@@ -467,13 +504,16 @@ fn curve(
                 .unwrap_or_else(|p| std::panic::resume_unwind(p));
             (store, identified)
         });
-        let sums = sums::allan_sums(&store, &ms, true);
+        interrupt.check()?;
+        let sums = sums::allan_sums(&store, &ms, true, interrupt);
         (store, sums, identified)
     } else {
         let store = PhaseStore::build(x, kind, &prep, spare);
-        let sums = sums::allan_sums(&store, &ms, true);
+        interrupt.check()?;
+        let sums = sums::allan_sums(&store, &ms, true, interrupt);
         (store, sums, lag1())
     };
+    interrupt.check()?;
     debug_assert_eq!(store.len(), np);
     noise_id::identify_few_points(&store, &sums, &wanted, &mut identified);
     let mut points = Vec::with_capacity(n_taus);

@@ -177,6 +177,7 @@ mod tests {
     use super::*;
     use crate::analysis::ArmaModel;
     use crate::analysis::correlation::demeaned_lag_sums_checked;
+    use crate::analysis::interrupt::Interrupt;
     use crate::analysis::simulate::simulate_arma;
 
     /// `sum_{t>=k} (r_t - m)(r_{t-k} - m)` in i128 fixed point: each product exact, one
@@ -234,7 +235,7 @@ mod tests {
         let h = 20;
         for offset in [0.0, 3.7] {
             let x = series(1_000_000, &[0.7358, 0.01263], &[0.1592], offset);
-            let (mean, sums) = demeaned_lag_sums_checked(&x, 30).unwrap();
+            let (mean, sums) = demeaned_lag_sums_checked(&x, 30, Interrupt::NEVER).unwrap();
             for phi in [vec![0.85], vec![0.87, -0.12], vec![0.89, -0.14, 0.02]] {
                 let head: Vec<f64> = (0..phi.len()).map(|t| 1.5 - t as f64).collect();
                 let want = exact_demeaned_sums(&residuals(&x, &phi, &head), h);
@@ -256,17 +257,17 @@ mod tests {
     fn declines_when_the_identity_would_lose_precision_or_does_not_apply() {
         // A random walk fitted by AR(1) with phi near 1: residuals far smaller than the series.
         let x = series(100_000, &[0.99999], &[], 0.0);
-        let (mean, sums) = demeaned_lag_sums_checked(&x, 30).unwrap();
+        let (mean, sums) = demeaned_lag_sums_checked(&x, 30, Interrupt::NEVER).unwrap();
         assert!(ArResidualSums::new(&x, mean, &sums, &[0.99999], 20).is_none());
         // Lag sums too short for p + max_lag, no AR part, a series too short.
         assert!(ArResidualSums::new(&x, mean, &sums[..22], &[0.5, 0.1], 20).is_none());
         assert!(ArResidualSums::new(&x, mean, &sums, &[], 20).is_none());
         let short = &x[..40];
-        let (m, s) = demeaned_lag_sums_checked(short, 30).unwrap();
+        let (m, s) = demeaned_lag_sums_checked(short, 30, Interrupt::NEVER).unwrap();
         assert!(ArResidualSums::new(short, m, &s, &[0.5], 20).is_none());
         // A head of the wrong length.
         let y = series(10_000, &[0.5], &[], 0.0);
-        let (m, s) = demeaned_lag_sums_checked(&y, 30).unwrap();
+        let (m, s) = demeaned_lag_sums_checked(&y, 30, Interrupt::NEVER).unwrap();
         let sums = ArResidualSums::new(&y, m, &s, &[0.5], 20).unwrap();
         assert!(sums.finish(&[]).is_none());
     }

@@ -34,6 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use super::AnalysisError;
 use super::ar::durbin_levinson;
+use super::interrupt::{Interrupt, POLL_STRIDE};
 
 mod kernels;
 
@@ -94,7 +95,7 @@ pub(crate) fn demeaned_autocovariance_checked(
     x: &[f64],
     max_lag: usize,
 ) -> Result<Vec<f64>, AnalysisError> {
-    let (_, sums) = demeaned_lag_sums_checked(x, max_lag)?;
+    let (_, sums) = demeaned_lag_sums_checked(x, max_lag, Interrupt::NEVER)?;
     Ok(sums_to_autocovariance(&sums, x.len()))
 }
 
@@ -106,11 +107,13 @@ pub(crate) fn sums_to_autocovariance(sums: &[f64], n: usize) -> Vec<f64> {
 
 /// The sample mean and the raw demeaned lag-product sums `S_0..S_max_lag`, with the checks
 /// of [`acf`].
+/// Stops with `Cancelled` when `interrupt` is raised (polled between blocks).
 pub(crate) fn demeaned_lag_sums_checked(
     x: &[f64],
     max_lag: usize,
+    interrupt: Interrupt,
 ) -> Result<(f64, Vec<f64>), AnalysisError> {
-    demeaned_lag_sums_checked_with(x, max_lag, worker_count(x.len()))
+    demeaned_lag_sums_checked_with(x, max_lag, worker_count(x.len()), interrupt)
 }
 
 /// [`demeaned_lag_sums_checked`] on at most `workers` threads.
@@ -118,6 +121,7 @@ pub(crate) fn demeaned_lag_sums_checked_with(
     x: &[f64],
     max_lag: usize,
     workers: usize,
+    interrupt: Interrupt,
 ) -> Result<(f64, Vec<f64>), AnalysisError> {
     if x.len() < 2 {
         return Err(AnalysisError::TooFewSamples {
@@ -130,7 +134,10 @@ pub(crate) fn demeaned_lag_sums_checked_with(
     if !mean.is_finite() {
         return Err(non_finite());
     }
-    let sums = lag_product_sums_with(x, mean, max_lag, workers);
+    interrupt.check()?;
+    let sums = lag_product_sums_with(x, mean, max_lag, workers, interrupt);
+    // The block loops stop early once interrupted; their partial sums are dropped here.
+    interrupt.check()?;
     let c0 = sums[0] / x.len() as f64;
     if !c0.is_finite() {
         return Err(non_finite());
@@ -239,15 +246,17 @@ fn sum_lanes(x: &[f64]) -> f64 {
 /// Raw lag-product sums `S_k = sum_{t=k}^{N-1} (x_t - mean)(x_{t-k} - mean)`, k = 0..max_lag.
 /// Lags at or beyond N give 0.
 pub(crate) fn lag_product_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
-    lag_product_sums_with(x, mean, max_lag, worker_count(x.len()))
+    lag_product_sums_with(x, mean, max_lag, worker_count(x.len()), Interrupt::NEVER)
 }
 
-/// [`lag_product_sums`] on at most `workers` threads.
+/// [`lag_product_sums`] on at most `workers` threads; once `interrupt` is raised the block
+/// loops stop and the sums are partial (the caller checks it).
 pub(crate) fn lag_product_sums_with(
     x: &[f64],
     mean: f64,
     max_lag: usize,
     workers: usize,
+    interrupt: Interrupt,
 ) -> Vec<f64> {
     let n = x.len();
     let mut out = vec![0.0; max_lag + 1];
@@ -256,9 +265,9 @@ pub(crate) fn lag_product_sums_with(
     }
     let eff = max_lag.min(n - 1);
     let sums = if eff <= DIRECT_MAX_LAG {
-        direct_lag_sums_with(x, mean, eff, workers)
+        direct_lag_sums_with(x, mean, eff, workers, interrupt)
     } else {
-        fft_lag_sums_with(x, mean, eff, workers)
+        fft_lag_sums_with(x, mean, eff, workers, interrupt)
     };
     out[..=eff].copy_from_slice(&sums);
     out
@@ -266,12 +275,20 @@ pub(crate) fn lag_product_sums_with(
 
 /// Direct O(N L) lag sums, block by block (two threads for long series).
 pub fn direct_lag_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
-    direct_lag_sums_with(x, mean, max_lag, worker_count(x.len()))
+    direct_lag_sums_with(x, mean, max_lag, worker_count(x.len()), Interrupt::NEVER)
 }
 
-fn direct_lag_sums_with(x: &[f64], mean: f64, max_lag: usize, workers: usize) -> Vec<f64> {
+fn direct_lag_sums_with(
+    x: &[f64],
+    mean: f64,
+    max_lag: usize,
+    workers: usize,
+    interrupt: Interrupt,
+) -> Vec<f64> {
     let n = x.len();
-    let parts = split_work(workers, n, |r| direct_lag_sums_range(x, mean, max_lag, r));
+    let parts = split_work(workers, n, |r| {
+        direct_lag_sums_range(x, mean, max_lag, r, interrupt)
+    });
     let mut totals = vec![0.0; max_lag + 1];
     for part in parts {
         for (t, p) in totals.iter_mut().zip(&part) {
@@ -288,6 +305,7 @@ fn direct_lag_sums_range(
     mean: f64,
     max_lag: usize,
     range: std::ops::Range<usize>,
+    interrupt: Interrupt,
 ) -> Vec<f64> {
     // Lags are summed in groups of LAG_GROUP, so pad the count up to a whole group.
     let groups = (max_lag + 1).div_ceil(LAG_GROUP);
@@ -303,7 +321,10 @@ fn direct_lag_sums_range(
     {
         *dst = v - mean;
     }
-    for block in x[range].chunks(DIRECT_BLOCK) {
+    for (i, block) in x[range].chunks(DIRECT_BLOCK).enumerate() {
+        if (i * DIRECT_BLOCK).is_multiple_of(POLL_STRIDE) && interrupt.is_raised() {
+            break;
+        }
         let b = block.len();
         for (dst, &v) in buf[width..width + b].iter_mut().zip(block) {
             *dst = v - mean;
@@ -435,10 +456,16 @@ impl LagSumStream {
 
 /// Blocked FFT lag sums for lags 0..=max_lag (requires max_lag < N).
 pub fn fft_lag_sums(x: &[f64], mean: f64, max_lag: usize) -> Vec<f64> {
-    fft_lag_sums_with(x, mean, max_lag, worker_count(x.len()))
+    fft_lag_sums_with(x, mean, max_lag, worker_count(x.len()), Interrupt::NEVER)
 }
 
-fn fft_lag_sums_with(x: &[f64], mean: f64, max_lag: usize, workers: usize) -> Vec<f64> {
+fn fft_lag_sums_with(
+    x: &[f64],
+    mean: f64,
+    max_lag: usize,
+    workers: usize,
+    interrupt: Interrupt,
+) -> Vec<f64> {
     let n = x.len();
     let block = FFT_MIN_BLOCK
         .min(n.next_power_of_two())
@@ -451,7 +478,7 @@ fn fft_lag_sums_with(x: &[f64], mean: f64, max_lag: usize, workers: usize) -> Ve
     let inv = planner.plan_fft_inverse(m);
     // Power and cross spectra are sums over blocks, so block ranges can run in parallel.
     let parts = split_work(workers, n_blocks, |blocks| {
-        block_spectra(x, mean, block, blocks, fwd.as_ref())
+        block_spectra(x, mean, block, blocks, fwd.as_ref(), interrupt)
     });
     let zero = Complex::new(0.0, 0.0);
     let mut total = vec![zero; bins];
@@ -482,6 +509,7 @@ fn block_spectra(
     block: usize,
     blocks: std::ops::Range<usize>,
     fwd: &dyn realfft::RealToComplex<f64>,
+    interrupt: Interrupt,
 ) -> (Vec<f64>, Vec<Complex<f64>>) {
     let m = 2 * block;
     let bins = m / 2 + 1;
@@ -495,6 +523,9 @@ fn block_spectra(
     let (mut power_tot, mut cross_tot) = (vec![0.0; bins], vec![zero; bins]);
     let last = (blocks.end + 1).min(n_blocks); // one past the last block transformed
     for b in blocks.start..last {
+        if interrupt.is_raised() {
+            break;
+        }
         let chunk = &x[b * block..((b + 1) * block).min(x.len())];
         for (dst, &v) in input.iter_mut().zip(chunk) {
             *dst = v - mean;
@@ -634,7 +665,7 @@ mod tests {
         let mean = accurate_mean(&x);
         let d = direct_lag_sums(&x, mean, 30);
         let f = fft_lag_sums(&x, mean, 300);
-        let single = direct_lag_sums_range(&x, mean, 30, 0..n);
+        let single = direct_lag_sums_range(&x, mean, 30, 0..n, Interrupt::NEVER);
         for k in [0usize, 1, 7, 29, 30] {
             let want: f64 = (k..n).map(|t| (x[t] - mean) * (x[t - k] - mean)).sum();
             assert!(

@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
 use super::correlation::demeaned_lag_sums_checked;
+use super::interrupt::Interrupt;
 
 /// Ljung-Box portmanteau test at one lag.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -40,7 +41,7 @@ pub struct LjungBox {
 pub fn ljung_box(residuals: &[f64], lags: &[usize], model_df: usize) -> Vec<LjungBox> {
     let n = residuals.len();
     let max_lag = ljung_box_max_lag(lags, n);
-    let sums = demeaned_lag_sums_checked(residuals, max_lag)
+    let sums = demeaned_lag_sums_checked(residuals, max_lag, Interrupt::NEVER)
         .ok()
         .map(|(_, s)| s);
     ljung_box_from_sums(sums.as_deref(), n, lags, model_df)

@@ -15,6 +15,7 @@ pub mod correlation;
 pub mod cpu;
 pub mod drift;
 pub mod error;
+pub mod interrupt;
 pub mod kalman;
 pub mod likelihood;
 pub mod ljung_box;

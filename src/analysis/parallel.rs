@@ -8,7 +8,8 @@
 //! Contract of [`run_jobs`]: jobs are taken in queue order; every job, including those that
 //! running jobs queue (at the back), runs exactly once unless the run is stopped. With one
 //! worker everything runs on the calling thread. The calling thread hands each message
-//! to `collect` as it arrives; the first `Err` sets the cancel flag (long jobs poll it via
+//! to `collect` as it arrives, and calls `idle` whenever it has waited [`IDLE_POLL`] for one
+//! (with one worker, between jobs); the first `Err` of either sets the cancel flag (long jobs poll it via
 //! [`Queue::cancel_flag`] and return early), no further job starts, and that error is
 //! returned once the running jobs have returned. A worker waits while the queue is empty
 //! but a running job may still queue more, and ends when none can.
@@ -19,6 +20,12 @@
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Condvar, Mutex, mpsc};
+use std::time::Duration;
+
+/// How long the calling thread waits for a message before it calls `idle`: the caller's
+/// own stop signal is seen this soon, and the running jobs stop at their next poll of the
+/// cancel flag.
+pub(crate) const IDLE_POLL: Duration = Duration::from_millis(50);
 
 /// The queue the jobs see: they can queue more jobs and watch the cancel flag.
 pub(crate) struct Queue<J> {
@@ -95,12 +102,14 @@ impl<J> Queue<J> {
 
 /// Runs `jobs`, and every job they queue, on `workers` threads (the calling thread when
 /// `workers <= 1`). `run(job, queue)` does one job and returns its messages; `collect`
-/// receives them on the calling thread. See the module doc for the stopping rule.
+/// receives them on the calling thread, and `idle` is called there while it waits. See the
+/// module doc for the stopping rule.
 pub(crate) fn run_jobs<J, M, E>(
     jobs: impl IntoIterator<Item = J>,
     workers: usize,
     run: impl Fn(J, &Queue<J>) -> Vec<M> + Sync,
     mut collect: impl FnMut(M) -> Result<(), E>,
+    mut idle: impl FnMut() -> Result<(), E>,
 ) -> Result<(), E>
 where
     J: Send,
@@ -109,6 +118,10 @@ where
     let queue = Queue::new(jobs);
     if workers <= 1 {
         while let Some(job) = queue.take() {
+            if let Err(e) = idle() {
+                queue.stop();
+                return Err(e);
+            }
             let msgs = run(job, &queue);
             queue.finished();
             for msg in msgs {
@@ -138,8 +151,13 @@ where
             });
         }
         drop(tx);
-        for msg in rx {
-            if let Err(e) = collect(msg) {
+        loop {
+            let step = match rx.recv_timeout(IDLE_POLL) {
+                Ok(msg) => collect(msg),
+                Err(mpsc::RecvTimeoutError::Timeout) => idle(),
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            };
+            if let Err(e) = step {
                 outcome = Err(e);
                 queue.stop();
                 break;
@@ -169,6 +187,7 @@ mod tests {
                 seen.push(n);
                 Ok(())
             },
+            || Ok(()),
         );
         assert!(r.is_ok());
         seen.sort_unstable();
@@ -194,6 +213,7 @@ mod tests {
                     got += 1;
                     if got == 3 { Err("stop") } else { Ok(()) }
                 },
+                || Ok(()),
             );
             assert_eq!(r, Err("stop"));
             assert_eq!(got, 3, "{workers} workers");
@@ -215,7 +235,37 @@ mod tests {
                 vec![n]
             },
             |n| if n == 0 { Err(n) } else { Ok(()) },
+            || Ok(()),
         );
         assert_eq!(r, Err(0));
+    }
+
+    #[test]
+    fn an_idle_error_stops_jobs_that_never_report() {
+        for workers in [1, 2] {
+            let mut idles = 0;
+            let r: Result<(), &str> = run_jobs(
+                [0u32, 1, 2],
+                workers,
+                |_, q| {
+                    // Runs until the run is stopped, as a long job polling the flag does.
+                    while workers > 1 && !q.cancel_flag().load(Ordering::Relaxed) {
+                        std::thread::yield_now();
+                    }
+                    Vec::<u32>::new()
+                },
+                |_| Ok(()),
+                || {
+                    idles += 1;
+                    if idles == 2 {
+                        Err("interrupted")
+                    } else {
+                        Ok(())
+                    }
+                },
+            );
+            assert_eq!(r, Err("interrupted"), "{workers} workers");
+            assert_eq!(idles, 2);
+        }
     }
 }

@@ -31,6 +31,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind};
 use crate::analysis::drift::{self, DriftKind, DriftReport};
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 use crate::analysis::kalman::{self, KalmanOptions};
 use crate::analysis::moments::{self, Moments, Normality};
 use crate::analysis::selection::{self, Identification, SelectionOptions};
@@ -97,7 +98,12 @@ impl Control<'static> {
     }
 }
 
-impl Control<'_> {
+impl<'a> Control<'a> {
+    /// The cancellation signal for the loops inside a stage.
+    pub fn interrupt(&self) -> Interrupt<'a> {
+        Interrupt::new(self.cancelled)
+    }
+
     /// Reports `fraction` (0..1) of `stage` and fails if the caller has cancelled.
     fn checkpoint(&self, stage: Stage, fraction: f64) -> Result<(), AnalysisError> {
         if (self.cancelled)() {
@@ -418,7 +424,8 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     options.validate(trace.samples.len(), trace.rate_hz)?;
 
     control.checkpoint(Stage::Preprocessing, 0.0)?;
-    let (preprocessing, mut series) = preprocess(&trace.samples, &options.preprocessing)?;
+    let (preprocessing, mut series) =
+        preprocess(&trace.samples, &options.preprocessing, control.interrupt())?;
     timings.preprocessing_s = started.elapsed().as_secs_f64();
 
     // Steps 2-6. The filter overwrites the working copy with the compensated trace, so the
@@ -438,6 +445,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             DataKind::Frequency,
             &options.allan,
             buffers,
+            control.interrupt(),
         )
     };
     // The rest of the family, each with its own phase store next to ADEV's.
@@ -452,12 +460,13 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         if extra.is_empty() {
             return Ok(Vec::new());
         }
-        allan::allan_family(
+        allan::allan_family_interruptible(
             x,
             trace.rate_hz,
             DataKind::Frequency,
             &options.allan,
             &extra,
+            control.interrupt(),
         )
     };
     let before_curve = |x: &[f64]| {
@@ -498,6 +507,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
                     &identification,
                     &options.compensation,
                     trace.rate_hz,
+                    control.interrupt(),
                 )?),
             ),
         };
@@ -586,6 +596,7 @@ enum BeforeCurve<'scope> {
 fn preprocess(
     raw: &[f64],
     options: &PreprocessingOptions,
+    interrupt: Interrupt,
 ) -> Result<(Preprocessing, Vec<f64>), AnalysisError> {
     // The runs tests look at the demeaned series, so that the mean-square statistic follows
     // the variance of the fluctuation rather than the square of a constant offset. The
@@ -597,7 +608,7 @@ fn preprocess(
         demeaned,
         runs_mean,
         runs_mean_square,
-    } = stationarity::prepare(raw, options.segments, options.runs_alpha)?;
+    } = stationarity::prepare(raw, options.segments, options.runs_alpha, interrupt)?;
     let normality = moments::normality(&moments, options.normality_alpha)?;
     let stationary = runs_mean.stationary && runs_mean_square.stationary;
 
@@ -676,7 +687,13 @@ fn identify(
     let mut on_candidate = |done: usize, total: usize| {
         control.checkpoint(Stage::Identification, done as f64 / total.max(1) as f64)
     };
-    selection::identify(series, rate_hz, options, &mut on_candidate)
+    selection::identify_interruptible(
+        series,
+        rate_hz,
+        options,
+        &mut on_candidate,
+        control.interrupt(),
+    )
 }
 
 /// The model the filter runs on: the given one, or the selected candidate.
@@ -707,8 +724,8 @@ fn chosen_model(
 /// stay in L1.
 const FILTER_BLOCK: usize = 4096;
 
-/// Blocks between two cancellation checks in [`compensate`] (about 1e6 samples).
-const BLOCKS_PER_CHECK: usize = 256;
+/// Blocks between two cancellation checks in [`compensate`]: the interrupt stride.
+const BLOCKS_PER_CHECK: usize = POLL_STRIDE / FILTER_BLOCK;
 
 /// Step 5: the Kalman filter on the demeaned series, in place: `series` becomes the
 /// compensated trace. The variances of the input, the estimate and the residual are
@@ -800,6 +817,7 @@ fn compensate_drift(
     selection: &Identification,
     options: &CompensationOptions,
     rate_hz: f64,
+    interrupt: Interrupt,
 ) -> Result<DriftReport, AnalysisError> {
     let ar_order = options.drift_ar_order.unwrap_or(1);
     let start_model = chosen_model(selection, options)
@@ -812,13 +830,13 @@ fn compensate_drift(
         start_model,
         ..drift::FitOptions::default()
     };
-    let fitted = drift::fit(series, &fit_options)?;
+    let fitted = drift::fit(series, &fit_options, interrupt)?;
     let spec = drift::Spec {
         drift: fitted.drift,
         ar_order: fitted.ar_order,
     };
     let ss = drift::StructuralStateSpace::new(&spec, &fitted.params)?;
-    let smoothed = drift::smooth(&ss, series, false)?;
+    let smoothed = drift::smooth(&ss, series, false, interrupt)?;
     let mut before = Spread::default();
     for block in series.chunks(FILTER_BLOCK) {
         before.merge(Spread::of(block));

@@ -50,6 +50,7 @@ use super::correlation::{
     Correlogram, LagSumStream, correlogram_from_autocovariance, demeaned_lag_sums_checked,
     sums_to_autocovariance, worker_count,
 };
+use super::interrupt::Interrupt;
 use super::likelihood::gaussian_loglik_streamed;
 pub use super::ljung_box::{LjungBox, ljung_box};
 use super::ljung_box::{ljung_box_from_sums, ljung_box_max_lag};
@@ -355,9 +356,10 @@ impl Identification {
 
 /// Fits, scores and selects among `opts.candidates` for a demeaned series sampled at
 /// `rate_hz`. `on_candidate(done, total)` runs on the calling thread after each candidate is
-/// scored (`done` counts them, in the order they finish, usually the AR candidates first); an
-/// `Err` from it aborts identification with that error (cancellation), stopping the
-/// running fits and scores too. Results are reported in the requested order.
+/// scored (`done` counts them, in the order they finish, usually the AR candidates first),
+/// and also while that thread waits for one (with an unchanged `done`); an `Err` from it
+/// aborts identification with that error (cancellation), stopping the running fits and
+/// scores too. Results are reported in the requested order.
 ///
 /// Errors: invalid options, or a series on which no autocovariance can be computed (too
 /// short, constant, non-finite), or no candidate could be fitted. A single candidate that
@@ -367,6 +369,18 @@ pub fn identify(
     rate_hz: f64,
     opts: &SelectionOptions,
     on_candidate: &mut dyn FnMut(usize, usize) -> Result<(), AnalysisError>,
+) -> Result<Identification, AnalysisError> {
+    identify_interruptible(x_demeaned, rate_hz, opts, on_candidate, Interrupt::NEVER)
+}
+
+/// [`identify`], stopping with `Cancelled` when `interrupt` is raised, also inside the
+/// autocovariance of the whole series (the one step that reports no candidate).
+pub fn identify_interruptible(
+    x_demeaned: &[f64],
+    rate_hz: f64,
+    opts: &SelectionOptions,
+    on_candidate: &mut dyn FnMut(usize, usize) -> Result<(), AnalysisError>,
+    interrupt: Interrupt,
 ) -> Result<Identification, AnalysisError> {
     let x = x_demeaned;
     let n = x.len();
@@ -392,7 +406,7 @@ pub fn identify(
         .unwrap_or(0)
         .max(opts.acf_max_lag)
         .min(n.saturating_sub(1));
-    let (mean, sums) = demeaned_lag_sums_checked(x, max_needed)?;
+    let (mean, sums) = demeaned_lag_sums_checked(x, max_needed, interrupt)?;
     let acov = sums_to_autocovariance(&sums, n);
     let acf_lag = opts.acf_max_lag.min(max_needed);
     let correlogram = correlogram_from_autocovariance(&acov, n, acf_lag);
@@ -426,7 +440,10 @@ pub fn identify(
         opts,
         arma_jobs: &arma_jobs,
     };
-    let mut done = 0usize;
+    // Called on each result and, while the calling thread waits, as often as the queue's
+    // idle poll (the caller's cancellation check lives in it).
+    let done = std::cell::Cell::new(0usize);
+    let on_candidate = std::cell::RefCell::new(on_candidate);
     run_jobs(
         jobs,
         worker_count(n),
@@ -434,11 +451,12 @@ pub fn identify(
         |msg: Msg| match msg {
             Msg::Scored(i, r) => {
                 results[i] = Some(*r);
-                done += 1;
-                on_candidate(done, total)
+                done.set(done.get() + 1);
+                (*on_candidate.borrow_mut())(done.get(), total)
             }
             Msg::Fatal(e) => Err(e),
         },
+        || (*on_candidate.borrow_mut())(done.get(), total),
     )?;
     let results: Vec<CandidateResult> = results
         .into_iter()

@@ -38,6 +38,7 @@ use statrs::function::factorial::ln_binomial;
 
 use super::AnalysisError;
 use super::correlation::worker_count;
+use super::interrupt::Interrupt;
 use super::moments::{self, BLOCK, Moments, Neumaier, accurate_sum, check_finite, lane_sum};
 
 /// Number of segments of the paper's (and the reference's) runs test.
@@ -355,7 +356,13 @@ const CHUNK: usize = 32 * BLOCK;
 /// the mean; pass 2 writes the demeaned copy and sums each segment's values and squares
 /// from the chunk just written, the segments split between two threads (records of
 /// 2^20 samples or more on a machine with two cores). Memory: the copy (N values).
-pub fn prepare(raw: &[f64], segments: usize, alpha: f64) -> Result<Prepared, AnalysisError> {
+pub fn prepare(
+    raw: &[f64],
+    segments: usize,
+    alpha: f64,
+    interrupt: Interrupt,
+) -> Result<Prepared, AnalysisError> {
+    interrupt.check()?;
     let n = raw.len();
     let two = worker_count(n) > 1;
     let (moments, mean) = if two {
@@ -372,6 +379,7 @@ pub fn prepare(raw: &[f64], segments: usize, alpha: f64) -> Result<Prepared, Ana
     let moments = moments?;
     let mean_removed_nm = mean / n as f64;
     check_runs_options(n, segments, alpha)?;
+    interrupt.check()?;
 
     let segment_len = n / segments;
     let mut demeaned = vec![0.0; n];

@@ -119,6 +119,7 @@ fn reference_results_oadev_freq() {
 #[test]
 fn nbs14_1000_point_in_reused_phase_memory() {
     use driftlab::analysis::allan::{AllanBuffers, overlapping_adev_reusing};
+    use driftlab::analysis::interrupt::Interrupt;
     let published = [2.922319e-01, 9.159953e-02, 3.241343e-02];
     let freq = column("nbs14/nbs14_1000point_frequency.txt", 0);
     let opts = explicit(&[1, 10, 100]);
@@ -133,10 +134,18 @@ fn nbs14_1000_point_in_reused_phase_memory() {
             DataKind::Phase,
             &explicit(&[1, 2]),
             &mut buffers,
+            Interrupt::NEVER,
         )
         .unwrap();
-        let c =
-            overlapping_adev_reusing(&freq, 1.0, DataKind::Frequency, &opts, &mut buffers).unwrap();
+        let c = overlapping_adev_reusing(
+            &freq,
+            1.0,
+            DataKind::Frequency,
+            &opts,
+            &mut buffers,
+            Interrupt::NEVER,
+        )
+        .unwrap();
         for (p, want) in c.points.iter().zip(published) {
             assert!(
                 rel_err(p.deviation, want) <= 1e-4,

@@ -6,6 +6,7 @@
 //! within 1 % of the drift-free trace's.
 
 use driftlab::analysis::drift::{FitOptions, Spec, StructuralStateSpace, fit, smooth};
+use driftlab::analysis::interrupt::Interrupt;
 use driftlab::analysis::simulate::{BeadParams, simulate_bead};
 
 fn trace(drift_nm2_per_s: f64) -> Vec<f64> {
@@ -34,14 +35,14 @@ fn smoothed_drift_error_and_bead_variance_match_the_model() {
     let y = trace(100.0);
     let free = trace(0.0);
     let truth: Vec<f64> = y.iter().zip(&free).map(|(a, b)| a - b).collect();
-    let fitted = fit(&y, &FitOptions::default()).expect("fit");
+    let fitted = fit(&y, &FitOptions::default(), Interrupt::NEVER).expect("fit");
     assert!(fitted.drift_free.p_value < 1e-6, "{:?}", fitted.drift_free);
     let spec = Spec {
         drift: fitted.drift,
         ar_order: fitted.ar_order,
     };
     let ss = StructuralStateSpace::new(&spec, &fitted.params).unwrap();
-    let s = smooth(&ss, &y, true).expect("smooth");
+    let s = smooth(&ss, &y, true, Interrupt::NEVER).expect("smooth");
     let n = y.len() as f64;
     let mse: f64 = s
         .drift

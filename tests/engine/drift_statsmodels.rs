@@ -7,6 +7,7 @@
 use driftlab::analysis::drift::{
     DriftKind, FitOptions, Initialisation, Params, Spec, StructuralStateSpace, fit, loglik, smooth,
 };
+use driftlab::analysis::interrupt::Interrupt;
 use serde_json::Value;
 
 /// `tests/data/drift/uc_series.npy`: a version 1 header, then little-endian f64.
@@ -122,7 +123,7 @@ fn fit_reaches_statsmodels_maximum_and_parameters() {
         initialisation: Initialisation::ApproximateDiffuse,
         ..FitOptions::default()
     };
-    let got = fit(&y, &options).expect("fit");
+    let got = fit(&y, &options, Interrupt::NEVER).expect("fit");
     let llf = r["fit"]["loglike"].as_f64().unwrap();
     assert!(
         got.loglik >= llf - 1e-6 * llf.abs(),
@@ -154,7 +155,7 @@ fn smoothed_level_matches_at_statsmodels_fit() {
     let (y, r, spec) = (series(), reference(), level_ar1());
     let p = params(&r["fit"]["params"], &spec);
     let ss = StructuralStateSpace::new(&spec, &p).unwrap();
-    let s = smooth(&ss, &y, true).expect("smooth");
+    let s = smooth(&ss, &y, true, Interrupt::NEVER).expect("smooth");
     let sl = &r["smoothed_level"];
     let idx = sl["index"].as_array().unwrap();
     let val = sl["value_nm"].as_array().unwrap();

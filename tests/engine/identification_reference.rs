@@ -249,6 +249,10 @@ fn identify_on_reference_series_reuses_the_reference_estimators() {
         Ok(())
     })
     .unwrap();
+    // Each scored candidate is reported once; the calls while the thread waits repeat the
+    // count reached so far.
+    calls.dedup();
+    calls.retain(|&(d, _)| d > 0);
     assert_eq!(calls, (1..=5).map(|d| (d, 5)).collect::<Vec<_>>());
     let names: Vec<&str> = id.candidates.iter().map(|c| c.name.as_str()).collect();
     assert_eq!(names, ["AR(1)", "AR(2)", "AR(3)", "ARMA(1,1)", "ARMA(2,1)"]);

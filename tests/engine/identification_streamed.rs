@@ -21,10 +21,12 @@ fn fused_scores_equal_the_stored_residual_scores() {
     let mut x = identification_support::arma(n, &[0.7358, 0.01263], &[0.1592], 66.5, 11);
     identification_support::demean(&mut x);
     let opts = SelectionOptions::default();
+    // A new count comes one at a time; the calls while the thread waits repeat the last.
     let mut calls = 0;
     let id = identify(&x, 1e5, &opts, &mut |d, t| {
-        calls += 1;
-        assert_eq!((d, t), (calls, 5));
+        assert_eq!(t, 5);
+        assert!(d == calls || d == calls + 1, "count {d} after {calls}");
+        calls = d;
         Ok(())
     })
     .unwrap();

@@ -138,3 +138,105 @@ fn cancelling_during_identification_stops_the_run() {
     );
     assert!(seen_identification.load(Ordering::SeqCst) > 0);
 }
+
+/// Polls of `Control::cancelled` per stage (the stage of the last progress report) in one
+/// run of `options` on `trace`, cancelling at the `cancel_at`-th poll of `cancel_in` if given;
+/// returns the outcome, the polls per stage and the polls after the cancel was raised.
+fn polls_per_stage(
+    trace: &Trace,
+    options: &Options,
+    cancel: Option<(Stage, usize)>,
+) -> (Result<(), AnalysisError>, Vec<(Stage, usize)>, usize) {
+    use std::sync::Mutex;
+    let stages = [
+        Stage::Preprocessing,
+        Stage::Identification,
+        Stage::Compensation,
+        Stage::Allan,
+    ];
+    let state = Mutex::new((Stage::Preprocessing, [0usize; 4], None::<usize>, 0usize));
+    let index = |s: Stage| stages.iter().position(|&t| t == s).expect("a stage");
+    let progress = |stage: Stage, _fraction: f64| {
+        state.lock().expect("state").0 = stage;
+    };
+    let cancelled = || {
+        let mut s = state.lock().expect("state");
+        let at = index(s.0);
+        s.1[at] += 1;
+        s.3 += 1;
+        if s.2.is_none()
+            && let Some((stage, nth)) = cancel
+            && stage == s.0
+            && s.1[at] >= nth
+        {
+            s.2 = Some(s.3);
+        }
+        s.2.is_some()
+    };
+    let control = Control {
+        progress: &progress,
+        cancelled: &cancelled,
+    };
+    let outcome = pipeline::run(trace, options, &control).map(|_| ());
+    let (_, counts, raised_at, total) = state.into_inner().expect("state");
+    let per_stage = stages.iter().copied().zip(counts).collect();
+    (outcome, per_stage, raised_at.map_or(0, |r| total - r))
+}
+
+fn drift_with_family() -> Options {
+    let mut options = Options::default();
+    options.compensation.method = pipeline::CompensationMethod::Drift;
+    options.allan.deviations = driftlab::analysis::allan::Deviation::ALL.to_vec();
+    options
+}
+
+/// Every stage whose work grows with the record asks for cancellation at least once per
+/// `POLL_STRIDE` samples it walks (the bound on the delay of a cancel request or a time
+/// limit; `benches/cancel.rs` measures it in seconds), not only at its start and end.
+#[test]
+fn every_long_stage_polls_for_cancellation_at_the_interrupt_stride() {
+    use driftlab::analysis::interrupt::POLL_STRIDE;
+    let n = 1 << 20;
+    let trace = trace(stationary(n));
+    let strides = n / POLL_STRIDE;
+    for (label, options) in [
+        ("kalman", Options::default()),
+        ("drift", drift_with_family()),
+    ] {
+        let (outcome, per_stage, _) = polls_per_stage(&trace, &options, None);
+        assert_eq!(outcome, Ok(()), "{label}");
+        for (stage, polls) in per_stage {
+            let least = if stage == Stage::Preprocessing {
+                2
+            } else {
+                strides
+            };
+            assert!(
+                polls >= least,
+                "{label}: {polls} polls in {}, want at least {least}",
+                stage.as_str()
+            );
+        }
+    }
+}
+
+/// A cancel raised in the middle of the drift model's fit ends the run within a few polls
+/// (each thread returns at its next one), not at the end of the stage.
+#[test]
+fn a_cancel_inside_the_drift_fit_ends_the_run_at_the_next_polls() {
+    let trace = trace(stationary(1 << 18));
+    let options = drift_with_family();
+    let (_, uncancelled, _) = polls_per_stage(&trace, &options, None);
+    let in_fit = uncancelled
+        .iter()
+        .find(|(s, _)| *s == Stage::Compensation)
+        .map(|(_, p)| *p)
+        .expect("compensation polls");
+    let (outcome, _, after) =
+        polls_per_stage(&trace, &options, Some((Stage::Compensation, in_fit / 4)));
+    assert_eq!(outcome, Err(AnalysisError::Cancelled));
+    assert!(
+        after <= 8,
+        "{after} polls after the cancel (the stage makes {in_fit})"
+    );
+}

@@ -5,6 +5,7 @@
 //! demeaned copy and both runs tests of it, and the same error for the same bad input.
 
 use driftlab::analysis::AnalysisError;
+use driftlab::analysis::interrupt::Interrupt;
 use driftlab::analysis::moments::moments;
 use driftlab::analysis::stationarity::{SegmentStatistic, prepare, remove_mean, runs_test};
 
@@ -44,7 +45,7 @@ fn prepare_equals_the_one_by_one_steps() {
         (1000, 4),
     ] {
         let raw = record(n, n as u64);
-        let p = prepare(&raw, segments, 0.05).unwrap();
+        let p = prepare(&raw, segments, 0.05, Interrupt::NEVER).unwrap();
         assert_eq!(p.moments, moments(&raw).unwrap(), "n={n}");
         let mut demeaned = raw.clone();
         let mean = remove_mean(&mut demeaned);
@@ -72,7 +73,7 @@ fn prepare_fails_as_the_one_by_one_steps() {
     ];
     for (what, raw, segments, alpha) in cases {
         let want = one_by_one(&raw, segments, alpha).unwrap_err();
-        let got = prepare(&raw, segments, alpha).unwrap_err();
+        let got = prepare(&raw, segments, alpha, Interrupt::NEVER).unwrap_err();
         assert_eq!(got, want, "{what}");
     }
 }

@@ -32,6 +32,7 @@ use super::{
     curve, greenhall_edf, mdev, noise_id, sums, tdev, totdev, validate,
 };
 use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::Interrupt;
 
 /// One deviation's curve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -53,7 +54,21 @@ pub fn allan_family(
     deviations: &[Deviation],
 ) -> Result<Vec<DeviationCurve>, AnalysisError> {
     validate(x, rate_hz, opts)?;
-    family(x, rate_hz, kind, opts, deviations)
+    family(x, rate_hz, kind, opts, deviations, Interrupt::NEVER)
+}
+
+/// [`allan_family`], stopping with `Cancelled` when `interrupt` is raised (polled between
+/// passes over the record, one pass per averaging factor at most).
+pub fn allan_family_interruptible(
+    x: &[f64],
+    rate_hz: f64,
+    kind: DataKind,
+    opts: &AllanOptions,
+    deviations: &[Deviation],
+    interrupt: Interrupt,
+) -> Result<Vec<DeviationCurve>, AnalysisError> {
+    validate(x, rate_hz, opts)?;
+    family(x, rate_hz, kind, opts, deviations, interrupt)
 }
 
 /// [`allan_family`] of two records of the same rate (e.g. before and after compensation),
@@ -68,7 +83,7 @@ pub fn allan_family_pair(
 ) -> Result<(Vec<DeviationCurve>, Vec<DeviationCurve>), AnalysisError> {
     validate(a, rate_hz, opts)?;
     validate(b, rate_hz, opts)?;
-    let one = |x: &[f64]| family(x, rate_hz, kind, opts, deviations);
+    let one = |x: &[f64]| family(x, rate_hz, kind, opts, deviations, Interrupt::NEVER);
     let (ra, rb) = std::thread::scope(|scope| {
         let handle = scope.spawn(|| one(b));
         let ra = one(a);
@@ -87,6 +102,7 @@ fn family(
     kind: DataKind,
     opts: &AllanOptions,
     deviations: &[Deviation],
+    interrupt: Interrupt,
 ) -> Result<Vec<DeviationCurve>, AnalysisError> {
     let mut wanted: Vec<Deviation> = Vec::with_capacity(deviations.len());
     for &d in deviations {
@@ -101,13 +117,23 @@ fn family(
         .collect::<Result<Vec<_>, _>>()?;
     let mut buffers = AllanBuffers::default();
     let adev = if wanted.contains(&Deviation::Adev) {
-        Some(curve(x, rate_hz, kind, opts, false, &mut buffers)?)
+        Some(curve(
+            x,
+            rate_hz,
+            kind,
+            opts,
+            false,
+            &mut buffers,
+            interrupt,
+        )?)
     } else {
         None
     };
     let others = wanted.iter().any(|&d| d != Deviation::Adev);
     let shared = if others {
-        Some(Shared::new(x, kind, opts, &wanted, &factors, buffers)?)
+        Some(Shared::new(
+            x, kind, opts, &wanted, &factors, buffers, interrupt,
+        )?)
     } else {
         None
     };
@@ -169,7 +195,9 @@ impl Shared {
         deviations: &[Deviation],
         factors: &[Vec<usize>],
         mut buffers: AllanBuffers,
+        interrupt: Interrupt,
     ) -> Result<Self, AnalysisError> {
+        interrupt.check()?;
         let prep = Prepared::new(x, kind)?;
         let store = PhaseStore::build(x, kind, &prep, buffers.store.take());
         let mut union: Vec<usize> = factors.iter().flatten().copied().collect();
@@ -179,8 +207,11 @@ impl Shared {
             .iter()
             .map(|&m| chosen_alpha(opts, m).is_none())
             .collect();
-        let mut identified = noise_id::identify_lag1(x, &prep, kind, &union, &want);
-        let allan = sums::allan_sums(&store, &union, false);
+        interrupt.check()?;
+        let mut identified = noise_id::identify_lag1(x, &prep, kind, &union, &want, interrupt);
+        interrupt.check()?;
+        let allan = sums::allan_sums(&store, &union, false, interrupt);
+        interrupt.check()?;
         noise_id::identify_few_points(&store, &allan, &want, &mut identified);
         let needs_modified: Vec<usize> = deviations
             .iter()
@@ -191,13 +222,14 @@ impl Shared {
         let modified = union
             .iter()
             .map(|m| {
-                if needs_modified.contains(m) {
+                interrupt.check()?;
+                Ok(if needs_modified.contains(m) {
                     mdev::modified_sums(&store, kind, *m)
                 } else {
                     None
-                }
+                })
             })
-            .collect();
+            .collect::<Result<_, AnalysisError>>()?;
         Ok(Self {
             store,
             union,

@@ -45,6 +45,7 @@ use super::lag1_sums::Lag1Sums;
 use super::levels::{self, Cascade, Visitor};
 use super::phase::{PhaseStore, Prepared};
 use super::sums::{self, TauSum};
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// Fewest points for the lag-1 autocorrelation method (Riley & Greenhall 2004; Stable32).
 pub(crate) const MIN_POINTS_ACF: usize = 30;
@@ -65,16 +66,25 @@ pub(crate) fn acf_points(n_phase: usize, kind: DataKind, m: usize) -> usize {
 /// The lag-1 part of the identification: `alpha` (clamped to -2..=2) at the averaging
 /// factors `ms` (increasing) for which `wanted` is set and at least 30 points remain; `None`
 /// elsewhere. `x` are the samples, `prep` their scaling (the same as the phase store's). It
-/// does not need the phase store, so it can run while the store is built.
+/// does not need the phase store, so it can run while the store is built. Once `interrupt`
+/// is raised the result is meaningless (the caller checks it).
 pub(crate) fn identify_lag1(
     x: &[f64],
     prep: &Prepared,
     kind: DataKind,
     ms: &[usize],
     wanted: &[bool],
+    interrupt: Interrupt,
 ) -> Vec<Option<i32>> {
     let mut stream = Lag1Stream::new(x.len(), prep, kind, ms, wanted);
-    stream.feed(x, x.len());
+    let mut available = 0;
+    while available < x.len() {
+        available = (available + POLL_STRIDE).min(x.len());
+        stream.feed(x, available);
+        if interrupt.is_raised() {
+            return vec![None; ms.len()];
+        }
+    }
     stream.finish(x)
 }
 
@@ -884,7 +894,14 @@ mod tests {
                 .iter()
                 .any(|f| f.residual_r1().is_some() && f.sums.u().is_none())
         );
-        let got = identify_lag1(&x, &prep, DataKind::Frequency, &ms, &wanted);
+        let got = identify_lag1(
+            &x,
+            &prep,
+            DataKind::Frequency,
+            &ms,
+            &wanted,
+            Interrupt::NEVER,
+        );
         let exact = two_pass_exponents(&x, prep.scale, prep.mean, DataKind::Frequency, &ms);
         let want: Vec<Option<i32>> = exact.iter().map(|p| Some((*p).clamp(-2, 2))).collect();
         assert_eq!(got, want);

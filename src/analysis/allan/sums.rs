@@ -30,6 +30,7 @@ use std::ops::Range;
 
 use super::kernels::{block_sum, term};
 use super::phase::PhaseStore;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// Terms per block of the near pass: with factors below [`FAR_MIN`] a block's streams lie
 /// within 8192 + 4096 points (150 KB) and stay in L2 for all of them.
@@ -152,7 +153,14 @@ impl Layout {
     }
 
     /// The chain walks of one half of every far group, in group order.
-    fn far_half(&self, store: &PhaseStore, ms: &[usize], first: bool, acc: &mut [Compensated]) {
+    fn far_half(
+        &self,
+        store: &PhaseStore,
+        ms: &[usize],
+        first: bool,
+        acc: &mut [Compensated],
+        interrupt: Interrupt,
+    ) {
         for g in &self.plan.groups {
             let chains = g.stride / g.window;
             let range = if first {
@@ -160,7 +168,7 @@ impl Layout {
             } else {
                 chains / 2..chains
             };
-            chain_walks(store, ms, &self.terms, g, range, acc);
+            chain_walks(store, ms, &self.terms, g, range, acc, interrupt);
         }
     }
 
@@ -181,12 +189,25 @@ impl Layout {
 /// The sums for every `m` in `ms` (each must satisfy `2m < store.len()`), on two threads
 /// when `parallel`. The result does not depend on `parallel`: the work is cut into the same
 /// two halves either way, each summed in a fixed order, and the halves are added last.
-pub(crate) fn allan_sums(store: &PhaseStore, ms: &[usize], parallel: bool) -> Vec<TauSum> {
+/// Once `interrupt` is raised the passes stop and the sums are partial: the caller checks it.
+pub(crate) fn allan_sums(
+    store: &PhaseStore,
+    ms: &[usize],
+    parallel: bool,
+    interrupt: Interrupt,
+) -> Vec<TauSum> {
     let layout = Layout::new(ms, store.len());
     let half = |first: bool| {
         let mut acc = vec![Compensated::default(); ms.len()];
-        near_pass(store.points(), ms, &layout, layout.blocks(first), &mut acc);
-        layout.far_half(store, ms, first, &mut acc);
+        near_pass(
+            store.points(),
+            ms,
+            &layout,
+            layout.blocks(first),
+            &mut acc,
+            interrupt,
+        );
+        layout.far_half(store, ms, first, &mut acc, interrupt);
         acc
     };
     let work: usize = layout.terms.iter().sum();
@@ -256,22 +277,40 @@ impl<'a> FusedSums<'a> {
         }
         let split = self.layout.split;
         let (ms, layout) = (self.ms, &self.layout);
-        near_pass(points, ms, layout, start..end.min(split), &mut self.first);
-        near_pass(points, ms, layout, start.max(split)..end, &mut self.second);
+        // The caller of `advance` polls its own interrupt between calls.
+        let never = Interrupt::NEVER;
+        near_pass(
+            points,
+            ms,
+            layout,
+            start..end.min(split),
+            &mut self.first,
+            never,
+        );
+        near_pass(
+            points,
+            ms,
+            layout,
+            start.max(split)..end,
+            &mut self.second,
+            never,
+        );
         self.next_block = end;
     }
 
-    /// The totals, once `store` (the complete store of `np` points) is built.
-    pub(crate) fn finish(mut self, store: &PhaseStore) -> Vec<TauSum> {
+    /// The totals, once `store` (the complete store of `np` points) is built; partial once
+    /// `interrupt` is raised (the caller checks it).
+    pub(crate) fn finish(mut self, store: &PhaseStore, interrupt: Interrupt) -> Vec<TauSum> {
         assert_eq!(
             store.len(),
             self.np,
             "the store has the length the sums were set up for"
         );
         self.advance(store.points());
-        self.layout.far_half(store, self.ms, true, &mut self.first);
         self.layout
-            .far_half(store, self.ms, false, &mut self.second);
+            .far_half(store, self.ms, true, &mut self.first, interrupt);
+        self.layout
+            .far_half(store, self.ms, false, &mut self.second, interrupt);
         self.layout.combine(self.ms, &self.first, &self.second)
     }
 }
@@ -327,8 +366,12 @@ fn near_pass(
     layout: &Layout,
     blocks: Range<usize>,
     acc: &mut [Compensated],
+    interrupt: Interrupt,
 ) {
     for b in blocks {
+        if b.is_multiple_of(POLL_STRIDE / BLOCK) && interrupt.is_raised() {
+            return;
+        }
         let start = b * BLOCK;
         for &t in &layout.plan.near {
             add_piece(points, ms, &layout.terms, t, start, BLOCK, acc);
@@ -363,11 +406,21 @@ fn chain_walks(
     g: &Group,
     chains: Range<usize>,
     acc: &mut [Compensated],
+    interrupt: Interrupt,
 ) {
     let longest = g.members.iter().map(|&t| terms[t]).max().unwrap_or(0);
+    let step_terms = g.window * g.members.len();
+    let mut since_poll = 0;
     for c in chains {
         let mut i0 = c * g.window;
         while i0 < longest {
+            since_poll += step_terms;
+            if since_poll >= POLL_STRIDE {
+                since_poll = 0;
+                if interrupt.is_raised() {
+                    return;
+                }
+            }
             for &t in &g.members {
                 add_piece(store.points(), ms, terms, t, i0, g.window, acc);
             }

@@ -37,6 +37,7 @@ use serde::{Deserialize, Serialize};
 
 use super::model::StructuralStateSpace;
 use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// ln(2 pi).
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -109,16 +110,30 @@ pub fn loglik(
     y: &[f64],
     init: Initialisation,
 ) -> Result<FilterSummary, AnalysisError> {
-    forward(ss, y, init, None)
+    forward(ss, y, init, None, Interrupt::NEVER)
 }
 
-/// The forward pass; fills `rec` when given (approximate diffuse initialisation only).
+/// [`loglik`], stopping with `Cancelled` when `interrupt` is raised (polled every
+/// [`POLL_STRIDE`] samples).
+pub fn loglik_interruptible(
+    ss: &StructuralStateSpace,
+    y: &[f64],
+    init: Initialisation,
+    interrupt: Interrupt,
+) -> Result<FilterSummary, AnalysisError> {
+    forward(ss, y, init, None, interrupt)
+}
+
+/// The forward pass; fills `rec` when given (approximate diffuse initialisation only);
+/// polls `interrupt` every [`POLL_STRIDE`] samples.
 pub(crate) fn forward(
     ss: &StructuralStateSpace,
     y: &[f64],
     init: Initialisation,
     mut rec: Option<&mut Recording>,
+    interrupt: Interrupt,
 ) -> Result<FilterSummary, AnalysisError> {
+    interrupt.check()?;
     if let Some(k) = y.iter().position(|v| !v.is_finite()) {
         return Err(AnalysisError::InvalidOption {
             name: "samples",
@@ -176,13 +191,17 @@ pub(crate) fn forward(
     let mut i = start;
     if m == 2 && d == 1 && rec.is_none() {
         let phi = t[3];
-        let (k0, k1, at) =
-            transient_level_ar1(phi, q[0], q[3], h, burn, y, &mut i, &mut a, &mut p, &mut ll)?;
+        let (k0, k1, at) = transient_level_ar1(
+            phi, q[0], q[3], h, burn, y, &mut i, &mut a, &mut p, &mut ll, interrupt,
+        )?;
         k[0] = k0;
         k[1] = k1;
         converged_at = at;
     }
     while converged_at.is_none() && i < y.len() {
+        if i.is_multiple_of(POLL_STRIDE) {
+            interrupt.check()?;
+        }
         // P Z' = column 0 + column d (Z has ones there).
         for r in 0..m {
             k[r] = p[r * m] + p[r * m + d];
@@ -228,7 +247,16 @@ pub(crate) fn forward(
     if let Some(at) = converged_at {
         let f = p[0] + p[d] + p[d * m] + p[d * m + d] + h;
         let steady = steady_state(&t, &k, &p, f, m, d);
-        ll += steady_loglik(&steady, &mut a, &y[at..], m, d, rec.as_deref_mut(), at);
+        ll += steady_loglik(
+            &steady,
+            &mut a,
+            &y[at..],
+            m,
+            d,
+            rec.as_deref_mut(),
+            at,
+            interrupt,
+        )?;
         if let Some(r) = rec {
             r.steady = Some(steady);
         }
@@ -255,6 +283,7 @@ fn transient_level_ar1(
     a: &mut [f64],
     p: &mut [f64],
     ll: &mut f64,
+    interrupt: Interrupt,
 ) -> Result<(f64, f64, Option<usize>), AnalysisError> {
     let (mut a0, mut a1) = (a[0], a[1]);
     let (mut p00, mut p01, mut p11) = (p[0], p[1], p[3]);
@@ -264,6 +293,9 @@ fn transient_level_ar1(
     let (mut log_f, mut product, mut ssq, mut counted) = (0.0, 1.0_f64, 0.0, 0usize);
     let mut converged = None;
     while *i < y.len() {
+        if (*i).is_multiple_of(POLL_STRIDE) {
+            interrupt.check()?;
+        }
         let m0 = p00 + p01;
         let m1 = p01 + p11;
         let f = m0 + m1 + h;
@@ -408,6 +440,7 @@ fn steady_state(t: &[f64], k: &[f64], p: &[f64], f: f64, m: usize, d: usize) -> 
 }
 
 /// The log-likelihood of the samples filtered in the steady state, from the prediction `a`.
+#[allow(clippy::too_many_arguments)]
 fn steady_loglik(
     s: &Steady,
     a: &mut [f64],
@@ -416,14 +449,27 @@ fn steady_loglik(
     d: usize,
     rec: Option<&mut Recording>,
     offset: usize,
-) -> f64 {
+    interrupt: Interrupt,
+) -> Result<f64, AnalysisError> {
     let ssq = match (m, rec) {
-        (2, None) if d == 1 => steady_ssq_level_ar1(s, a, y),
+        (2, None) if d == 1 => {
+            // Chunks of a multiple of four samples carry the four partial sums across, so
+            // the sum is the one a single call would give.
+            let mut acc = [0.0_f64; 4];
+            for chunk in y.chunks(POLL_STRIDE) {
+                interrupt.check()?;
+                steady_ssq_level_ar1(s, a, chunk, &mut acc);
+            }
+            acc.iter().sum()
+        }
         (_, rec) => {
             let mut ssq = 0.0;
             let mut next = vec![0.0; m];
             let mut rec = rec;
             for (i, &yi) in y.iter().enumerate() {
+                if i.is_multiple_of(POLL_STRIDE) {
+                    interrupt.check()?;
+                }
                 let v = yi - a[0] - a[d];
                 ssq += v * v;
                 if let Some(r) = rec.as_deref_mut() {
@@ -441,16 +487,16 @@ fn steady_loglik(
             ssq
         }
     };
-    -0.5 * (y.len() as f64 * (LN_2PI + s.f.ln()) + ssq / s.f)
+    Ok(-0.5 * (y.len() as f64 * (LN_2PI + s.f.ln()) + ssq / s.f))
 }
 
 /// The steady-state sum of squared innovations of the level + AR(1) model, the common case,
-/// on scalars; four partial sums keep the additions off the recursion's critical path.
-fn steady_ssq_level_ar1(s: &Steady, a: &mut [f64], y: &[f64]) -> f64 {
+/// on scalars, added to `acc`; four partial sums keep the additions off the recursion's
+/// critical path. Only the last chunk of a record may have a length not a multiple of four.
+fn steady_ssq_level_ar1(s: &Steady, a: &mut [f64], y: &[f64], acc: &mut [f64; 4]) {
     let (a00, a01, a10, a11) = (s.a[0], s.a[1], s.a[2], s.a[3]);
     let (b0, b1) = (s.b[0], s.b[1]);
     let (mut s0, mut s1) = (a[0], a[1]);
-    let mut acc = [0.0_f64; 4];
     let mut chunks = y.chunks_exact(4);
     for c in &mut chunks {
         for (lane, &yi) in c.iter().enumerate() {
@@ -472,7 +518,6 @@ fn steady_ssq_level_ar1(s: &Steady, a: &mut [f64], y: &[f64]) -> f64 {
     }
     a[0] = s0;
     a[1] = s1;
-    acc.iter().sum()
 }
 
 fn degenerate(i: usize) -> AnalysisError {

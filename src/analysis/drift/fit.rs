@@ -39,8 +39,9 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use super::filter::{Initialisation, loglik};
+use super::filter::{Initialisation, loglik_interruptible};
 use super::model::{DriftKind, Params, Spec, StructuralStateSpace};
+use crate::analysis::interrupt::Interrupt;
 use crate::analysis::{AnalysisError, ArmaModel, ar, correlation};
 
 /// Options of [`fit`].
@@ -117,6 +118,9 @@ struct Objective<'a> {
     fixed_zero: Vec<bool>,
     /// Likelihood evaluations, shared by every objective of one fit.
     evaluations: &'a std::cell::Cell<u64>,
+    /// Polled by every likelihood evaluation; once raised, evaluations return at once and
+    /// the fit ends with `Cancelled`.
+    interrupt: Interrupt<'a>,
 }
 
 impl Objective<'_> {
@@ -137,7 +141,7 @@ impl Objective<'_> {
         self.evaluations.set(self.evaluations.get() + 1);
         let params = self.params(u);
         StructuralStateSpace::new(&self.spec, &params)
-            .and_then(|ss| loglik(&ss, self.y, self.init))
+            .and_then(|ss| loglik_interruptible(&ss, self.y, self.init, self.interrupt))
             .map(|s| s.loglik)
             .unwrap_or(f64::NEG_INFINITY)
     }
@@ -148,6 +152,11 @@ impl CostFunction for &Objective<'_> {
     type Output = f64;
 
     fn cost(&self, u: &Self::Param) -> Result<f64, argmin::core::Error> {
+        if self.interrupt.is_raised() {
+            return Err(argmin::core::Error::msg(
+                AnalysisError::Cancelled.to_string(),
+            ));
+        }
         let ll = self.loglik(u);
         Ok(if ll.is_finite() {
             -ll / self.y.len() as f64
@@ -157,8 +166,9 @@ impl CostFunction for &Objective<'_> {
     }
 }
 
-/// Fits the model; see the module doc.
-pub fn fit(y: &[f64], options: &FitOptions) -> Result<Fit, AnalysisError> {
+/// Fits the model; see the module doc. Stops with `Cancelled` when `interrupt` is raised
+/// (polled by every likelihood evaluation, every `POLL_STRIDE` samples).
+pub fn fit(y: &[f64], options: &FitOptions, interrupt: Interrupt) -> Result<Fit, AnalysisError> {
     let spec = Spec {
         drift: options.drift,
         ar_order: options.ar_order,
@@ -192,6 +202,14 @@ pub fn fit(y: &[f64], options: &FitOptions) -> Result<Fit, AnalysisError> {
         init: options.initialisation,
         fixed_zero,
         evaluations: &evaluations,
+        interrupt,
+    };
+    let cancelled = || {
+        if interrupt.is_raised() {
+            Err(AnalysisError::Cancelled)
+        } else {
+            Ok(())
+        }
     };
     let no_fixed = vec![false; spec.n_params()];
     let (u, iterations) = minimise(
@@ -201,6 +219,7 @@ pub fn fit(y: &[f64], options: &FitOptions) -> Result<Fit, AnalysisError> {
     )?;
     let full = objective(y, no_fixed);
     let (u, hessian) = newton(&full, u, None);
+    cancelled()?;
     let se = standard_errors(&full, &u, &hessian, n_var);
     let ll = full.loglik(&u);
     let params = full.params(&u);
@@ -222,6 +241,7 @@ pub fn fit(y: &[f64], options: &FitOptions) -> Result<Fit, AnalysisError> {
     let sub = DMatrix::from_fn(free.len(), free.len(), |a, b| hessian[(free[a], free[b])]);
     let (u_r, _) = newton(&restricted, u_r, Some(sub));
     let ll0 = restricted.loglik(&u_r);
+    cancelled()?;
     let statistic = (2.0 * (ll - ll0)).max(0.0);
     let drift_free = DriftFreeTest {
         params: restricted.params(&u_r),
@@ -272,7 +292,13 @@ fn minimise(
     let result = Executor::new(obj, solver)
         .configure(|s| s.max_iters(max_iters))
         .run()
-        .map_err(|e| failed(e.to_string()))?;
+        .map_err(|e| {
+            if obj.interrupt.is_raised() {
+                AnalysisError::Cancelled
+            } else {
+                failed(e.to_string())
+            }
+        })?;
     let state = result.state();
     match state.get_termination_status() {
         TerminationStatus::Terminated(TerminationReason::SolverConverged) => {}
@@ -539,13 +565,13 @@ mod tests {
         let options = FitOptions::default();
         let short = vec![1.0; 20];
         assert!(matches!(
-            fit(&short, &options),
+            fit(&short, &options, Interrupt::NEVER),
             Err(AnalysisError::TooFewSamples { .. })
         ));
         let mut bad: Vec<f64> = (0..200).map(|k| (k as f64).sin()).collect();
         bad[50] = f64::NAN;
         assert!(matches!(
-            fit(&bad, &options),
+            fit(&bad, &options, Interrupt::NEVER),
             Err(AnalysisError::InvalidOption { .. })
         ));
     }

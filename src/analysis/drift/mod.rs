@@ -19,7 +19,7 @@ pub mod model;
 pub mod smoother;
 pub mod summary;
 
-pub use filter::{FilterSummary, Initialisation, loglik};
+pub use filter::{FilterSummary, Initialisation, loglik, loglik_interruptible};
 pub use fit::{Fit, FitOptions, fit};
 pub use model::{DriftKind, MAX_AR_ORDER, Params, Spec, StructuralStateSpace};
 pub use smoother::{Smoothed, smooth};

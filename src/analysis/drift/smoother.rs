@@ -22,6 +22,7 @@
 use super::filter::{self, Initialisation, Recording, record_stride};
 use super::model::StructuralStateSpace;
 use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// The smoother's output.
 #[derive(Debug, Clone)]
@@ -38,14 +39,22 @@ pub struct Smoothed {
     pub converged_at: Option<usize>,
 }
 
-/// Smooths `y` under `ss`; see the module doc.
+/// Smooths `y` under `ss`; see the module doc. Stops with `Cancelled` when `interrupt` is
+/// raised (polled every [`POLL_STRIDE`] samples of each pass).
 pub fn smooth(
     ss: &StructuralStateSpace,
     y: &[f64],
     with_variance: bool,
+    interrupt: Interrupt,
 ) -> Result<Smoothed, AnalysisError> {
     let mut rec = Recording::default();
-    let summary = filter::forward(ss, y, Initialisation::ApproximateDiffuse, Some(&mut rec))?;
+    let summary = filter::forward(
+        ss,
+        y,
+        Initialisation::ApproximateDiffuse,
+        Some(&mut rec),
+        interrupt,
+    )?;
     let m = ss.spec.dim();
     let d = ss.spec.drift.states();
     let n = y.len();
@@ -64,6 +73,9 @@ pub fn smooth(
     if let Some(st) = rec.steady.as_ref() {
         let mut r_sum = vec![0.0; m];
         for k in (rec.transient..n).rev() {
+            if k.is_multiple_of(POLL_STRIDE) {
+                interrupt.check()?;
+            }
             // r(t-1) = Z' v / F + A' r(t); A = L in the steady state.
             for c in 0..m {
                 u[c] = (0..m).map(|j| st.a[j * m + c] * r[j]).sum();
@@ -88,6 +100,9 @@ pub fn smooth(
         }
     }
     for k in (0..rec.transient).rev() {
+        if k.is_multiple_of(POLL_STRIDE) {
+            interrupt.check()?;
+        }
         let base = &rec.transient_records[k * stride..(k + 1) * stride];
         let (a, rest) = base.split_at(m);
         let (p, rest) = rest.split_at(m * m);
