@@ -41,8 +41,11 @@ pub struct AnalyzeQuery {
     /// Calibration in nm per volt, required for `unit=V`.
     #[param(exclusive_minimum = 0)]
     pub scale_nm_per_v: Option<f64>,
-    /// The column of a multi-column file: a header name or a 0-based index.
+    /// The column of a multi-column file (a header name or a 0-based index), or the channel
+    /// of a TDMS or HDF5 file (`group/channel`, or the bare name where unique).
     pub column: Option<String>,
+    /// A reference column or channel of the same file subtracted sample by sample.
+    pub reference_column: Option<String>,
     /// Sample type of a raw `application/octet-stream` body (default f64).
     pub dtype: Option<Dtype>,
     /// The format, overriding the one implied by `Content-Type`.
@@ -131,6 +134,7 @@ pub async fn analyze(
         unit: query.unit,
         scale_nm_per_v: query.scale_nm_per_v,
         column: query.column,
+        reference_column: query.reference_column,
         dtype: query.dtype,
         format: query.format,
         name: query.name,

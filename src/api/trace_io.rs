@@ -1,12 +1,11 @@
 //! The API's bridge to the trace layer: reading an upload from its temp file with the
 //! client's parameters, and encoding samples for a download.
 //!
-//! Reading goes through [`crate::trace::read`] with an explicit format (no sniffing: the
+//! Reading goes through [`crate::trace::read_file`] with an explicit format (no sniffing: the
 //! client said, or the content type did), so an error names the input's problem and place
 //! but never our temp file's path. Costs: those of the readers and writers (streaming, the
 //! samples vector is the only allocation that grows with the input).
 
-use std::fs::File;
 use std::path::Path;
 
 use crate::trace::{self, ColumnSelector, Format, ReadOptions, Trace, Unit, WriteOptions};
@@ -18,6 +17,7 @@ pub struct ReadParams {
     pub unit: Option<Unit>,
     pub scale_nm_per_v: Option<f64>,
     pub column: Option<String>,
+    pub reference_column: Option<String>,
     pub name: Option<String>,
 }
 
@@ -34,25 +34,28 @@ pub struct ReadFailure {
 
 /// Reads a spooled upload in `format`.
 pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, ReadFailure> {
-    let file = File::open(path).map_err(|e| ReadFailure {
-        kind: "io",
-        detail: format!("cannot reopen the upload: {e}"),
-        input: false,
-    })?;
-    let size = file.metadata().ok().map(|m| m.len());
+    let size = std::fs::metadata(path)
+        .map_err(|e| ReadFailure {
+            kind: "io",
+            detail: format!("cannot reopen the upload: {e}"),
+            input: false,
+        })?
+        .len();
+    let selector = |c: &str| {
+        c.parse::<ColumnSelector>()
+            .unwrap_or_else(|never| match never {})
+    };
     let opts = ReadOptions {
         format: Some(format),
-        column: p.column.as_deref().map(|c| {
-            c.parse::<ColumnSelector>()
-                .unwrap_or_else(|never| match never {})
-        }),
+        column: p.column.as_deref().map(selector),
+        reference_column: p.reference_column.as_deref().map(selector),
         rate_hz: p.rate_hz,
         unit: p.unit,
         scale_nm_per_v: p.scale_nm_per_v,
-        size_hint_bytes: size,
+        size_hint_bytes: Some(size),
         ..ReadOptions::default()
     };
-    let mut t = trace::read(file, format, &opts).map_err(|e| ReadFailure {
+    let mut t = trace::read_file(path, format, &opts).map_err(|e| ReadFailure {
         kind: e.kind(),
         detail: e.to_string(),
         input: e.is_input_error(),

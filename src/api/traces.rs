@@ -177,7 +177,8 @@ pub fn next_before<T>(rows: &[T], page: Page, id: impl Fn(&T) -> Uuid) -> Option
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct DownloadQuery {
-    /// csv, f32, f64 (raw little-endian), npy or json; samples in nm.
+    /// csv, f32, f64 (raw little-endian), npy or json; samples in nm (tdms and hdf5 are
+    /// upload formats only).
     pub format: Option<FormatParam>,
 }
 
@@ -383,6 +384,8 @@ fn ext_of(format: Format) -> &'static str {
         Format::F64 => "f64",
         Format::Npy => "npy",
         Format::Json => "json",
+        Format::Tdms => "tdms",
+        Format::Hdf5 => "hdf5",
     }
 }
 
@@ -395,6 +398,15 @@ pub async fn samples_response(
     format: Format,
     stem: &str,
 ) -> Result<Response, ApiError> {
+    if matches!(format, Format::Tdms | Format::Hdf5) {
+        return Err(ApiError::bad_request(
+            "invalid-parameter",
+            format!(
+                "{} is an upload format; download samples as csv, f32, f64, npy or json",
+                ext_of(format)
+            ),
+        ));
+    }
     let files = state.files.clone();
     let encoded = tokio::task::spawn_blocking(move || {
         let samples = files
@@ -420,6 +432,7 @@ pub async fn samples_response(
         Format::F64 => ("application/octet-stream", "f64"),
         Format::Npy => ("application/x-npy", "npy"),
         Format::Json => ("application/json", "json"),
+        Format::Tdms | Format::Hdf5 => ("application/octet-stream", ext_of(format)),
     };
     let mut headers = HeaderMap::new();
     headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));

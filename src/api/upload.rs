@@ -66,6 +66,13 @@ pub enum FormatParam {
     Npy,
     /// JSON `{"rate_hz": .., "samples": [..], "unit": ..}`.
     Json,
+    /// NI TDMS (upload only): the channel by `column` (`group/channel` or its bare name),
+    /// the rate from its `wf_increment`.
+    Tdms,
+    /// HDF5 in LUMICKS Bluelake's layout (upload only): the dataset by `column`
+    /// (`group/dataset` or its bare name), the rate from its "Sample rate (Hz)" attribute.
+    #[serde(alias = "h5")]
+    Hdf5,
 }
 
 impl From<FormatParam> for Format {
@@ -76,6 +83,8 @@ impl From<FormatParam> for Format {
             FormatParam::F64 => Format::F64,
             FormatParam::Npy => Format::Npy,
             FormatParam::Json => Format::Json,
+            FormatParam::Tdms => Format::Tdms,
+            FormatParam::Hdf5 => Format::Hdf5,
         }
     }
 }
@@ -102,8 +111,12 @@ pub struct UploadQuery {
     /// Calibration in nm per volt, required for `unit=V`.
     #[param(exclusive_minimum = 0)]
     pub scale_nm_per_v: Option<f64>,
-    /// The column of a multi-column CSV or 2-D `.npy`: a header name or a 0-based index.
+    /// The column of a multi-column CSV or 2-D `.npy` (a header name or a 0-based index), or
+    /// the channel of a TDMS or HDF5 file (`group/channel`, or the bare name where unique).
     pub column: Option<String>,
+    /// A reference column or channel of the same file (a fixed bead) subtracted sample by
+    /// sample from `column`; it must have the same rate and length.
+    pub reference_column: Option<String>,
     /// Sample type of a raw `application/octet-stream` body (default f64).
     pub dtype: Option<Dtype>,
     /// The format, overriding the one implied by `Content-Type`.
@@ -119,7 +132,8 @@ pub struct UploadQuery {
 #[allow(dead_code)]
 pub struct UploadForm {
     /// The trace file; its format comes from `format`, else its extension (`.csv`, `.tsv`,
-    /// `.txt`, `.npy`, `.json`, `.f32`, `.f64`, `.bin`), else its part's content type.
+    /// `.txt`, `.npy`, `.json`, `.f32`, `.f64`, `.bin`, `.tdms`, `.h5`, `.hdf5`), else its part's
+    /// content type.
     #[schema(value_type = String, format = Binary)]
     pub file: Vec<u8>,
     #[schema(exclusive_minimum = 0)]
@@ -128,6 +142,7 @@ pub struct UploadForm {
     #[schema(exclusive_minimum = 0)]
     pub scale_nm_per_v: Option<f64>,
     pub column: Option<String>,
+    pub reference_column: Option<String>,
     pub dtype: Option<Dtype>,
     pub format: Option<FormatParam>,
     pub name: Option<String>,
@@ -161,7 +176,8 @@ pub struct Spooled {
 
 const ACCEPTED: &str = "text/csv, text/tab-separated-values, text/plain, \
                         application/octet-stream (with ?dtype=f32|f64), application/x-npy, \
-                        application/json, multipart/form-data";
+                        application/json, application/x-tdms, application/x-hdf5, \
+                        multipart/form-data";
 
 /// The format implied by a media type (`None` when it implies none).
 fn format_of_media_type(essence: &str, dtype: Option<Dtype>) -> Option<Format> {
@@ -175,6 +191,8 @@ fn format_of_media_type(essence: &str, dtype: Option<Dtype>) -> Option<Format> {
         }),
         "application/x-npy" | "application/npy" => Some(Format::Npy),
         "application/json" => Some(Format::Json),
+        "application/x-tdms" | "application/tdms" => Some(Format::Tdms),
+        "application/x-hdf5" | "application/x-hdf" | "application/hdf5" => Some(Format::Hdf5),
         _ => None,
     }
 }
@@ -188,6 +206,8 @@ fn format_of_name(name: &str, dtype: Option<Dtype>) -> Option<Format> {
         "json" => Some(Format::Json),
         "f32" => Some(Format::F32),
         "f64" => Some(Format::F64),
+        "tdms" => Some(Format::Tdms),
+        "h5" | "hdf5" => Some(Format::Hdf5),
         "bin" | "raw" => Some(match dtype {
             Some(Dtype::F32) => Format::F32,
             _ => Format::F64,
@@ -203,7 +223,11 @@ fn media_essence(req: &Request) -> Option<String> {
 
 /// Empty `column` and `name` mean "not given" (what an empty form field or `?column=` sends).
 fn normalise(params: &mut UploadQuery) {
-    for field in [&mut params.column, &mut params.name] {
+    for field in [
+        &mut params.column,
+        &mut params.reference_column,
+        &mut params.name,
+    ] {
         if field.as_deref().is_some_and(|v| v.trim().is_empty()) {
             *field = None;
         }
@@ -264,7 +288,7 @@ pub async fn receive(
                     "unsupported-media-type",
                     format!(
                         "cannot tell the trace's format from Content-Type {}; send one of \
-                         {ACCEPTED}, or name it with ?format=csv|f32|f64|npy|json",
+                         {ACCEPTED}, or name it with ?format=csv|f32|f64|npy|json|tdms|hdf5",
                         essence
                             .as_deref()
                             .map_or("(none)".to_string(), |e| format!("'{e}'"))
@@ -398,11 +422,12 @@ fn form_enum<T: serde::de::DeserializeOwned>(field: &str, text: &str) -> Result<
     })
 }
 
-const KNOWN_FIELDS: [&str; 8] = [
+const KNOWN_FIELDS: [&str; 9] = [
     "rate_hz",
     "unit",
     "scale_nm_per_v",
     "column",
+    "reference_column",
     "dtype",
     "format",
     "name",
@@ -485,6 +510,7 @@ async fn receive_multipart(
             "dtype" => params.dtype = Some(form_enum(&name, &text)?),
             "format" => params.format = Some(form_enum(&name, &text)?),
             "column" => params.column = Some(text.trim().to_string()),
+            "reference_column" => params.reference_column = Some(text.trim().to_string()),
             "name" => params.name = Some(base_name(&text)),
             "options" => options = Some(text),
             other => return Err(unknown_field(other)),
@@ -517,7 +543,7 @@ async fn receive_multipart(
                 "unsupported-media-type",
                 format!(
                     "cannot tell the file's format from its name {:?} or type {:?}; add a form \
-                     field format=csv|f32|f64|npy|json",
+                     field format=csv|f32|f64|npy|json|tdms|hdf5",
                     file_name.as_deref().unwrap_or(""),
                     part_type.as_deref().unwrap_or("")
                 ),
@@ -555,6 +581,8 @@ fn format_name(f: Format) -> &'static str {
         Format::F64 => "f64",
         Format::Npy => "npy",
         Format::Json => "json",
+        Format::Tdms => "tdms",
+        Format::Hdf5 => "hdf5",
     }
 }
 
@@ -598,6 +626,7 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
         unit: spooled.params.unit.map(Unit::from),
         scale_nm_per_v: spooled.params.scale_nm_per_v,
         column: spooled.params.column.clone(),
+        reference_column: spooled.params.reference_column.clone(),
         name: spooled.params.name.clone(),
     };
     let format = spooled.format;

@@ -21,6 +21,11 @@ pub enum FormatArg {
     Npy,
     /// JSON {"rate_hz": .., "samples": [..], "unit": ..}.
     Json,
+    /// NI TDMS (LabVIEW, DAQmx); choose the channel with --column GROUP/CHANNEL.
+    Tdms,
+    /// HDF5 in LUMICKS Bluelake's layout; choose the dataset with --column GROUP/NAME.
+    #[value(alias = "h5")]
+    Hdf5,
 }
 
 impl From<FormatArg> for Format {
@@ -31,6 +36,8 @@ impl From<FormatArg> for Format {
             FormatArg::F64 => Format::F64,
             FormatArg::Npy => Format::Npy,
             FormatArg::Json => Format::Json,
+            FormatArg::Tdms => Format::Tdms,
+            FormatArg::Hdf5 => Format::Hdf5,
         }
     }
 }
@@ -60,14 +67,19 @@ impl From<UnitArg> for Unit {
 /// How to read the input trace.
 #[derive(Debug, Clone, Args)]
 pub struct InputArgs {
-    /// The trace file (.csv/.tsv/.txt, .f32, .f64, .npy, .json).
+    /// The trace file (.csv/.tsv/.txt, .f32, .f64, .npy, .json, .tdms, .h5/.hdf5).
     pub file: PathBuf,
     /// Sampling rate in Hz (required for raw files and for text without a time column).
     #[arg(long, value_name = "HZ")]
     pub rate_hz: Option<f64>,
-    /// Column to analyse in a multi-column file: a header name or a 0-based index.
+    /// Column to analyse in a multi-column file: a header name or a 0-based index; in a
+    /// TDMS or HDF5 file a channel, GROUP/CHANNEL or its bare name where unique.
     #[arg(long, value_name = "NAME|INDEX")]
     pub column: Option<ColumnSelector>,
+    /// A reference column or channel of the same file (a fixed bead), subtracted sample by
+    /// sample from --column; it must have the same rate and length.
+    #[arg(long, value_name = "NAME|INDEX")]
+    pub reference_column: Option<ColumnSelector>,
     /// Time column (seconds) to take the rate from: a header name or a 0-based index.
     /// By default a header named t, time, t_s or time_s is used when present.
     #[arg(long, value_name = "NAME|INDEX")]
@@ -109,6 +121,7 @@ impl InputArgs {
         let options = ReadOptions {
             format: self.format(),
             column: self.column.clone(),
+            reference_column: self.reference_column.clone(),
             time_column: self.time_column.clone(),
             rate_hz: self.rate_hz,
             unit: self.unit.map(Unit::from),

@@ -226,10 +226,55 @@ pub enum TraceError {
         detail: String,
     },
 
+    /// A TDMS or HDF5 file whose structure cannot be parsed (a bad tag, an offset beyond the
+    /// file, an inconsistent index).
+    #[error("malformed {format} file: {detail}")]
+    BadFile {
+        /// "TDMS" or "HDF5".
+        format: &'static str,
+        /// What is wrong and where (byte offset, object).
+        detail: String,
+    },
+
+    /// A TDMS or HDF5 channel this reader does not handle (its data type, layout or scaling).
+    #[error("unsupported {format} data: {detail}")]
+    UnsupportedData {
+        /// "TDMS" or "HDF5".
+        format: &'static str,
+        /// What the file has and what is supported.
+        detail: String,
+    },
+
+    /// Channels chosen together (a signal and its reference) with different sampling rates.
+    #[error("mixed rates: {first} is sampled at {first_hz} Hz but {second} at {second_hz} Hz")]
+    MixedRates {
+        /// The first channel.
+        first: String,
+        /// Its rate.
+        first_hz: f64,
+        /// The other channel.
+        second: String,
+        /// Its rate.
+        second_hz: f64,
+    },
+
+    /// Channels chosen together (a signal and its reference) with different lengths.
+    #[error("length mismatch: {first} has {first_len} samples but {second} has {second_len}")]
+    LengthMismatch {
+        /// The first channel.
+        first: String,
+        /// Its length.
+        first_len: usize,
+        /// The other channel.
+        second: String,
+        /// Its length.
+        second_len: usize,
+    },
+
     /// Binary input that ends before its header says it should.
     #[error("truncated {format} data: {detail}")]
     Truncated {
-        /// The format ("npy").
+        /// The format ("npy", "TDMS", "HDF5").
         format: &'static str,
         /// How much was expected and found.
         detail: String,
@@ -346,6 +391,10 @@ impl TraceError {
             TraceError::RawLength { .. } => "raw-length",
             TraceError::UnsupportedNpy { .. } => "unsupported-npy",
             TraceError::BadNpy { .. } => "bad-npy",
+            TraceError::BadFile { .. } => "bad-file",
+            TraceError::UnsupportedData { .. } => "unsupported-data",
+            TraceError::MixedRates { .. } => "mixed-rates",
+            TraceError::LengthMismatch { .. } => "length-mismatch",
             TraceError::Truncated { .. } => "truncated",
             TraceError::MissingRate { .. } => "missing-rate",
             TraceError::MissingScale { .. } => "missing-scale",

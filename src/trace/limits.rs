@@ -11,7 +11,10 @@
 //!   fourth powers in the moments and the products in the filter cannot overflow (1e50 nm is
 //!   far beyond any physical displacement; normal data is never rescaled);
 //! - [`MIN_RATE_HZ`]..=[`MAX_RATE_HZ`]: sampling rates from 1 mHz to 1 GHz;
-//! - [`MAX_NAME_CHARS`]: a trace's name (a file name) is at most 256 characters.
+//! - [`MAX_NAME_CHARS`]: a trace's name (a file name) is at most 256 characters;
+//! - [`MAX_METADATA_BYTES`]: a TDMS segment's metadata is read whole only up to 64 MiB;
+//! - [`MAX_HDF5_EXPANSION`]: an HDF5 dataset may declare at most 64 values per byte of its
+//!   file (compressed or unwritten chunks would otherwise let a small file claim any size).
 //!
 //! Cost: O(1) per sample (one comparison replaces the finiteness test), O(length) per checked
 //! text.
@@ -38,6 +41,13 @@ pub const MAX_RATE_HZ: f64 = 1e9;
 
 /// Longest trace name accepted, in characters.
 pub const MAX_NAME_CHARS: usize = 256;
+
+/// Largest metadata block of one TDMS segment the reader loads: 64 MiB (metadata of a few
+/// thousand channels takes well under 1 MiB).
+pub const MAX_METADATA_BYTES: u64 = 64 << 20;
+
+/// Most values an HDF5 dataset may declare per byte of the file holding it: 64.
+pub const MAX_HDF5_EXPANSION: u64 = 64;
 
 /// Longest single text (a cell, a column name, a value) quoted back in an error, in
 /// characters.

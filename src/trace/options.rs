@@ -23,9 +23,14 @@ pub struct ReadOptions {
     /// The format; `None` means: from the file extension, then by sniffing the first bytes
     /// (`read_path` only; [`read`](super::read) takes the format as an argument).
     pub format: Option<Format>,
-    /// The signal column of a multi-column file (CSV, 2-D npy). `None` picks the only data
-    /// column, see the CSV module for the rule.
+    /// The signal column of a multi-column file (CSV, 2-D npy), or the channel of a TDMS or
+    /// HDF5 file (`group/channel`, or the bare channel name where unique). `None` picks the
+    /// only data column, see the CSV module for the rule.
     pub column: Option<ColumnSelector>,
+    /// A reference channel (a second bead, a fixed-bead signal) to subtract sample by
+    /// sample from `column`: any column or channel of the same file, with the same rate and
+    /// length. `None`: no subtraction.
+    pub reference_column: Option<ColumnSelector>,
     /// The time column; `None` auto-detects a header named `t`, `time`, `t_s`, `time_s`,
     /// `t_ms`, `time (s)`, ... in CSV files. 2-D npy files have no names: give an index.
     pub time_column: Option<ColumnSelector>,
@@ -49,6 +54,7 @@ impl Default for ReadOptions {
         ReadOptions {
             format: None,
             column: None,
+            reference_column: None,
             time_column: None,
             rate_hz: None,
             unit: None,

@@ -64,6 +64,12 @@ pub fn write<W: Write>(
     format: Format,
     opts: &WriteOptions,
 ) -> Result<(), TraceError> {
+    if matches!(format, Format::Tdms | Format::Hdf5) {
+        return Err(TraceError::UnknownFormat {
+            name: "the output".to_string(),
+            detail: format!("{format} is read, not written; write csv, f32, f64, npy or json"),
+        });
+    }
     check_positive("rate_hz", rate_hz, "the write call")?;
     let d = divisor(opts)?;
     let bad = match format {
@@ -88,6 +94,7 @@ pub fn write<W: Write>(
         }),
         Format::Npy => write_npy(&mut w, samples, d),
         Format::Json => write_json(&mut w, samples, rate_hz, d, opts),
+        Format::Tdms | Format::Hdf5 => Ok(()),
     }
     .map_err(out_err)?;
     w.flush().map_err(out_err)
