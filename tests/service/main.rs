@@ -8,6 +8,7 @@ mod allan_family_api;
 mod cli_analyze;
 mod dashboard_routes;
 mod drift_compensation;
+mod formats_upload;
 mod report_frozen;
 mod service_api;
 mod service_auth;
