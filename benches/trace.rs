@@ -1,10 +1,11 @@
 //! Trace I/O timings for 1e7 samples: raw f64, single-column CSV, the 4-column layout of
 //! tests/data/ref_series.csv (k, t_s with 5 decimals, z_nm, x_nm with 17 digits), npy and
-//! JSON, plus writing. Files are generated into a temporary directory (removed at the end)
+//! JSON, a 4-channel TDMS file (1e7 float64 samples per channel in 10 segments, the layout
+//! LabVIEW streams; written here from NI's published format description), plus writing. Files are generated into a temporary directory (removed at the end)
 //! and each read is timed as the best of three runs, so the page cache is warm and the figure
 //! is the parser's, not the disk's. Wall and CPU seconds are both printed: on a shared
 //! machine the wall figure includes waiting for a core. Targets: raw f64 <= 0.1 s,
-//! single-column CSV <= 2 s.
+//! single-column CSV <= 2 s, the four TDMS channels read one after the other <= 0.5 s.
 //!
 //! Run with `cargo bench --bench trace`; set DRIFTLAB_BENCH_N to change the sample count.
 //!
@@ -141,6 +142,85 @@ fn main() {
     .expect("write json");
     report("json", &json, &ReadOptions::default());
 
+    // TDMS: four float64 channels in two groups, 10 segments.
+    let tdms = dir.join("qpd.tdms");
+    let names = [
+        ("QPD", "x"),
+        ("QPD", "y"),
+        ("QPD", "sum"),
+        ("Reference", "x"),
+    ];
+    write_tdms(&tdms, &x, &names, rate, 10);
+    let channel = |g: &str, c: &str| ReadOptions {
+        column: Some(ColumnSelector::Name(format!("{g}/{c}"))),
+        ..ReadOptions::default()
+    };
+    report("tdms, 1 of 4 channels", &tdms, &channel("QPD", "x"));
+    let (wall, cpu, total) = best_of(3, || {
+        names
+            .iter()
+            .map(|(g, c)| {
+                read_path(&tdms, &channel(g, c))
+                    .expect("read")
+                    .samples
+                    .len()
+            })
+            .sum::<usize>()
+    });
+    assert_eq!(total, 4 * n);
+    line("read tdms, all 4 channels", wall, cpu, size_mb(&tdms));
+    let minus_reference = ReadOptions {
+        reference_column: Some(ColumnSelector::Name("Reference/x".into())),
+        ..channel("QPD", "x")
+    };
+    report("tdms, QPD/x - Reference/x", &tdms, &minus_reference);
+
     let _ = std::fs::remove_dir_all(&dir);
     println!("{}", host.finish());
+}
+
+/// A TDMS file (NI, "TDMS File Format Internal Structure"): `segments` segments, each with a
+/// lead-in (ToC: metadata, new object list, raw data), the metadata of every channel
+/// (float64, `wf_increment`, `unit_string`) and the channels' next values one after the other.
+/// Every channel holds the samples `x` (offset by its index, so they differ).
+fn write_tdms(path: &Path, x: &[f64], names: &[(&str, &str)], rate: f64, segments: usize) {
+    fn string(out: &mut Vec<u8>, s: &str) {
+        out.extend_from_slice(&(s.len() as u32).to_le_bytes());
+        out.extend_from_slice(s.as_bytes());
+    }
+    let mut out = BufWriter::with_capacity(1 << 20, File::create(path).expect("create tdms"));
+    let per = x.len().div_ceil(segments);
+    for part in x.chunks(per) {
+        let mut meta = Vec::new();
+        meta.extend_from_slice(&(names.len() as u32).to_le_bytes());
+        for (g, c) in names {
+            string(&mut meta, &format!("/'{g}'/'{c}'"));
+            meta.extend_from_slice(&20u32.to_le_bytes());
+            meta.extend_from_slice(&10u32.to_le_bytes()); // tdsTypeDoubleFloat
+            meta.extend_from_slice(&1u32.to_le_bytes());
+            meta.extend_from_slice(&(part.len() as u64).to_le_bytes());
+            meta.extend_from_slice(&2u32.to_le_bytes());
+            string(&mut meta, "wf_increment");
+            meta.extend_from_slice(&10u32.to_le_bytes());
+            meta.extend_from_slice(&(1.0 / rate).to_le_bytes());
+            string(&mut meta, "unit_string");
+            meta.extend_from_slice(&0x20u32.to_le_bytes());
+            string(&mut meta, "nm");
+        }
+        let raw = (names.len() * part.len() * 8) as u64;
+        out.write_all(b"TDSm").expect("write");
+        out.write_all(&0x0Eu32.to_le_bytes()).expect("write");
+        out.write_all(&4713u32.to_le_bytes()).expect("write");
+        out.write_all(&(meta.len() as u64 + raw).to_le_bytes())
+            .expect("write");
+        out.write_all(&(meta.len() as u64).to_le_bytes())
+            .expect("write");
+        out.write_all(&meta).expect("write");
+        for k in 0..names.len() {
+            for v in part {
+                out.write_all(&(v + k as f64).to_le_bytes()).expect("write");
+            }
+        }
+    }
+    out.flush().expect("flush");
 }

@@ -145,11 +145,14 @@ pub(crate) fn read_tdms<R: Read + Seek>(
         .map_err(|_| types::bad(format!("channel {channel} is too long")))?;
     let mut samples = Vec::with_capacity(total);
     let factor = resolved.factor_to_nm;
-    let convert = move |raw: f64| linear.apply(raw) * factor;
-    let mut buf = Vec::new();
-    segment::walk(&mut reader, file_len, |r, _, layout| {
-        read_segment(r, layout, id, &mut buf, &mut samples, &convert)
-    })?;
+    // One monomorphised decoding loop per case: values used as stored need no arithmetic.
+    match linear {
+        None if factor == 1.0 => read_all(&mut reader, file_len, id, &mut samples, &|v| v)?,
+        None => read_all(&mut reader, file_len, id, &mut samples, &|v| v * factor)?,
+        Some(l) => read_all(&mut reader, file_len, id, &mut samples, &|v| {
+            l.apply(v) * factor
+        })?,
+    }
     if let Some(i) = samples.iter().position(|v| !limits::sample_in_range(*v)) {
         return Err(limits::sample_error(samples[i], i, None));
     }
@@ -161,6 +164,21 @@ pub(crate) fn read_tdms<R: Read + Seek>(
     meta::finish_trace(samples, rate_hz, &resolved, source, opts, || {
         format!("the TDMS channel {channel} has no values")
     })
+}
+
+/// Walks the file again, appending channel `id`'s values converted by `convert`.
+fn read_all<R: Read + Seek>(
+    reader: &mut R,
+    file_len: u64,
+    id: usize,
+    samples: &mut Vec<f64>,
+    convert: &impl Fn(f64) -> f64,
+) -> Result<(), TraceError> {
+    let mut buf = Vec::new();
+    segment::walk(reader, file_len, |r, _, layout| {
+        read_segment(r, layout, id, &mut buf, samples, convert)
+    })?;
+    Ok(())
 }
 
 /// Appends the values channel `id` has in one segment.

@@ -13,7 +13,7 @@ use super::super::error::TraceError;
 use super::segment::Object;
 use super::types::{FORMAT, Prop, bad};
 
-/// `y = slope * x + intercept`; the identity when the channel has no scale.
+/// `y = slope * x + intercept`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Linear {
     pub slope: f64,
@@ -21,11 +21,6 @@ pub(super) struct Linear {
 }
 
 impl Linear {
-    pub const IDENTITY: Linear = Linear {
-        slope: 1.0,
-        intercept: 0.0,
-    };
-
     #[inline]
     pub fn apply(self, raw: f64) -> f64 {
         raw * self.slope + self.intercept
@@ -41,11 +36,12 @@ fn number(obj: &Object, name: &str, channel: &str) -> Result<Option<f64>, TraceE
 }
 
 /// The scale of `channel`, looking at the channel, then `group`, then `root` (any may be
-/// absent).
+/// absent); `None` when the values are used as stored (no arithmetic at all, so that a
+/// stored -0.0 stays -0.0 as npTDMS returns it).
 pub(super) fn scale_of(
     channel_name: &str,
     levels: [Option<&Object>; 3],
-) -> Result<Linear, TraceError> {
+) -> Result<Option<Linear>, TraceError> {
     for obj in levels.into_iter().flatten() {
         let Some(n) = number(obj, "NI_Number_Of_Scales", channel_name)? else {
             continue;
@@ -56,7 +52,7 @@ pub(super) fn scale_of(
         if let Some(Prop::Str(s)) = obj.prop("NI_Scaling_Status")
             && s.eq_ignore_ascii_case("scaled")
         {
-            return Ok(Linear::IDENTITY);
+            return Ok(None);
         }
         if n != 1.0 {
             return Err(TraceError::UnsupportedData {
@@ -91,7 +87,7 @@ pub(super) fn scale_of(
                 "channel {channel_name} has a non-finite NI scale ({slope} x + {intercept})"
             )));
         }
-        return Ok(Linear { slope, intercept });
+        return Ok(Some(Linear { slope, intercept }));
     }
-    Ok(Linear::IDENTITY)
+    Ok(None)
 }
