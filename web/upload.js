@@ -63,6 +63,7 @@ function fieldOf(problem, detail) {
   const reason = (problem && problem.reason) || '';
   if (/^(missing-rate|rate-conflict)$/.test(reason)) return '#f-rate';
   if (/^(unknown-column|ambiguous-column|column-clash)$/.test(reason)) return '#f-column';
+  if (/^(mixed-rates|length-mismatch)$/.test(reason)) return '#f-reference';
   if (reason === 'missing-scale') return '#f-scale';
   if (reason === 'unknown-format') return '#f-format';
   if (reason) return '#file';
@@ -78,7 +79,7 @@ function fieldOf(problem, detail) {
 function failAt(field, text) {
   uploadError(text);
   $('#progress-block').hidden = true;
-  for (const f of ['#file', '#f-rate', '#f-scale', '#f-column', '#f-format']) $(f).removeAttribute('aria-invalid');
+  for (const f of ['#file', '#f-rate', '#f-scale', '#f-column', '#f-reference', '#f-format']) $(f).removeAttribute('aria-invalid');
   if (!field) return;
   const e = $(field);
   e.setAttribute('aria-invalid', 'true');
@@ -143,6 +144,8 @@ async function uploadTrace(file) {
   if ($('#f-unit').value === 'v') form.append('scale_nm_per_v', $('#f-scale').value);
   const col = $('#f-column').value.trim();
   if (col) form.append('column', col);
+  const reference = $('#f-reference').value.trim();
+  if (reference) form.append('reference_column', reference);
   form.append('file', file, file.name);
   up.upload = api.upload('/v1/traces', form, {
     onProgress: (loaded, total) => {
