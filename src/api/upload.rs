@@ -718,6 +718,16 @@ mod tests {
         assert_eq!(format_of_name("a.b.npy", None), Some(Format::Npy));
         assert_eq!(format_of_name("x.bin", Some(Dtype::F32)), Some(Format::F32));
         assert_eq!(format_of_name("noext", None), None);
+        assert_eq!(format_of_name("run.TDMS", None), Some(Format::Tdms));
+        assert_eq!(format_of_name("bluelake.h5", None), Some(Format::Hdf5));
+        assert_eq!(
+            format_of_media_type("application/x-hdf5", None),
+            Some(Format::Hdf5)
+        );
+        assert_eq!(
+            format_of_media_type("application/x-tdms", None),
+            Some(Format::Tdms)
+        );
         assert_eq!(
             format_of_media_type("application/octet-stream", None),
             Some(Format::F64)
