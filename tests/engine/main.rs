@@ -18,6 +18,7 @@ mod drift_statsmodels;
 mod formats_hdf5;
 mod formats_support;
 mod formats_tdms;
+mod formats_tdms_layouts;
 mod identification_analytic;
 mod identification_edge;
 mod identification_ljung_box;
