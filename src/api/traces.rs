@@ -14,7 +14,7 @@ use uuid::Uuid;
 use super::AppState;
 use super::error::{ApiError, ApiQuery};
 use super::trace_io;
-use super::upload::{self, FormatParam, UnitParam, UploadForm, UploadQuery};
+use super::upload::{self, UnitParam, UploadForm, UploadQuery};
 use crate::store::{DeleteOutcome, Page, TraceRecord, rfc3339};
 use crate::trace::Format;
 
@@ -177,9 +177,36 @@ pub fn next_before<T>(rows: &[T], page: Page, id: impl Fn(&T) -> Uuid) -> Option
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct DownloadQuery {
-    /// csv, f32, f64 (raw little-endian), npy or json; samples in nm (tdms and hdf5 are
-    /// upload formats only).
-    pub format: Option<FormatParam>,
+    /// csv, f32, f64 (raw little-endian), npy or json; samples in nm.
+    pub format: Option<DownloadFormat>,
+}
+
+/// The formats samples are downloaded in (TDMS and HDF5 are read, never written).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum DownloadFormat {
+    /// Delimited text: a time column and the samples.
+    Csv,
+    /// Raw little-endian f32.
+    F32,
+    /// Raw little-endian f64.
+    F64,
+    /// NumPy `.npy`.
+    Npy,
+    /// JSON `{"rate_hz": .., "samples": [..], "unit": ..}`.
+    Json,
+}
+
+impl From<DownloadFormat> for Format {
+    fn from(f: DownloadFormat) -> Format {
+        match f {
+            DownloadFormat::Csv => Format::Csv,
+            DownloadFormat::F32 => Format::F32,
+            DownloadFormat::F64 => Format::F64,
+            DownloadFormat::Npy => Format::Npy,
+            DownloadFormat::Json => Format::Json,
+        }
+    }
 }
 
 /// A CSV upload for the docs: a time column (giving the rate, 1 kHz) and 20 samples in nm.

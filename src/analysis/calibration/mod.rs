@@ -64,9 +64,11 @@ pub struct CalibrationOptions {
     /// `[low, high)` in Hz, `0 < low < high <= fs/2` (default 100-23,000 Hz, the upper end
     /// clipped to fs/2).
     #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<(f64, f64)>)]
     pub fit_range_hz: Option<[f64; 2]>,
     /// Ranges `[a, b)` in Hz left out of the fit (e.g. electrical noise peaks).
     #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[schema(value_type = Vec<(f64, f64)>)]
     pub excluded_ranges_hz: Vec<[f64; 2]>,
     /// Periodogram points averaged per block (default 100, at least 1).
     pub points_per_block: usize,
