@@ -72,6 +72,11 @@ fn main() {
         c.fc_hz,
         p.fc_hz()
     );
+    let a = calibrate(&volts, p.rate_hz, false, &aliased).expect("aliased calibration");
+    println!(
+        "  fc of the aliased model {:.1} +- {:.1} Hz, of the plain model {:.1} +- {:.1} Hz",
+        a.fc_hz, a.fc_std_error, c.fc_hz, c.fc_std_error
+    );
     report(
         "periodogram alone (one real FFT):",
         time(5, || blocked::periodogram(&volts, p.rate_hz)),
