@@ -224,12 +224,13 @@ impl Shared {
             .map(|m| {
                 interrupt.check()?;
                 Ok(if needs_modified.contains(m) {
-                    mdev::modified_sums(&store, kind, *m)
+                    mdev::modified_sums(&store, kind, *m, interrupt)
                 } else {
                     None
                 })
             })
             .collect::<Result<_, AnalysisError>>()?;
+        interrupt.check()?;
         Ok(Self {
             store,
             union,

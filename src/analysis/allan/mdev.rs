@@ -21,6 +21,7 @@
 use super::DataKind;
 use super::hdev::{hadamard_term, hadamard_term_i64, to_f64};
 use super::phase::PhaseStore;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// Independent accumulators of each sum.
 const LANES: usize = 4;
@@ -36,8 +37,13 @@ pub(crate) struct ModifiedSums {
 }
 
 /// Both sums at factor `m` of the store's phase read as `kind`; `None` when `m = 0` or
-/// `3m > Np`.
-pub(crate) fn modified_sums(store: &PhaseStore, kind: DataKind, m: usize) -> Option<ModifiedSums> {
+/// `3m > Np`. Once `interrupt` is raised the sums are partial (the caller checks it).
+pub(crate) fn modified_sums(
+    store: &PhaseStore,
+    kind: DataKind,
+    m: usize,
+    interrupt: Interrupt,
+) -> Option<ModifiedSums> {
     let np = store.len();
     if m == 0 || 3 * m > np {
         return None;
@@ -58,11 +64,16 @@ pub(crate) fn modified_sums(store: &PhaseStore, kind: DataKind, m: usize) -> Opt
     let h64 = fits(4 * span);
     let w64 = fits(2 * m as u128 * span + 4 * span);
     let (wsum, hsum) = if h64 && w64 {
-        pass(had_terms, window as i64, |j| hadamard_term_i64(p, j, m))
+        pass(
+            had_terms,
+            window as i64,
+            |j| hadamard_term_i64(p, j, m),
+            interrupt,
+        )
     } else if h64 {
-        pass(had_terms, window, |j| hadamard_term_i64(p, j, m))
+        pass(had_terms, window, |j| hadamard_term_i64(p, j, m), interrupt)
     } else {
-        pass(had_terms, window, |j| hadamard_term(p, j, m))
+        pass(had_terms, window, |j| hadamard_term(p, j, m), interrupt)
     };
     Some(ModifiedSums {
         modified: (wsum, had_terms + 1),
@@ -90,24 +101,30 @@ impl Exact for i128 {
 }
 
 /// `(sum_j W_j^2, sum_j H_j^2)`: the window starts at `W_0` and moves by `term(j)` for
-/// `j < terms`, both sums over four lanes.
+/// `j < terms`, both sums over four lanes; stops early once `interrupt` is raised.
 #[inline(always)]
 fn pass<H: Exact, W: Exact + From<H>>(
     terms: usize,
     mut window: W,
     term: impl Fn(usize) -> H,
+    interrupt: Interrupt,
 ) -> (f64, f64) {
     let first = window.to_f64();
     // Four lanes of each sum, so that the additions do not wait on one another.
     let (mut wsum, mut hsum) = ([first * first, 0.0, 0.0, 0.0], [0.0; LANES]);
     let full = terms - terms % LANES;
-    for j0 in (0..full).step_by(LANES) {
-        for lane in 0..LANES {
-            let h = term(j0 + lane);
-            window += W::from(h);
-            let (hf, wf) = (h.to_f64(), window.to_f64());
-            hsum[lane] += hf * hf;
-            wsum[lane] += wf * wf;
+    for start in (0..full).step_by(POLL_STRIDE) {
+        if interrupt.is_raised() {
+            break;
+        }
+        for j0 in (start..(start + POLL_STRIDE).min(full)).step_by(LANES) {
+            for lane in 0..LANES {
+                let h = term(j0 + lane);
+                window += W::from(h);
+                let (hf, wf) = (h.to_f64(), window.to_f64());
+                hsum[lane] += hf * hf;
+                wsum[lane] += wf * wf;
+            }
         }
     }
     for j in full..terms {
