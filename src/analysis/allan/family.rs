@@ -53,12 +53,11 @@ pub fn allan_family(
     opts: &AllanOptions,
     deviations: &[Deviation],
 ) -> Result<Vec<DeviationCurve>, AnalysisError> {
-    validate(x, rate_hz, opts)?;
-    family(x, rate_hz, kind, opts, deviations, Interrupt::NEVER)
+    allan_family_interruptible(x, rate_hz, kind, opts, deviations, Interrupt::NEVER)
 }
 
-/// [`allan_family`], stopping with `Cancelled` when `interrupt` is raised (polled between
-/// passes over the record, one pass per averaging factor at most).
+/// [`allan_family`], stopping with `Cancelled` when `interrupt` is raised (polled every
+/// `POLL_STRIDE` samples of each pass over the record).
 pub fn allan_family_interruptible(
     x: &[f64],
     rate_hz: f64,
