@@ -8,10 +8,7 @@
 
 mod common;
 
-use std::hint::black_box;
-use std::time::Instant;
-
-use common::{HostWatch, process_cpu_s};
+use common::{HostWatch, best_wall_and_mean_cpu as time};
 
 use driftlab::analysis::allan::{
     AllanOptions, DataKind, Deviation, allan_family_pair, overlapping_adev, overlapping_adev_pair,
@@ -37,23 +34,6 @@ fn trace(n: usize, seed: u64, drift_nm: f64) -> Vec<f64> {
             500.0 + ar + drift_nm * (2.0 * std::f64::consts::PI * 2.0 * t).sin()
         })
         .collect()
-}
-
-/// Best wall time of `runs` calls and the mean process CPU time per call (the machine is
-/// shared, so wall time includes waiting for a core; CPU time does not).
-fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, Option<f64>) {
-    let cpu0 = process_cpu_s();
-    let best = (0..runs)
-        .map(|_| {
-            let t0 = Instant::now();
-            black_box(f());
-            t0.elapsed().as_secs_f64()
-        })
-        .fold(f64::INFINITY, f64::min);
-    let cpu = cpu0
-        .zip(process_cpu_s())
-        .map(|(a, b)| (b - a) / runs as f64);
-    (best, cpu)
 }
 
 fn report(label: &str, (wall, cpu): (f64, Option<f64>)) {

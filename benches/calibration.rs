@@ -10,29 +10,10 @@
 
 mod common;
 
-use std::hint::black_box;
-use std::time::Instant;
-
-use common::{HostWatch, process_cpu_s};
+use common::{HostWatch, best_wall_and_mean_cpu as time};
 
 use driftlab::analysis::calibration::{CalibrationOptions, blocked, calibrate, physics};
 use driftlab::analysis::simulate::{CalibrationTrace, simulate_calibration_trace};
-
-/// Best wall time of `runs` calls and the mean process CPU time per call.
-fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, Option<f64>) {
-    let cpu0 = process_cpu_s();
-    let best = (0..runs)
-        .map(|_| {
-            let t0 = Instant::now();
-            black_box(f());
-            t0.elapsed().as_secs_f64()
-        })
-        .fold(f64::INFINITY, f64::min);
-    let cpu = cpu0
-        .zip(process_cpu_s())
-        .map(|(a, b)| (b - a) / runs as f64);
-    (best, cpu)
-}
 
 fn report(label: &str, (wall, cpu): (f64, Option<f64>)) {
     match cpu {

@@ -187,3 +187,20 @@ impl HostWatch {
         )
     }
 }
+
+/// Best wall time of `runs` calls of `f` and the mean process CPU time per call (the machine
+/// is shared, so wall time includes waiting for a core; CPU time does not).
+pub fn best_wall_and_mean_cpu<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, Option<f64>) {
+    let cpu0 = process_cpu_s();
+    let best = (0..runs)
+        .map(|_| {
+            let t0 = std::time::Instant::now();
+            std::hint::black_box(f());
+            t0.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
+    let cpu = cpu0
+        .zip(process_cpu_s())
+        .map(|(a, b)| (b - a) / runs as f64);
+    (best, cpu)
+}
