@@ -32,6 +32,11 @@ Written to tests/data/drift/uc_llevel_ar1.json:
   an absolute 1e-19 between samples, which the slope's variance (near 1e-10 nm^2, shrinking
   slowly) does long before it has converged; the default value is then off by about 2.5e-8
   relative. The full-recursion values are the exact Kalman filter's.
+- `drift_free`: the drift-free models of the likelihood-ratio test, the level (and slope) as
+  constants with an exact diffuse prior: UnobservedComponents(y, level='dconstant' |
+  'dtrend', autoregressive=1, irregular=True, use_exact_diffuse=True); the log-likelihood at
+  the truth's bead and noise parameters for both, and the 'dconstant' model's
+  maximum-likelihood fit (L-BFGS).
 
 Run: python3 scripts/reference/drift_uc.py (statsmodels and numpy from PyPI; the versions used
 are written into the output).
@@ -102,6 +107,25 @@ def main():
     )
     trend_exact.ssm.tolerance = 0
 
+    free_params = [truth["sigma2.irregular"], truth["sigma2.ar"], truth["ar.L1"]]
+    drift_free = {}
+    for spec in ("dconstant", "dtrend"):
+        free = UnobservedComponents(
+            y, level=spec, autoregressive=1, irregular=True, use_exact_diffuse=True
+        )
+        entry = {
+            "param_names": list(free.param_names),
+            "loglike_at_truth": float(free.loglike(np.array(free_params))),
+        }
+        if spec == "dconstant":
+            free_fit = free.fit(method="lbfgs", maxiter=500, disp=False, cov_type="approx")
+            entry["fit"] = {
+                "params": dict(zip(free.param_names, map(float, free_fit.params))),
+                "loglike": float(free_fit.llf),
+                "converged": bool(free_fit.mle_retvals.get("converged", False)),
+            }
+        drift_free[spec] = entry
+
     result = {
         "generator": "scripts/reference/drift_uc.py",
         "statsmodels": statsmodels.__version__,
@@ -141,6 +165,7 @@ def main():
             "loglike_full_recursion": float(trend.loglike(trend_vec)),
             "exact_diffuse_full_recursion": float(trend_exact.loglike(trend_vec)),
         },
+        "drift_free": drift_free,
     }
     (OUT / "uc_llevel_ar1.json").write_text(json.dumps(result, indent=1) + "\n")
 

@@ -4,6 +4,7 @@
 //! parameters under both initialisations, the maximum-likelihood fit, and the smoothed
 //! level. Tolerances are issue 17's.
 
+use driftlab::analysis::drift::filter::logliks;
 use driftlab::analysis::drift::{
     DriftKind, FitOptions, Initialisation, Params, Spec, StructuralStateSpace, fit, loglik, smooth,
 };
@@ -173,4 +174,101 @@ fn smoothed_level_matches_at_statsmodels_fit() {
         worst_var <= 1e-6,
         "smoothed variance off by {worst_var:e} relative"
     );
+}
+
+/// The drift-free model of the likelihood-ratio test (drift variances 0, filtered by the
+/// augmented filter of `drift/fixed_drift.rs`) against statsmodels' constant-level and
+/// constant-trend models (`level='dconstant' | 'dtrend'`) with an exact diffuse prior.
+#[test]
+fn drift_free_loglik_and_fit_match_statsmodels_deterministic_drift() {
+    let (y, r) = (series(), reference());
+    let truth = &r["truth"];
+    let at = |name: &str| truth[name].as_f64().unwrap();
+    for (key, drift) in [
+        ("dconstant", DriftKind::Level),
+        ("dtrend", DriftKind::Trend),
+    ] {
+        let spec = Spec { drift, ar_order: 1 };
+        let p = Params {
+            sigma2_irregular: at("sigma2.irregular"),
+            sigma2_level: 0.0,
+            sigma2_trend: (drift == DriftKind::Trend).then_some(0.0),
+            sigma2_ar: at("sigma2.ar"),
+            ar: vec![at("ar.L1")],
+        };
+        let want = r["drift_free"][key]["loglike_at_truth"].as_f64().unwrap();
+        let got = ll(&spec, &p, &y, Initialisation::ExactDiffuse);
+        assert_rel(got, want, 1e-9, key);
+    }
+    let fitted = fit(&y, &FitOptions::default(), Interrupt::NEVER).expect("fit");
+    let sm = &r["drift_free"]["dconstant"]["fit"];
+    let llf = sm["loglike"].as_f64().unwrap();
+    let got = &fitted.drift_free;
+    assert!(
+        got.loglik >= llf - 1e-6 * llf.abs(),
+        "drift-free maximum {} below statsmodels' {llf}",
+        got.loglik
+    );
+    for (name, g) in [
+        ("sigma2.irregular", got.params.sigma2_irregular),
+        ("sigma2.ar", got.params.sigma2_ar),
+        ("ar.L1", got.params.ar[0]),
+    ] {
+        let w = sm["params"][name].as_f64().unwrap();
+        assert_rel(g, w, 1e-3, &format!("drift-free {name}"));
+    }
+    assert_eq!(got.params.sigma2_level, 0.0);
+}
+
+/// The side-by-side evaluation the fit uses returns, for every model, exactly the value of a
+/// single evaluation: level + AR(1) models whose gains converge at different samples (more of
+/// them than one pass holds), a trend model, an AR(2) and a drift-free model.
+#[test]
+fn side_by_side_logliks_equal_single_evaluations() {
+    let y = series();
+    let mut models = Vec::new();
+    for (k, level) in [1e-6, 1e-4, 1e-3, 1e-2, 0.1, 3e-5, 2e-4, 5e-3, 0.03]
+        .into_iter()
+        .enumerate()
+    {
+        let p = Params {
+            sigma2_irregular: 0.5 + 0.1 * k as f64,
+            sigma2_level: level,
+            sigma2_trend: None,
+            sigma2_ar: 12.0,
+            ar: vec![0.97],
+        };
+        models.push(StructuralStateSpace::new(&level_ar1(), &p).unwrap());
+    }
+    let other = |drift, ar: Vec<f64>, level, trend| {
+        let spec = Spec {
+            drift,
+            ar_order: ar.len(),
+        };
+        let p = Params {
+            sigma2_irregular: 1.0,
+            sigma2_level: level,
+            sigma2_trend: trend,
+            sigma2_ar: 12.0,
+            ar,
+        };
+        StructuralStateSpace::new(&spec, &p).unwrap()
+    };
+    models.push(other(DriftKind::Trend, vec![0.97], 1e-4, Some(1e-10)));
+    models.push(other(DriftKind::Level, vec![0.6, 0.3], 1e-4, None));
+    models.push(other(DriftKind::Level, vec![0.97], 0.0, None));
+    for init in [
+        Initialisation::ExactDiffuse,
+        Initialisation::ApproximateDiffuse,
+    ] {
+        let batch = logliks(&models, &y, init, Interrupt::NEVER);
+        for (k, (ss, got)) in models.iter().zip(batch).enumerate() {
+            let want = loglik(ss, &y, init).expect("single").loglik;
+            assert_eq!(
+                got.expect("batched").to_bits(),
+                want.to_bits(),
+                "model {k} ({init:?})"
+            );
+        }
+    }
 }

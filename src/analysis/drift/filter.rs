@@ -26,6 +26,13 @@
 //! the tolerance on 3 consecutive samples), each sample is `a(t+1) = A a(t) + b y(t)` with
 //! `A = T (I - K Z)`, `b = T K`, and the log-likelihood a sum of squared innovations.
 //!
+//! [`logliks`] evaluates several models of one record (the points of a numerical derivative
+//! or a line search) side by side: the steady-state recursion of one model waits on its own
+//! previous state, so interleaving independent models keeps the arithmetic units busy, and
+//! two threads take half the models each. The drift-free model (drift variances 0, whose
+//! gain never converges) goes to the augmented filter of `fixed_drift.rs` under the exact
+//! diffuse initialisation.
+//!
 //! Contract: the samples must be finite. Complexity: O(m^3) per sample during the
 //! transient, O(m^2) after; memory O(m^2), plus `(m^2 + 2m + 1)` values per transient sample
 //! and two per sample when recording for the smoother.
@@ -35,12 +42,13 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::fixed_drift;
 use super::model::StructuralStateSpace;
 use crate::analysis::AnalysisError;
 use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// ln(2 pi).
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+pub(super) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 /// Prior variance of the drift states under [`Initialisation::ApproximateDiffuse`], nm^2.
 pub const APPROXIMATE_DIFFUSE_VARIANCE: f64 = 1e6;
@@ -133,13 +141,148 @@ pub(crate) fn forward(
     mut rec: Option<&mut Recording>,
     interrupt: Interrupt,
 ) -> Result<FilterSummary, AnalysisError> {
-    interrupt.check()?;
-    if let Some(k) = y.iter().position(|v| !v.is_finite()) {
-        return Err(AnalysisError::InvalidOption {
-            name: "samples",
-            reason: format!("sample {k} is not finite"),
+    if rec.is_none() && init == Initialisation::ExactDiffuse && fixed_drift::applies(ss) {
+        check_finite(y)?;
+        let (loglik, converged_at) = fixed_drift::loglik(ss, y, interrupt)?;
+        return Ok(FilterSummary {
+            loglik,
+            converged_at,
         });
     }
+    let m = ss.spec.dim();
+    let d = ss.spec.drift.states();
+    let mut tr = transient(ss, y, init, rec.as_deref_mut(), interrupt)?;
+    if let (Some(at), Some(steady)) = (tr.converged_at, tr.steady.take()) {
+        tr.loglik += steady_loglik(
+            &steady,
+            &mut tr.a,
+            &y[at..],
+            m,
+            d,
+            rec.as_deref_mut(),
+            at,
+            interrupt,
+        )?;
+        if let Some(r) = rec {
+            r.steady = Some(steady);
+        }
+    }
+    Ok(FilterSummary {
+        loglik: tr.loglik,
+        converged_at: tr.converged_at,
+    })
+}
+
+/// The log-likelihoods of several models of one record, each equal to [`loglik`] of that
+/// model: every model's transient on its own, then the steady states of the level + AR(1)
+/// models side by side in one pass over the record ([`LANES`] at a time), on up to two
+/// threads. Polls `interrupt` every [`POLL_STRIDE`] samples.
+pub fn logliks(
+    models: &[StructuralStateSpace],
+    y: &[f64],
+    init: Initialisation,
+    interrupt: Interrupt,
+) -> Vec<Result<f64, AnalysisError>> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
+    let groups = models.len().div_ceil(LANES);
+    if threads < 2 || groups < 2 || y.len() < PARALLEL_MIN_SAMPLES {
+        return logliks_serial(models, y, init, interrupt);
+    }
+    let (first, second) = models.split_at(groups.div_ceil(2) * LANES);
+    std::thread::scope(|scope| {
+        let other = scope.spawn(|| logliks_serial(second, y, init, interrupt));
+        let mut out = logliks_serial(first, y, init, interrupt);
+        // The worker runs only this module's code; a panic there is a bug, so re-raise it.
+        out.extend(
+            other
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p)),
+        );
+        out
+    })
+}
+
+/// Records shorter than this are filtered on the calling thread alone.
+const PARALLEL_MIN_SAMPLES: usize = 1 << 16;
+
+/// [`logliks`] on the calling thread.
+fn logliks_serial(
+    models: &[StructuralStateSpace],
+    y: &[f64],
+    init: Initialisation,
+    interrupt: Interrupt,
+) -> Vec<Result<f64, AnalysisError>> {
+    let mut out: Vec<Result<f64, AnalysisError>> = Vec::with_capacity(models.len());
+    // Level + AR(1) models in their steady state: (index in `out`, start, state, steady).
+    let mut joint: Vec<(usize, usize, [f64; 2], Steady)> = Vec::new();
+    for ss in models {
+        if init == Initialisation::ExactDiffuse && fixed_drift::applies(ss) {
+            out.push(forward(ss, y, init, None, interrupt).map(|s| s.loglik));
+            continue;
+        }
+        let (m, d) = (ss.spec.dim(), ss.spec.drift.states());
+        let result = transient(ss, y, init, None, interrupt).and_then(|mut tr| {
+            match (tr.converged_at, tr.steady.take()) {
+                (Some(at), Some(steady)) if m == 2 && d == 1 => {
+                    joint.push((out.len(), at, [tr.a[0], tr.a[1]], steady));
+                    Ok(tr.loglik)
+                }
+                (Some(at), Some(steady)) => Ok(tr.loglik
+                    + steady_loglik(&steady, &mut tr.a, &y[at..], m, d, None, at, interrupt)?),
+                _ => Ok(tr.loglik),
+            }
+        });
+        out.push(result);
+    }
+    for group in joint.chunks(LANES) {
+        match steady_level_ar1_group(group, y, interrupt) {
+            Ok(terms) => {
+                for ((index, ..), term) in group.iter().zip(terms) {
+                    if let Ok(ll) = &mut out[*index] {
+                        *ll += term;
+                    }
+                }
+            }
+            Err(e) => {
+                for (index, ..) in group {
+                    out[*index] = Err(e.clone());
+                }
+            }
+        }
+    }
+    out
+}
+
+fn check_finite(y: &[f64]) -> Result<(), AnalysisError> {
+    match y.iter().position(|v| !v.is_finite()) {
+        Some(k) => Err(AnalysisError::InvalidOption {
+            name: "samples",
+            reason: format!("sample {k} is not finite"),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Where the forward pass stands once the gain has converged, or at the record's end.
+struct Transient {
+    /// The log-likelihood of the samples before `converged_at` (all of them without it).
+    loglik: f64,
+    /// The prediction `a(t)` at `converged_at`.
+    a: Vec<f64>,
+    converged_at: Option<usize>,
+    steady: Option<Steady>,
+}
+
+/// The forward pass up to the steady state (see [`forward`]).
+fn transient(
+    ss: &StructuralStateSpace,
+    y: &[f64],
+    init: Initialisation,
+    mut rec: Option<&mut Recording>,
+    interrupt: Interrupt,
+) -> Result<Transient, AnalysisError> {
+    interrupt.check()?;
+    check_finite(y)?;
     let m = ss.spec.dim();
     let d = ss.spec.drift.states();
     let flat = |mat: &nalgebra::DMatrix<f64>| -> Vec<f64> {
@@ -244,26 +387,15 @@ pub(crate) fn forward(
         k_prev.copy_from_slice(&k);
         f_prev = f;
     }
-    if let Some(at) = converged_at {
+    let steady = converged_at.map(|_| {
         let f = p[0] + p[d] + p[d * m] + p[d * m + d] + h;
-        let steady = steady_state(&t, &k, &p, f, m, d);
-        ll += steady_loglik(
-            &steady,
-            &mut a,
-            &y[at..],
-            m,
-            d,
-            rec.as_deref_mut(),
-            at,
-            interrupt,
-        )?;
-        if let Some(r) = rec {
-            r.steady = Some(steady);
-        }
-    }
-    Ok(FilterSummary {
+        steady_state(&t, &k, &p, f, m, d)
+    });
+    Ok(Transient {
         loglik: ll,
+        a,
         converged_at,
+        steady,
     })
 }
 
@@ -453,14 +585,13 @@ fn steady_loglik(
 ) -> Result<f64, AnalysisError> {
     let ssq = match (m, rec) {
         (2, None) if d == 1 => {
-            // Chunks of a multiple of four samples carry the four partial sums across, so
-            // the sum is the one a single call would give.
-            let mut acc = [0.0_f64; 4];
+            let mut lanes = LevelAr1Lanes::<1>::new(std::slice::from_ref(&(s, [a[0], a[1]])));
             for chunk in y.chunks(POLL_STRIDE) {
                 interrupt.check()?;
-                steady_ssq_level_ar1(s, a, chunk, &mut acc);
+                lanes.run(chunk);
             }
-            acc.iter().sum()
+            a.copy_from_slice(&lanes.state(0));
+            lanes.ssq[0]
         }
         (_, rec) => {
             let mut ssq = 0.0;
@@ -490,37 +621,103 @@ fn steady_loglik(
     Ok(-0.5 * (y.len() as f64 * (LN_2PI + s.f.ln()) + ssq / s.f))
 }
 
-/// The steady-state sum of squared innovations of the level + AR(1) model, the common case,
-/// on scalars, added to `acc`; four partial sums keep the additions off the recursion's
-/// critical path. Only the last chunk of a record may have a length not a multiple of four.
-fn steady_ssq_level_ar1(s: &Steady, a: &mut [f64], y: &[f64], acc: &mut [f64; 4]) {
-    let (a00, a01, a10, a11) = (s.a[0], s.a[1], s.a[2], s.a[3]);
-    let (b0, b1) = (s.b[0], s.b[1]);
-    let (mut s0, mut s1) = (a[0], a[1]);
-    let mut chunks = y.chunks_exact(4);
-    for c in &mut chunks {
-        for (lane, &yi) in c.iter().enumerate() {
-            let v = yi - s0 - s1;
-            acc[lane] += v * v;
-            let n0 = a00 * s0 + a01 * s1 + b0 * yi;
-            let n1 = a10 * s0 + a11 * s1 + b1 * yi;
-            s0 = n0;
-            s1 = n1;
+/// Models filtered side by side in the steady-state pass of the level + AR(1) model.
+pub(crate) const LANES: usize = 4;
+
+/// The steady-state log-likelihood terms of `group` (at most [`LANES`] level + AR(1) models,
+/// each with the sample its steady state starts at, its prediction there and its steady
+/// state): each model alone up to the group's latest start, then all together. Each model's
+/// arithmetic is the same as in [`steady_loglik`], so the terms equal its.
+fn steady_level_ar1_group(
+    group: &[(usize, usize, [f64; 2], Steady)],
+    y: &[f64],
+    interrupt: Interrupt,
+) -> Result<Vec<f64>, AnalysisError> {
+    let joint_start = group.iter().map(|g| g.1).max().unwrap_or(y.len());
+    let mut entries: Vec<(&Steady, [f64; 2])> = Vec::with_capacity(group.len());
+    let mut ssq_before = Vec::with_capacity(group.len());
+    for (_, at, a, steady) in group {
+        let mut one = LevelAr1Lanes::<1>::new(&[(steady, *a)]);
+        for chunk in y[*at..joint_start].chunks(POLL_STRIDE) {
+            interrupt.check()?;
+            one.run(chunk);
         }
+        entries.push((steady, one.state(0)));
+        ssq_before.push(one.ssq[0]);
     }
-    for &yi in chunks.remainder() {
-        let v = yi - s0 - s1;
-        acc[0] += v * v;
-        let n0 = a00 * s0 + a01 * s1 + b0 * yi;
-        let n1 = a10 * s0 + a11 * s1 + b1 * yi;
-        s0 = n0;
-        s1 = n1;
+    let mut lanes = LevelAr1Lanes::<LANES>::new(&entries);
+    lanes.ssq[..group.len()].copy_from_slice(&ssq_before);
+    for chunk in y[joint_start..].chunks(POLL_STRIDE) {
+        interrupt.check()?;
+        lanes.run(chunk);
     }
-    a[0] = s0;
-    a[1] = s1;
+    Ok(group
+        .iter()
+        .enumerate()
+        .map(|(l, (_, at, _, steady))| {
+            let n = (y.len() - at) as f64;
+            -0.5 * (n * (LN_2PI + steady.f.ln()) + lanes.ssq[l] / steady.f)
+        })
+        .collect())
 }
 
-fn degenerate(i: usize) -> AnalysisError {
+/// The steady-state recursion `a(t+1) = A a(t) + b y(t)` of `L` level + AR(1) models on
+/// scalars, with each model's sum of squared innovations `(y - a_0 - a_1)^2`. The models are
+/// independent, so the lanes of one sample do not wait on one another; lanes beyond the
+/// models given run a zero model whose results are never read.
+struct LevelAr1Lanes<const L: usize> {
+    a: [[f64; L]; 4],
+    b: [[f64; L]; 2],
+    s: [[f64; L]; 2],
+    ssq: [f64; L],
+}
+
+impl<const L: usize> LevelAr1Lanes<L> {
+    fn new(models: &[(&Steady, [f64; 2])]) -> Self {
+        let mut lanes = Self {
+            a: [[0.0; L]; 4],
+            b: [[0.0; L]; 2],
+            s: [[0.0; L]; 2],
+            ssq: [0.0; L],
+        };
+        for (l, (steady, state)) in models.iter().enumerate().take(L) {
+            for (row, &v) in lanes.a.iter_mut().zip(&steady.a) {
+                row[l] = v;
+            }
+            lanes.b[0][l] = steady.b[0];
+            lanes.b[1][l] = steady.b[1];
+            lanes.s[0][l] = state[0];
+            lanes.s[1][l] = state[1];
+        }
+        lanes
+    }
+
+    fn state(&self, l: usize) -> [f64; 2] {
+        [self.s[0][l], self.s[1][l]]
+    }
+
+    #[inline(never)]
+    fn run(&mut self, y: &[f64]) {
+        let [a00, a01, a10, a11] = self.a;
+        let [b0, b1] = self.b;
+        let [mut s0, mut s1] = self.s;
+        let mut ssq = self.ssq;
+        for &yi in y {
+            for l in 0..L {
+                let v = yi - s0[l] - s1[l];
+                ssq[l] += v * v;
+                let n0 = a00[l] * s0[l] + a01[l] * s1[l] + b0[l] * yi;
+                let n1 = a10[l] * s0[l] + a11[l] * s1[l] + b1[l] * yi;
+                s0[l] = n0;
+                s1[l] = n1;
+            }
+        }
+        self.s = [s0, s1];
+        self.ssq = ssq;
+    }
+}
+
+pub(super) fn degenerate(i: usize) -> AnalysisError {
     AnalysisError::UnusableModel {
         model: "structural drift model".into(),
         reason: format!("the innovation variance is not positive at sample {i}"),
@@ -529,13 +726,13 @@ fn degenerate(i: usize) -> AnalysisError {
 
 /// The convergence test of the gain (see the module doc).
 #[derive(Debug, Default)]
-struct Monitor {
+pub(super) struct Monitor {
     prev_change: f64,
     passes: usize,
 }
 
 impl Monitor {
-    fn converged(&mut self, k: &[f64], k_prev: &[f64], f: f64, f_prev: f64) -> bool {
+    pub(super) fn converged(&mut self, k: &[f64], k_prev: &[f64], f: f64, f_prev: f64) -> bool {
         if !f_prev.is_finite() {
             return false;
         }

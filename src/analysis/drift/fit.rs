@@ -30,8 +30,10 @@
 //! least [`min_samples`] finite samples. A fit that does not converge is an error carrying
 //! the optimiser's reason. Complexity: one filter pass (O(N m^2) once the gain has
 //! converged) per likelihood evaluation; a few hundred evaluations of the prefix for the
-//! simplex, `1 + 2k + 2k(k-1)` of the whole record per Newton step (k parameters), `2k` per
-//! step of the drift-free model.
+//! simplex, `2k + k(k-1)` of the whole record for each Hessian and `2k` for each gradient (k
+//! parameters), plus the halvings of each step; the evaluations of one derivative or one
+//! line search are filtered side by side (`filter::logliks`), so each such set costs a few
+//! passes over the record.
 
 use argmin::core::{CostFunction, Executor, State, TerminationReason, TerminationStatus};
 use argmin::solver::neldermead::NelderMead;
@@ -39,7 +41,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use super::filter::{Initialisation, loglik_interruptible};
+use super::filter::{Initialisation, loglik_interruptible, logliks};
 use super::model::{DriftKind, Params, Spec, StructuralStateSpace};
 use crate::analysis::interrupt::Interrupt;
 use crate::analysis::{AnalysisError, ArmaModel, ar, correlation};
@@ -144,6 +146,28 @@ impl Objective<'_> {
             .and_then(|ss| loglik_interruptible(&ss, self.y, self.init, self.interrupt))
             .map(|s| s.loglik)
             .unwrap_or(f64::NEG_INFINITY)
+    }
+
+    /// [`Self::loglik`] at each of `points`, filtered side by side (`filter::logliks`).
+    fn logliks(&self, points: &[Vec<f64>]) -> Vec<f64> {
+        self.evaluations
+            .set(self.evaluations.get() + points.len() as u64);
+        let models: Vec<Option<StructuralStateSpace>> = points
+            .iter()
+            .map(|u| StructuralStateSpace::new(&self.spec, &self.params(u)).ok())
+            .collect();
+        let built: Vec<StructuralStateSpace> = models.iter().flatten().cloned().collect();
+        let mut values = logliks(&built, self.y, self.init, self.interrupt).into_iter();
+        models
+            .iter()
+            .map(|m| match m {
+                Some(_) => values
+                    .next()
+                    .and_then(|r| r.ok())
+                    .unwrap_or(f64::NEG_INFINITY),
+                None => f64::NEG_INFINITY,
+            })
+            .collect()
     }
 }
 
@@ -287,7 +311,7 @@ fn minimise(
         reason: format!("the fit did not converge: {reason}"),
     };
     let solver = NelderMead::new(simplex)
-        .with_sd_tolerance(1e-13)
+        .with_sd_tolerance(1e-10)
         .map_err(|e| failed(e.to_string()))?;
     let result = Executor::new(obj, solver)
         .configure(|s| s.max_iters(max_iters))
@@ -335,22 +359,22 @@ fn newton(
     let (mut g, mut h) = derivatives(&u, best);
     for _ in 0..NEWTON_ROUNDS {
         let step = ascent_step(&h, &g);
-        // Halve the step until it raises the likelihood (a variance running to its bound
-        // makes the surface far from quadratic along it).
-        let mut accepted = None;
-        for halving in 0..STEP_HALVINGS {
-            let scale = 0.5_f64.powi(halving);
-            let cand: Vec<f64> = u
-                .iter()
-                .zip(step.iter())
-                .map(|(a, b)| a + scale * b)
-                .collect();
-            let ll = obj.loglik(&cand);
-            if ll > best {
-                accepted = Some((cand, ll));
-                break;
-            }
-        }
+        // The largest of the halved steps that raises the likelihood (a variance running to
+        // its bound makes the surface far from quadratic along it); all are filtered at once.
+        let candidates: Vec<Vec<f64>> = (0..STEP_HALVINGS)
+            .map(|halving| {
+                let scale = 0.5_f64.powi(halving);
+                u.iter()
+                    .zip(step.iter())
+                    .map(|(a, b)| a + scale * b)
+                    .collect()
+            })
+            .collect();
+        let values = obj.logliks(&candidates);
+        let accepted = candidates
+            .into_iter()
+            .zip(values)
+            .find(|(_, ll)| *ll > best);
         let Some((cand, ll)) = accepted else {
             break;
         };
@@ -423,38 +447,58 @@ fn standard_errors(
 
 /// Central-difference gradient of the log-likelihood at `u`.
 fn gradient(obj: &Objective, u: &[f64]) -> nalgebra::DVector<f64> {
-    nalgebra::DVector::from_fn(u.len(), |i, _| {
-        let (mut up, mut dn) = (u.to_vec(), u.to_vec());
-        up[i] += STEP;
-        dn[i] -= STEP;
-        (obj.loglik(&up) - obj.loglik(&dn)) / (2.0 * STEP)
-    })
+    let k = u.len();
+    let points: Vec<Vec<f64>> = (0..k)
+        .flat_map(|i| [shifted(u, &[(i, STEP)]), shifted(u, &[(i, -STEP)])])
+        .collect();
+    let f = obj.logliks(&points);
+    nalgebra::DVector::from_fn(k, |i, _| (f[2 * i] - f[2 * i + 1]) / (2.0 * STEP))
 }
 
 /// Step of the numerical derivatives in the unconstrained parameters.
 const STEP: f64 = 1e-3;
 
-/// Central-difference gradient and Hessian of the log-likelihood at `u` (`f0 = lnL(u)`).
+/// `u` with `shifts` (index, amount) added.
+fn shifted(u: &[f64], shifts: &[(usize, f64)]) -> Vec<f64> {
+    let mut v = u.to_vec();
+    for &(i, s) in shifts {
+        v[i] += s;
+    }
+    v
+}
+
+/// Central-difference gradient and Hessian of the log-likelihood at `u` (`f0 = lnL(u)`):
+/// the diagonal from `f(u +- h e_i)`, each off-diagonal term from the two diagonal shifts
+/// `f(u +- h (e_i + e_j))` (Abramowitz & Stegun 25.3.27), so `2k + k(k-1)` evaluations, all
+/// filtered side by side.
 fn gradient_hessian(obj: &Objective, u: &[f64], f0: f64) -> (nalgebra::DVector<f64>, DMatrix<f64>) {
     let k = u.len();
     let h = STEP;
-    let at = |shifts: &[(usize, f64)]| {
-        let mut v = u.to_vec();
-        for &(i, s) in shifts {
-            v[i] += s;
+    let mut points = Vec::new();
+    for i in 0..k {
+        points.push(shifted(u, &[(i, h)]));
+        points.push(shifted(u, &[(i, -h)]));
+    }
+    for i in 0..k {
+        for j in 0..i {
+            points.push(shifted(u, &[(i, h), (j, h)]));
+            points.push(shifted(u, &[(i, -h), (j, -h)]));
         }
-        obj.loglik(&v)
-    };
+    }
+    let f = obj.logliks(&points);
+    let (plus, minus) = (|i: usize| f[2 * i], |i: usize| f[2 * i + 1]);
     let mut g = nalgebra::DVector::zeros(k);
     let mut hess = DMatrix::zeros(k, k);
     for i in 0..k {
-        let (fp, fm) = (at(&[(i, h)]), at(&[(i, -h)]));
-        g[i] = (fp - fm) / (2.0 * h);
-        hess[(i, i)] = (fp - 2.0 * f0 + fm) / (h * h);
+        g[i] = (plus(i) - minus(i)) / (2.0 * h);
+        hess[(i, i)] = (plus(i) - 2.0 * f0 + minus(i)) / (h * h);
+    }
+    let mut next = 2 * k;
+    for i in 0..k {
         for j in 0..i {
-            let v = (at(&[(i, h), (j, h)]) - at(&[(i, h), (j, -h)]) - at(&[(i, -h), (j, h)])
-                + at(&[(i, -h), (j, -h)]))
-                / (4.0 * h * h);
+            let (pp, mm) = (f[next], f[next + 1]);
+            next += 2;
+            let v = (pp - plus(i) - plus(j) + 2.0 * f0 - minus(i) - minus(j) + mm) / (2.0 * h * h);
             hess[(i, j)] = v;
             hess[(j, i)] = v;
         }

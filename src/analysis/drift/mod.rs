@@ -9,12 +9,14 @@
 //! autoregressive=p, irregular=True)`, so parameters compare directly.
 //!
 //! Files: `model` (the state space and its parametrisation), `filter` (the Kalman filter and
-//! the log-likelihood), `fit` (maximum likelihood with argmin, standard errors, the
+//! the log-likelihood), `fixed_drift` (the drift-free model's likelihood by the augmented
+//! filter), `fit` (maximum likelihood with argmin, standard errors, the
 //! likelihood-ratio test), `smoother` (the smoothed drift), `summary` (the figures a
 //! physicist reports).
 
 pub mod filter;
 pub mod fit;
+mod fixed_drift;
 pub mod model;
 pub mod smoother;
 pub mod summary;
