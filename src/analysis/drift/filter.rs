@@ -138,11 +138,23 @@ pub(crate) fn forward(
     ss: &StructuralStateSpace,
     y: &[f64],
     init: Initialisation,
+    rec: Option<&mut Recording>,
+    interrupt: Interrupt,
+) -> Result<FilterSummary, AnalysisError> {
+    check_finite(y)?;
+    forward_finite(ss, y, init, rec, interrupt)
+}
+
+/// [`forward`] of samples the caller has checked to be finite (the fit checks its record once,
+/// not at every evaluation).
+pub(crate) fn forward_finite(
+    ss: &StructuralStateSpace,
+    y: &[f64],
+    init: Initialisation,
     mut rec: Option<&mut Recording>,
     interrupt: Interrupt,
 ) -> Result<FilterSummary, AnalysisError> {
     if rec.is_none() && init == Initialisation::ExactDiffuse && fixed_drift::applies(ss) {
-        check_finite(y)?;
         let (loglik, converged_at) = fixed_drift::loglik(ss, y, interrupt)?;
         return Ok(FilterSummary {
             loglik,
@@ -183,6 +195,19 @@ pub fn logliks(
     init: Initialisation,
     interrupt: Interrupt,
 ) -> Vec<Result<f64, AnalysisError>> {
+    if let Err(e) = check_finite(y) {
+        return models.iter().map(|_| Err(e.clone())).collect();
+    }
+    logliks_finite(models, y, init, interrupt)
+}
+
+/// [`logliks`] of samples the caller has checked to be finite.
+pub(crate) fn logliks_finite(
+    models: &[StructuralStateSpace],
+    y: &[f64],
+    init: Initialisation,
+    interrupt: Interrupt,
+) -> Vec<Result<f64, AnalysisError>> {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(2));
     let groups = models.len().div_ceil(LANES);
     if threads < 2 || groups < 2 || y.len() < PARALLEL_MIN_SAMPLES {
@@ -217,7 +242,7 @@ fn logliks_serial(
     let mut joint: Vec<(usize, usize, [f64; 2], Steady)> = Vec::new();
     for ss in models {
         if init == Initialisation::ExactDiffuse && fixed_drift::applies(ss) {
-            out.push(forward(ss, y, init, None, interrupt).map(|s| s.loglik));
+            out.push(forward_finite(ss, y, init, None, interrupt).map(|s| s.loglik));
             continue;
         }
         let (m, d) = (ss.spec.dim(), ss.spec.drift.states());
@@ -282,7 +307,6 @@ fn transient(
     interrupt: Interrupt,
 ) -> Result<Transient, AnalysisError> {
     interrupt.check()?;
-    check_finite(y)?;
     let m = ss.spec.dim();
     let d = ss.spec.drift.states();
     let flat = |mat: &nalgebra::DMatrix<f64>| -> Vec<f64> {

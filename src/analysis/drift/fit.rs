@@ -41,7 +41,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use statrs::distribution::{ChiSquared, ContinuousCDF};
 
-use super::filter::{Initialisation, loglik_interruptible, logliks};
+use super::filter::{Initialisation, forward_finite, logliks_finite};
 use super::model::{DriftKind, Params, Spec, StructuralStateSpace};
 use crate::analysis::interrupt::Interrupt;
 use crate::analysis::{AnalysisError, ArmaModel, ar, correlation};
@@ -143,7 +143,7 @@ impl Objective<'_> {
         self.evaluations.set(self.evaluations.get() + 1);
         let params = self.params(u);
         StructuralStateSpace::new(&self.spec, &params)
-            .and_then(|ss| loglik_interruptible(&ss, self.y, self.init, self.interrupt))
+            .and_then(|ss| forward_finite(&ss, self.y, self.init, None, self.interrupt))
             .map(|s| s.loglik)
             .unwrap_or(f64::NEG_INFINITY)
     }
@@ -157,7 +157,7 @@ impl Objective<'_> {
             .map(|u| StructuralStateSpace::new(&self.spec, &self.params(u)).ok())
             .collect();
         let built: Vec<StructuralStateSpace> = models.iter().flatten().cloned().collect();
-        let mut values = logliks(&built, self.y, self.init, self.interrupt).into_iter();
+        let mut values = logliks_finite(&built, self.y, self.init, self.interrupt).into_iter();
         models
             .iter()
             .map(|m| match m {
