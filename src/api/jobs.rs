@@ -19,7 +19,7 @@ use super::traces::{
 };
 use crate::analysis::pipeline::{Options, Report};
 use crate::jobs::{CancelOutcome, Progress, SubmitError};
-use crate::store::{DeleteOutcome, JobRecord, JobStatus, TraceRecord, rfc3339};
+use crate::store::{DeleteOutcome, JobRecord, JobStatus, JobSummary, TraceRecord, rfc3339};
 use crate::trace::Format;
 
 /// The routes of this module.
@@ -56,6 +56,8 @@ pub struct JobInfo {
     pub options: Value,
     /// Samples of the trace.
     pub samples: u64,
+    /// Sampling rate of the trace, Hz.
+    pub rate_hz: f64,
     /// Times a worker started it (more than 1 after a restart interrupted it).
     pub attempts: u32,
     /// Why it failed or was cancelled: a stable slug (`too-few-samples`, `time-limit`, ...).
@@ -72,6 +74,12 @@ pub struct JobInfo {
     pub result_url: Option<String>,
     /// The compensated trace, once done.
     pub corrected_url: Option<String>,
+    /// The trace's name when the job was submitted (the uploaded file's, if given).
+    pub trace_name: Option<String>,
+    /// The trace's analysed column (`z_nm`), for files with several.
+    pub channel: Option<String>,
+    /// The report's headline (model, variance ratio, Allan deviation at 1 s), once done.
+    pub summary: Option<JobSummary>,
 }
 
 impl JobInfo {
@@ -89,6 +97,7 @@ impl JobInfo {
             },
             options: serde_json::from_str(&job.options_json).unwrap_or(Value::Null),
             samples: job.samples,
+            rate_hz: job.rate_hz,
             attempts: job.attempts,
             error_kind: job.error_kind.clone(),
             error: job.error.clone(),
@@ -101,6 +110,9 @@ impl JobInfo {
             },
             result_url: done.then(|| format!("/v1/jobs/{}/result", job.id)),
             corrected_url: done.then(|| format!("/v1/jobs/{}/corrected", job.id)),
+            trace_name: job.trace_name.clone(),
+            channel: job.channel.clone(),
+            summary: job.summary.clone(),
         }
     }
 }
@@ -352,6 +364,9 @@ pub fn json_text(json: String) -> Response {
 }
 
 /// The compensated trace of a finished job (nm), as CSV (default), raw f32/f64, .npy or JSON.
+///
+/// The CSV has a `t_s` column and the analysed channel's name with the unit (`t_s,z_nm`), so
+/// it reads back as an upload at the same rate.
 #[utoipa::path(
     get,
     path = "/v1/jobs/{id}/corrected",
@@ -380,6 +395,7 @@ pub async fn get_corrected(
         state.files.result_path(job.id),
         checksum,
         job.rate_hz,
+        job.channel.as_deref(),
         format,
         &format!("corrected-{}", job.id),
     )

@@ -66,13 +66,21 @@ pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, R
     Ok(t)
 }
 
-/// Encodes samples (nm) in a download format (CSV and JSON carry the rate and the unit).
-pub fn encode(samples: &[f64], rate_hz: f64, format: Format) -> Result<Vec<u8>, String> {
+/// Encodes samples (nm) in a download format (CSV and JSON carry the rate and the unit; CSV
+/// also a `t_s` column and the channel's name, `channel` being the column the trace was read
+/// from, so that the file reads back as the same trace).
+pub fn encode(
+    samples: &[f64],
+    rate_hz: f64,
+    format: Format,
+    channel: Option<&str>,
+) -> Result<Vec<u8>, String> {
     let mut out = Vec::with_capacity(samples.len() * 8 + 128);
     let opts = WriteOptions {
         unit: Unit::Nm,
         scale_nm_per_v: None,
-        with_time_column: false,
+        with_time_column: true,
+        channel: channel.map(str::to_string),
     };
     trace::write(&mut out, samples, rate_hz, format, &opts).map_err(|e| e.to_string())?;
     Ok(out)

@@ -398,6 +398,7 @@ pub async fn download_samples(
         path,
         record.checksum_sha256,
         record.rate_hz,
+        record.column.as_deref(),
         format,
         &format!("trace-{uuid}"),
     )
@@ -416,12 +417,14 @@ fn ext_of(format: Format) -> &'static str {
     }
 }
 
-/// Reads a checksummed sample file and answers it in `format`.
+/// Reads a checksummed sample file and answers it in `format`; `channel` names the column
+/// the samples came from (the CSV header).
 pub async fn samples_response(
     state: &AppState,
     path: std::path::PathBuf,
     checksum: String,
     rate_hz: f64,
+    channel: Option<&str>,
     format: Format,
     stem: &str,
 ) -> Result<Response, ApiError> {
@@ -435,11 +438,12 @@ pub async fn samples_response(
         ));
     }
     let files = state.files.clone();
+    let channel = channel.map(str::to_string);
     let encoded = tokio::task::spawn_blocking(move || {
         let samples = files
             .read(&path, &checksum)
             .map_err(|e| ApiError::internal("reading the sample file", e))?;
-        trace_io::encode(&samples, rate_hz, format).map_err(|e| {
+        trace_io::encode(&samples, rate_hz, format, channel.as_deref()).map_err(|e| {
             // Values the format cannot hold (f32 overflow): the trace's data conflicts with the
             // representation asked for.
             ApiError::conflict(

@@ -350,10 +350,13 @@ fn analyze(args: &AnalyzeArgs) -> Result<(), String> {
             .or_else(|| trace::format_from_extension(path))
             .or(args.input.format())
             .unwrap_or(Format::Csv);
+        // The analysed channel's name and a time column, so the file says what it holds and
+        // reads back at the same rate.
         let write_options = WriteOptions {
             unit: trace.unit,
             scale_nm_per_v: trace.scale_nm_per_v,
-            ..WriteOptions::default()
+            with_time_column: true,
+            channel: trace.source.column.clone(),
         };
         trace::write_path(
             path,

@@ -161,6 +161,7 @@ fn simulate_to_file(args: &SimulateArgs) -> Result<(), String> {
         unit: Unit::from(args.unit),
         scale_nm_per_v: args.scale_nm_per_v,
         with_time_column: args.time_column,
+        channel: None,
     };
     trace::write_path(
         &args.output,

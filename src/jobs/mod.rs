@@ -17,6 +17,7 @@
 //! compensated copy in memory while it runs (16 bytes per sample) plus what the pipeline needs.
 
 pub mod queue;
+pub mod summary;
 pub(crate) mod trim;
 
 use std::collections::HashMap;
@@ -34,7 +35,7 @@ use crate::analysis::AnalysisError;
 use crate::analysis::pipeline::{self, Control, Options, Stage};
 use crate::store::files::{FileError, SampleFiles};
 use crate::store::{
-    JobOutcome, JobRecord, JobStatus, Recovery, Store, StoreError, TraceRecord, now_ms,
+    JobOutcome, JobRecord, JobStatus, JobSummary, Recovery, Store, StoreError, TraceRecord, now_ms,
 };
 use crate::trace::{Source, Trace};
 
@@ -291,6 +292,9 @@ impl JobManager {
             error_kind: None,
             error: None,
             corrected_checksum_sha256: None,
+            trace_name: trace.name.clone(),
+            channel: trace.column.clone(),
+            summary: None,
         };
         if !self
             .store
@@ -506,10 +510,13 @@ impl JobManager {
         })
         .await;
         match ran {
-            Ok(Ok((result_json, corrected_checksum_sha256))) => RunEnd::Record(JobOutcome::Done {
-                result_json,
-                corrected_checksum_sha256,
-            }),
+            Ok(Ok((result_json, summary, corrected_checksum_sha256))) => {
+                RunEnd::Record(JobOutcome::Done {
+                    result_json,
+                    summary,
+                    corrected_checksum_sha256,
+                })
+            }
             Ok(Err(RunError::Analysis(AnalysisError::Cancelled))) => {
                 match active.cancel.load(Ordering::Relaxed) {
                     CANCEL_USER => RunEnd::Record(JobOutcome::Cancelled {
@@ -575,7 +582,7 @@ fn run_blocking(
     options: &Options,
     active: &ActiveJob,
     deadline: Instant,
-) -> Result<(String, String), RunError> {
+) -> Result<(String, JobSummary, String), RunError> {
     let t0 = Instant::now();
     let samples = files
         .read(&files.trace_path(rec.id), &rec.checksum_sha256)
@@ -593,6 +600,7 @@ fn run_blocking(
     drop(trace);
     let t2 = Instant::now();
     let report = serde_json::to_string(&output.report).map_err(RunError::Report)?;
+    let summary = summary::summary_of(&output.report);
     let written = files
         .write(&files.result_path(job_id), &output.compensated)
         .map_err(RunError::Write)?;
@@ -603,7 +611,7 @@ fn run_blocking(
         write_ms = t2.elapsed().as_millis() as u64,
         "job stages"
     );
-    Ok((report, written.checksum_sha256))
+    Ok((report, summary, written.checksum_sha256))
 }
 
 /// Rebuilds the [`Trace`] the pipeline sees from a stored row and its samples (nm).

@@ -138,14 +138,37 @@ pub struct JobRecord {
     pub error: Option<String>,
     /// SHA-256 of the compensated trace file of a finished job.
     pub corrected_checksum_sha256: Option<String>,
+    /// The trace's name at submit (kept after the trace is deleted).
+    pub trace_name: Option<String>,
+    /// The trace's analysed column at submit (names the compensated CSV's column).
+    pub channel: Option<String>,
+    /// The report's headline, once done.
+    pub summary: Option<JobSummary>,
+}
+
+/// The headline of a finished job's report, stored beside it so that a list of jobs needs no
+/// report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct JobSummary {
+    /// The model the compensation ran on: `AR(1)`, `ARMA(2,1)` (Kalman), or
+    /// `drift: level + AR(1)` (the drift method).
+    pub model: String,
+    /// Variance of the raw trace over that of the compensated one (above 1: reduced).
+    pub variance_ratio: Option<f64>,
+    /// Allan deviation at tau = 1 s of the raw trace (nm), where the record reaches it.
+    pub allan_1s_before_nm: Option<f64>,
+    /// The same of the compensated trace (nm).
+    pub allan_1s_after_nm: Option<f64>,
 }
 
 /// How a job ended (what [`Store::finish_job`] records).
 #[derive(Debug, Clone)]
 pub enum JobOutcome {
-    /// The report as JSON text and the checksum of the compensated samples file.
+    /// The report as JSON text, its headline and the checksum of the compensated samples
+    /// file.
     Done {
         result_json: String,
+        summary: JobSummary,
         corrected_checksum_sha256: String,
     },
     /// A failure with a slug and a reason.

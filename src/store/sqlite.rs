@@ -22,22 +22,41 @@ use sqlx::sqlite::{
 use uuid::Uuid;
 
 use super::{
-    DeleteOutcome, JobOutcome, JobRecord, JobStatus, Page, Recovery, Store, StoreError,
+    DeleteOutcome, JobOutcome, JobRecord, JobStatus, JobSummary, Page, Recovery, Store, StoreError,
     StoreFuture, StoreResult, TraceRecord,
 };
 
 /// The embedded migrations (`migrations/*.sql`): version and description as the file name
 /// states them (`<version>_<description>.sql`).
+fn migrations() -> Vec<Migration> {
+    [
+        (
+            20260101000000,
+            "init",
+            include_str!("../../migrations/20260101000000_init.sql"),
+        ),
+        (
+            20260301000000,
+            "job summary",
+            include_str!("../../migrations/20260301000000_job_summary.sql"),
+        ),
+    ]
+    .into_iter()
+    .map(|(version, description, sql)| {
+        Migration::new(
+            version,
+            Cow::Borrowed(description),
+            MigrationType::Simple,
+            sql.into_sql_str(),
+            false,
+        )
+    })
+    .collect()
+}
+
 fn migrator() -> Migrator {
-    let init = Migration::new(
-        20260101000000,
-        Cow::Borrowed("init"),
-        MigrationType::Simple,
-        include_str!("../../migrations/20260101000000_init.sql").into_sql_str(),
-        false,
-    );
     Migrator {
-        migrations: Cow::Owned(vec![init]),
+        migrations: Cow::Owned(migrations()),
         ..Migrator::DEFAULT
     }
 }
@@ -71,7 +90,8 @@ macro_rules! trace_columns {
 macro_rules! job_columns {
     () => {
         "id, trace_id, status, options_json, samples, rate_hz, attempts, created_ms, \
-         started_ms, finished_ms, error_kind, error, corrected_checksum_sha256"
+         started_ms, finished_ms, error_kind, error, corrected_checksum_sha256, trace_name, \
+         channel, model, variance_ratio, allan_1s_before_nm, allan_1s_after_nm"
     };
 }
 
@@ -155,6 +175,19 @@ fn job_from_row(row: &SqliteRow) -> StoreResult<JobRecord> {
         error_kind: row.try_get("error_kind")?,
         error: row.try_get("error")?,
         corrected_checksum_sha256: row.try_get("corrected_checksum_sha256")?,
+        trace_name: row.try_get("trace_name")?,
+        channel: row.try_get("channel")?,
+        summary: row
+            .try_get::<Option<String>, _>("model")?
+            .map(|model| -> StoreResult<JobSummary> {
+                Ok(JobSummary {
+                    model,
+                    variance_ratio: row.try_get("variance_ratio")?,
+                    allan_1s_before_nm: row.try_get("allan_1s_before_nm")?,
+                    allan_1s_after_nm: row.try_get("allan_1s_after_nm")?,
+                })
+            })
+            .transpose()?,
     })
 }
 
@@ -264,7 +297,7 @@ impl Store for SqliteStore {
             let done = sqlx::query(concat!(
                 "INSERT INTO jobs (",
                 job_columns!(),
-                ") SELECT ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ? \
+                ") SELECT ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ? \
                  WHERE EXISTS (SELECT 1 FROM traces WHERE id = ?)"
             ))
             .bind(j.id.to_string())
@@ -280,6 +313,12 @@ impl Store for SqliteStore {
             .bind(&j.error_kind)
             .bind(&j.error)
             .bind(&j.corrected_checksum_sha256)
+            .bind(&j.trace_name)
+            .bind(&j.channel)
+            .bind(j.summary.as_ref().map(|m| m.model.as_str()))
+            .bind(j.summary.as_ref().and_then(|m| m.variance_ratio))
+            .bind(j.summary.as_ref().and_then(|m| m.allan_1s_before_nm))
+            .bind(j.summary.as_ref().and_then(|m| m.allan_1s_after_nm))
             .bind(j.trace_id.to_string())
             .execute(&self.pool)
             .await?;
@@ -387,9 +426,10 @@ impl Store for SqliteStore {
         now_ms: i64,
     ) -> StoreFuture<'a, ()> {
         Box::pin(async move {
-            let (status, kind, reason, result, checksum) = match outcome {
+            let (status, kind, reason, result, checksum, summary) = match outcome {
                 JobOutcome::Done {
                     result_json,
+                    summary,
                     corrected_checksum_sha256,
                 } => (
                     JobStatus::Done,
@@ -397,11 +437,13 @@ impl Store for SqliteStore {
                     None,
                     Some(result_json.as_str()),
                     Some(corrected_checksum_sha256.as_str()),
+                    Some(summary),
                 ),
                 JobOutcome::Failed { kind, reason } => (
                     JobStatus::Failed,
                     Some(kind.as_str()),
                     Some(reason.as_str()),
+                    None,
                     None,
                     None,
                 ),
@@ -411,11 +453,13 @@ impl Store for SqliteStore {
                     Some(reason.as_str()),
                     None,
                     None,
+                    None,
                 ),
             };
             sqlx::query(
                 "UPDATE jobs SET status = ?, finished_ms = ?, error_kind = ?, error = ?, \
-                 result_json = ?, corrected_checksum_sha256 = ? WHERE id = ?",
+                 result_json = ?, corrected_checksum_sha256 = ?, model = ?, variance_ratio = ?, \
+                 allan_1s_before_nm = ?, allan_1s_after_nm = ? WHERE id = ?",
             )
             .bind(status.as_str())
             .bind(now_ms)
@@ -423,6 +467,10 @@ impl Store for SqliteStore {
             .bind(reason)
             .bind(result)
             .bind(checksum)
+            .bind(summary.map(|m| m.model.as_str()))
+            .bind(summary.and_then(|m| m.variance_ratio))
+            .bind(summary.and_then(|m| m.allan_1s_before_nm))
+            .bind(summary.and_then(|m| m.allan_1s_after_nm))
             .bind(id.to_string())
             .execute(&self.pool)
             .await?;
@@ -563,6 +611,9 @@ mod tests {
             error_kind: None,
             error: None,
             corrected_checksum_sha256: None,
+            trace_name: Some("a.csv".into()),
+            channel: Some("z_nm".into()),
+            summary: None,
         }
     }
 
@@ -601,10 +652,25 @@ mod tests {
         );
         let outcome = JobOutcome::Done {
             result_json: "{\"x\":1}".into(),
+            summary: JobSummary {
+                model: "ARMA(2,1)".into(),
+                variance_ratio: Some(1.25),
+                allan_1s_before_nm: Some(0.5),
+                allan_1s_after_nm: None,
+            },
             corrected_checksum_sha256: "ab".into(),
         };
         store.claim_job(a, 9).await.expect("claim").expect("queued");
         store.finish_job(a, &outcome, 10).await.expect("finish");
+        let done = store.get_job(a).await.expect("get").expect("row");
+        let JobOutcome::Done { summary, .. } = &outcome else {
+            unreachable!()
+        };
+        assert_eq!(done.summary.as_ref(), Some(summary));
+        assert_eq!(
+            (done.trace_name.as_deref(), done.channel.as_deref()),
+            (Some("a.csv"), Some("z_nm"))
+        );
         assert_eq!(
             store.get_job_result(a).await.expect("r").as_deref(),
             Some("{\"x\":1}")
@@ -656,5 +722,77 @@ mod tests {
             j.error.as_deref().unwrap_or("").contains("3 times"),
             "{j:?}"
         );
+    }
+
+    /// A database of version 1 gets its jobs' names and headlines from its traces and reports
+    /// when version 2 is applied.
+    #[tokio::test]
+    async fn the_summary_migration_fills_in_old_jobs() {
+        let options = SqliteConnectOptions::from_str("sqlite::memory:").expect("url");
+        let pool = SqlitePoolOptions::new()
+            .max_connections(1)
+            .connect_with(options)
+            .await
+            .expect("pool");
+        let v1 = Migrator {
+            migrations: Cow::Owned(migrations()[..1].to_vec()),
+            ..Migrator::DEFAULT
+        };
+        v1.run(&pool).await.expect("v1");
+        let t = Uuid::now_v7();
+        sqlx::query(
+            "INSERT INTO traces VALUES (?, 'ref.csv', 'csv', 'z_nm', 'nm', NULL, 1000.0, 10, 80, \
+             '00', 1)",
+        )
+        .bind(t.to_string())
+        .execute(&pool)
+        .await
+        .expect("trace");
+        let kalman = r#"{"compensation":{"model":{"phi":[0.5,0.1],"theta":[0.2]},
+            "reduction_ratio":1.5},"allan":{"at_1s_before_nm":2.0,"at_1s_after_nm":null}}"#;
+        let drift = r#"{"drift":{"fit":{"drift":"level","ar_order":1},
+            "variance_before_nm2":9.0,"variance_after_nm2":3.0},"allan":{}}"#;
+        let ids = [Uuid::now_v7(), Uuid::now_v7(), Uuid::now_v7()];
+        for (id, status, report) in [
+            (ids[0], "done", Some(kalman)),
+            (ids[1], "done", Some(drift)),
+            (ids[2], "failed", None),
+        ] {
+            sqlx::query(
+                "INSERT INTO jobs (id, trace_id, status, options_json, samples, rate_hz, \
+                 created_ms, result_json) VALUES (?, ?, ?, '{}', 10, 1000.0, 2, ?)",
+            )
+            .bind(id.to_string())
+            .bind(t.to_string())
+            .bind(status)
+            .bind(report)
+            .execute(&pool)
+            .await
+            .expect("job");
+        }
+        migrator().run(&pool).await.expect("v2");
+        let store = SqliteStore { pool };
+        let get = |i: usize| {
+            let store = store.clone();
+            async move { store.get_job(ids[i]).await.expect("get").expect("row") }
+        };
+        let k = get(0).await;
+        assert_eq!(
+            (k.trace_name.as_deref(), k.channel.as_deref()),
+            (Some("ref.csv"), Some("z_nm"))
+        );
+        assert_eq!(
+            k.summary,
+            Some(JobSummary {
+                model: "ARMA(2,1)".into(),
+                variance_ratio: Some(1.5),
+                allan_1s_before_nm: Some(2.0),
+                allan_1s_after_nm: None,
+            })
+        );
+        let d = get(1).await.summary.expect("drift summary");
+        assert_eq!(d.model, "drift: level + AR(1)");
+        assert_eq!(d.variance_ratio, Some(3.0));
+        assert_eq!(get(2).await.summary, None);
     }
 }

@@ -111,4 +111,7 @@ pub struct WriteOptions {
     pub scale_nm_per_v: Option<f64>,
     /// CSV only: write a `t_s` column before the samples.
     pub with_time_column: bool,
+    /// CSV only: the name of the channel the samples are (the analysed column, e.g.
+    /// `z_nm`); the header names it, with its unit token replaced by `unit`'s. `None`: `x`.
+    pub channel: Option<String>,
 }

@@ -2,9 +2,13 @@
 //!
 //! What is written, per format:
 //! - CSV: metadata comments `# rate_hz: ..`, `# unit: ..` (and `# scale_nm_per_v: ..` for
-//!   V), then a header `x_<unit>` or, with `with_time_column`, `t_s,x_<unit>` with
-//!   t = i / rate, then one row per sample. Tools that do not skip `#` comments (pandas
-//!   without `comment="#"`) need to be told; NumPy's `loadtxt`/`genfromtxt` skip them.
+//!   V), then a header `<channel>_<unit>` or, with `with_time_column`, `t_s,<channel>_<unit>`
+//!   with t = i / rate, then one row per sample. The channel is `WriteOptions::channel`
+//!   without its unit token (`z_nm` -> `z`), or `x`; a name the reader would not take back
+//!   as the signal's header (a number, a time or index name, one with a separator, quote or
+//!   `#`) is replaced by `x`, so the file always reads back as written. Tools that do not
+//!   skip `#` comments (pandas without `comment="#"`) need to be told; NumPy's
+//!   `loadtxt`/`genfromtxt` skip them.
 //! - f32 / f64: raw little-endian samples, nothing else (rate and unit are not stored).
 //! - npy: a 1-D little-endian f8 array (format 1.0); rate and unit are not stored.
 //! - JSON: `{"rate_hz": .., "unit": .., ["scale_nm_per_v": ..,] "samples": [..]}`.
@@ -26,7 +30,7 @@ use std::path::Path;
 use npyz::WriterBuilder;
 
 use super::error::TraceError;
-use super::meta::check_positive;
+use super::meta::{check_positive, split_last_token};
 use super::options::WriteOptions;
 use super::{Format, Unit, format_from_extension};
 
@@ -142,18 +146,53 @@ fn write_csv<W: Write>(
     opts: &WriteOptions,
 ) -> std::io::Result<()> {
     write_metadata(w, rate_hz, opts)?;
+    let column = format!("{}_{}", channel_base(opts.channel.as_deref()), opts.unit);
     if opts.with_time_column {
-        writeln!(w, "t_s,x_{}", opts.unit)?;
+        writeln!(w, "t_s,{column}")?;
         for (i, &x) in samples.iter().enumerate() {
             writeln!(w, "{:?},{:?}", i as f64 / rate_hz, x / d)?;
         }
     } else {
-        writeln!(w, "x_{}", opts.unit)?;
+        writeln!(w, "{column}")?;
         for &x in samples {
             writeln!(w, "{:?}", x / d)?;
         }
     }
     Ok(())
+}
+
+/// The channel's name without its unit token (`z_nm` -> `z`, `x (um)` -> `x`, `QPD x` ->
+/// `QPD x`), or `x` when there is none or the reader would take the name for something
+/// else than the signal's header.
+fn channel_base(channel: Option<&str>) -> &str {
+    let Some(name) = channel.map(str::trim).filter(|n| !n.is_empty()) else {
+        return "x";
+    };
+    let base = match split_last_token(name) {
+        Some((_, token)) if token.parse::<Unit>().is_ok() => {
+            let cut = name
+                .trim_end_matches([')', ']'])
+                .rfind(['_', ' ', '(', '[', '/'])
+                .unwrap_or(name.len());
+            name[..cut]
+                .trim_end_matches(['_', ' ', '(', '[', '/'])
+                .trim()
+        }
+        _ => name,
+    };
+    let lower = base.to_ascii_lowercase();
+    let reserved = matches!(
+        lower.as_str(),
+        "" | "t" | "time" | "k" | "i" | "n" | "idx" | "index" | "sample"
+    ) || split_last_token(base).is_some_and(|(b, _)| b == "t" || b == "time");
+    let unsafe_char = base
+        .chars()
+        .any(|c| matches!(c, ',' | ';' | '\t' | '"' | '#' | '\n' | '\r'));
+    if reserved || unsafe_char || base.parse::<f64>().is_ok() {
+        "x"
+    } else {
+        base
+    }
 }
 
 fn write_raw<W: Write>(

@@ -282,3 +282,53 @@ fn reference_series_survives_a_round_trip() {
         assert_eq!(back.rate_hz, 100000.0);
     }
 }
+
+/// The CSV header names the channel the samples came from, with the output's unit, and the
+/// file reads back as that channel at the same rate; names the reader would take for a time,
+/// an index or a number, or that would break the row, fall back to `x`.
+#[test]
+fn csv_header_names_the_channel() {
+    let samples = awkward(300, false);
+    let rate = 5000.0;
+    for (channel, unit, header) in [
+        (Some("z_nm"), Unit::Nm, "t_s,z_nm"),
+        (Some("z_nm"), Unit::Um, "t_s,z_um"),
+        (Some("x (um)"), Unit::Nm, "t_s,x_nm"),
+        (Some("QPD/x"), Unit::Nm, "t_s,QPD/x_nm"),
+        (
+            Some("Force HF/Force 1x"),
+            Unit::Nm,
+            "t_s,Force HF/Force 1x_nm",
+        ),
+        (Some("bead_2_nm"), Unit::Nm, "t_s,bead_2_nm"),
+        (None, Unit::Nm, "t_s,x_nm"),
+        (Some("t"), Unit::Nm, "t_s,x_nm"),
+        (Some("time_ms"), Unit::Nm, "t_s,x_nm"),
+        (Some("index"), Unit::Nm, "t_s,x_nm"),
+        (Some("3"), Unit::Nm, "t_s,x_nm"),
+        (Some("a,b"), Unit::Nm, "t_s,x_nm"),
+        (Some("#z"), Unit::Nm, "t_s,x_nm"),
+    ] {
+        let w = WriteOptions {
+            unit,
+            with_time_column: true,
+            channel: channel.map(str::to_string),
+            ..WriteOptions::default()
+        };
+        let mut bytes = Vec::new();
+        write(&mut bytes, &samples, rate, Format::Csv, &w).unwrap();
+        let text = String::from_utf8(bytes.clone()).unwrap();
+        let first = text.lines().find(|l| !l.starts_with('#')).unwrap();
+        assert_eq!(first, header, "{channel:?} in {unit}");
+        // Read back with nothing given: the time column is found, the channel is the only
+        // other column, and the rate is the file's.
+        let t = read(&bytes[..], Format::Csv, &opts()).unwrap();
+        assert_eq!(t.source.column.as_deref(), header.strip_prefix("t_s,"));
+        assert_eq!(t.unit, unit, "{channel:?}");
+        assert_eq!(t.rate_hz, rate);
+        assert_eq!(t.samples.len(), samples.len());
+        if unit == Unit::Nm {
+            assert_eq!(bits(&t.samples), bits(&samples), "{channel:?}");
+        }
+    }
+}

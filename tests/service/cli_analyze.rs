@@ -199,6 +199,66 @@ fn corrected_trace_is_written_in_the_requested_format() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `--corrected c.csv` of column `z_nm` of the reference file is headed `t_s,z_nm` (not the
+/// file's other column `x_nm`), and reads back, with nothing given, as that channel at the
+/// input's rate with the compensated samples.
+#[test]
+fn corrected_csv_names_the_analysed_channel_and_has_a_time_column() {
+    let dir = temp_dir("corrected-csv");
+    let out = dir.join("c.csv");
+    let reference = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/ref_series.csv");
+    let report = analyze(
+        &reference,
+        &[
+            "--column",
+            "z_nm",
+            "--corrected",
+            out.to_str().expect("path"),
+        ],
+    );
+    let text = std::fs::read_to_string(&out).expect("c.csv");
+    let header = text.lines().find(|l| !l.starts_with('#')).expect("header");
+    assert_eq!(header, "t_s,z_nm", "{}", &text[..200.min(text.len())]);
+    let back = driftlab::trace::read_path(&out, &driftlab::trace::ReadOptions::default())
+        .expect("driftlab reads its own corrected CSV");
+    assert_eq!(back.source.column.as_deref(), Some("z_nm"));
+    assert_eq!(
+        back.rate_hz,
+        report["trace"]["rate_hz"].as_f64().expect("rate")
+    );
+    assert_eq!(back.samples.len(), 20_000);
+    // The time column alone gives the same rate (the `# rate_hz` comment removed).
+    let without_rate: String = text
+        .lines()
+        .filter(|l| !l.starts_with("# rate_hz"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let again = driftlab::trace::read(
+        without_rate.as_bytes(),
+        driftlab::trace::Format::Csv,
+        &driftlab::trace::ReadOptions::default(),
+    )
+    .expect("read without the rate comment");
+    assert!(
+        (again.rate_hz / back.rate_hz - 1.0).abs() < 1e-9,
+        "{}",
+        again.rate_hz
+    );
+    let n = back.samples.len() as f64;
+    let mean = back.samples.iter().sum::<f64>() / n;
+    let variance = back
+        .samples
+        .iter()
+        .map(|v| (v - mean) * (v - mean))
+        .sum::<f64>()
+        / n;
+    let reported = report["compensation"]["variance_after_nm2"]
+        .as_f64()
+        .expect("variance");
+    assert!((variance - reported).abs() / reported < 1e-9);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn assert_one_line_error(out: &Output, needle: &str) {
     assert!(!out.status.success(), "expected failure");
     let stderr = String::from_utf8_lossy(&out.stderr);

@@ -287,15 +287,23 @@ async fn a_job_runs_to_completion_and_matches_the_library() {
     );
     let (ct, csv) = download(&srv, &format!("/v1/jobs/{id}/corrected")).await;
     assert_eq!(ct, "text/csv", "CSV is the default");
-    let csv = String::from_utf8(csv).expect("utf8");
-    let values: Vec<f64> = csv
-        .lines()
-        .filter(|l| !l.starts_with('#'))
-        .skip(1)
-        .map(|l| l.trim().parse().expect("number"))
+    let text = String::from_utf8(csv.clone()).expect("utf8");
+    let mut rows = text.lines().filter(|l| !l.starts_with('#'));
+    // A raw upload has no column name: the channel is `x`.
+    assert_eq!(rows.next(), Some("t_s,x_nm"), "{}", &text[..80]);
+    let values: Vec<f64> = rows
+        .map(|l| l.rsplit(',').next().unwrap_or("").parse().expect("number"))
         .collect();
     assert_eq!(values, expected.compensated, "CSV round-trips f64 exactly");
-    assert!(csv.contains("# rate_hz: 1000"), "{}", &csv[..80]);
+    assert!(text.contains("# rate_hz: 1000"), "{}", &text[..80]);
+    let back = driftlab::trace::read(
+        &csv[..],
+        driftlab::trace::Format::Csv,
+        &driftlab::trace::ReadOptions::default(),
+    )
+    .expect("the corrected CSV reads back");
+    assert_eq!(back.rate_hz, 1000.0);
+    assert_eq!(back.samples, expected.compensated);
     srv.stop().await;
 }
 

@@ -124,16 +124,26 @@ fn assert_report(cwd: &Path, name: &str) {
     assert!(report["identification"]["selected"].is_string(), "{name}");
 }
 
-/// `name` in `cwd` is the compensated reference trace as CSV: a header, then 20 000 numbers.
-fn assert_corrected_csv(cwd: &Path, name: &str) {
-    let csv = std::fs::read_to_string(cwd.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
-    let rows = csv
-        .lines()
+/// The compensated samples of a CSV written by driftlab (its last column).
+fn csv_values(csv: &str) -> Vec<f64> {
+    csv.lines()
         .filter(|l| !l.starts_with('#'))
         .skip(1)
-        .filter(|l| l.trim().parse::<f64>().is_ok())
-        .count();
-    assert_eq!(rows, 20_000, "{name}");
+        .filter_map(|l| l.rsplit(',').next()?.trim().parse::<f64>().ok())
+        .collect()
+}
+
+/// `name` in `cwd` is the compensated reference trace (column `z_nm`) as CSV: the header
+/// `t_s,z_nm`, then 20 000 rows.
+fn assert_corrected_csv(cwd: &Path, name: &str) {
+    let csv = std::fs::read_to_string(cwd.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    let header = csv.lines().find(|l| !l.starts_with('#'));
+    assert_eq!(
+        header,
+        Some("t_s,z_nm"),
+        "{name}: the analysed channel and a time column"
+    );
+    assert_eq!(csv_values(&csv).len(), 20_000, "{name}");
 }
 
 #[test]
@@ -161,10 +171,7 @@ fn the_readme_curl_examples_work_as_written() {
     let raw = std::fs::read(cwd.join("corrected.f64")).expect("corrected.f64");
     assert_eq!(raw.len(), 20_000 * 8, "raw f64 samples");
     let csv = std::fs::read_to_string(cwd.join("corrected.csv")).expect("corrected.csv");
-    let from_csv: Vec<f64> = csv
-        .lines()
-        .filter_map(|l| l.trim().parse::<f64>().ok())
-        .collect();
+    let from_csv = csv_values(&csv);
     let from_raw = parse_f64(&raw);
     let worst = from_csv
         .iter()
