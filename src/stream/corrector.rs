@@ -15,10 +15,12 @@
 //!
 //! Per frame of n samples: O(n m^2) for the filter (m the state dimension, after the first
 //! tens of samples), O(n K) for the running Allan deviations at K octave factors, O(n) for
-//! the rest. Memory: the two Allan rings (`32 (2 m_max + 4096)` bytes, 8.5 MB at the default
+//! the rest; per `stats`, O(K) for the Allan intervals (one EDF and one chi-squared interval
+//! per factor). Memory: the two Allan rings (`32 (2 m_max + 4096)` bytes, 8.5 MB at the default
 //! `m_max = 2^17`) plus one scratch frame; nothing is allocated per sample, and the scratch
 //! buffers are reused from frame to frame.
 
+use crate::analysis::allan::{chi2_interval, greenhall_edf};
 use crate::analysis::kalman::{KalmanFilter, KalmanOptions};
 use crate::analysis::pipeline::CompensatedOutput;
 use crate::analysis::state_space::{Form, StateSpace};
@@ -26,6 +28,9 @@ use crate::analysis::{AnalysisError, ArmaModel};
 use crate::trace::Unit;
 
 use super::StreamError;
+
+/// Confidence of the running Allan deviation's intervals (Stable32's, the batch default).
+const LIVE_CONFIDENCE: f64 = 0.683;
 use super::protocol::{AllanPair, KalmanSettings, SampleFormat};
 use super::running_allan::{DEFAULT_MAX_M, RunningAllan};
 use super::running_variance::RunningVariance;
@@ -293,12 +298,29 @@ impl Corrector {
             .points()
             .into_iter()
             .zip(self.allan_out.points())
-            .map(|(i, o)| AllanPair {
-                m: i.m,
-                tau_s: i.tau_s,
-                terms: i.terms,
-                deviation_in_nm: i.deviation_nm,
-                deviation_out_nm: o.deviation_nm,
+            .map(|(i, o)| {
+                // N samples give N - 2m + 1 terms and N + 1 phase points.
+                let n_phase = usize::try_from(i.terms)
+                    .unwrap_or(usize::MAX)
+                    .saturating_add(2 * i.m);
+                let edf = greenhall_edf(0, 2, i.m, n_phase, true, false).ok();
+                let bounds = |dev: f64| {
+                    edf.and_then(|e| chi2_interval(dev, e, LIVE_CONFIDENCE).ok())
+                        .filter(|(lo, hi)| lo.is_finite() && hi.is_finite())
+                };
+                let (bi, bo) = (bounds(i.deviation_nm), bounds(o.deviation_nm));
+                AllanPair {
+                    m: i.m,
+                    tau_s: i.tau_s,
+                    terms: i.terms,
+                    deviation_in_nm: i.deviation_nm,
+                    deviation_out_nm: o.deviation_nm,
+                    edf,
+                    lower_in_nm: bi.map(|b| b.0),
+                    upper_in_nm: bi.map(|b| b.1),
+                    lower_out_nm: bo.map(|b| b.0),
+                    upper_out_nm: bo.map(|b| b.1),
+                }
             })
             .collect()
     }

@@ -464,6 +464,21 @@ pub struct AllanPair {
     pub deviation_in_nm: f64,
     /// Of the output, nm.
     pub deviation_out_nm: f64,
+    /// Equivalent degrees of freedom of both deviations under white noise (Greenhall &
+    /// Riley's EDF at alpha = 0, the case of a trapped bead past its corner time: the stream
+    /// identifies no noise type); null where it has none.
+    #[serde(default)]
+    pub edf: Option<f64>,
+    /// 68.3 % chi-squared interval of the input's deviation with that EDF, nm.
+    #[serde(default)]
+    pub lower_in_nm: Option<f64>,
+    #[serde(default)]
+    pub upper_in_nm: Option<f64>,
+    /// The same of the output's deviation, nm.
+    #[serde(default)]
+    pub lower_out_nm: Option<f64>,
+    #[serde(default)]
+    pub upper_out_nm: Option<f64>,
 }
 
 /// Running statistics of one stream; the body of `stats` and of `summary`.

@@ -163,6 +163,39 @@ fn check_equivalence(settings: KalmanSettings, r_nm2: f64, seed: u64) {
         "{:?}: running vs batch Allan, worst relative difference {worst:e}",
         settings.form
     );
+    // The live intervals are the batch ones at white noise (alpha = 0, 68.3 %).
+    let white = AllanOptions {
+        alpha: Some(0),
+        ..aopts.clone()
+    };
+    let wb = overlapping_adev(&demeaned, RATE_HZ, DataKind::Frequency, &white).expect("adev");
+    let wa = overlapping_adev(&batch.filtered, RATE_HZ, DataKind::Frequency, &white).expect("adev");
+    for p in &running {
+        let b = wb.points.iter().find(|q| q.m == p.m).expect("factor");
+        let a = wa.points.iter().find(|q| q.m == p.m).expect("factor");
+        let close = |got: Option<f64>, want: f64| {
+            let g = got.unwrap_or_else(|| panic!("m = {}: no interval", p.m));
+            (g - want).abs() <= 1e-9 * want
+        };
+        assert!(
+            close(p.edf, b.edf),
+            "m = {}: edf {:?} vs {}",
+            p.m,
+            p.edf,
+            b.edf
+        );
+        assert!(
+            close(p.lower_in_nm, b.lower) && close(p.upper_in_nm, b.upper),
+            "m = {}",
+            p.m
+        );
+        assert!(
+            close(p.lower_out_nm, a.lower) && close(p.upper_out_nm, a.upper),
+            "m = {}",
+            p.m
+        );
+        assert!(p.lower_in_nm < Some(p.deviation_in_nm) && Some(p.deviation_in_nm) < p.upper_in_nm);
+    }
     // Variances: population variance of the demeaned input and of the batch output.
     let var = |v: &[f64]| {
         let m = v.iter().sum::<f64>() / v.len() as f64;
