@@ -10,6 +10,9 @@
 //   hband      {x?, value}            +-value as dashed lines and a shaded band; value is a
 //                                     number or one per x (a lag-dependent band)
 //   envelope   {x, lo, hi}            filled band from lo to hi (min/max-decimated traces)
+//   guide      {slope, at: [x, y],    a light dashed power law y = y0 (x/x0)^slope across
+//               label}                the plot (log-log only), labelled where it leaves the
+//                                     plot; no legend, no readout, no part in the extents
 // Axes are linear ("nice" 1-2-5 ticks) or logarithmic: 1, 2 and 5 times 10^k labelled when a
 // decade is tall or wide enough for them, otherwise the decades alone; the labels of one
 // axis share one notation (plain decimals, or powers of ten when a label would need more
@@ -18,10 +21,14 @@
 // readout of the nearest point: x, then every labelled layer's value at it (with the
 // interval where the layer has one). Every style is a presentation attribute, so the SVG that
 // exportSVG() writes stands alone, and exportPNG() rasterises that same SVG on a canvas.
-// With opts.zoom, dragging across the plot selects an x-range (opts.zoom.onZoom(x0, x1))
-// and a double click resets (opts.zoom.onReset()).
+// Every plot zooms its x-range: dragging across the plot selects a range, Shift+drag pans
+// a zoomed plot, a double click restores the full range (a log axis zooms and pans in log
+// space, since the drag is in pixels); the y-axis fits the points inside the range. With
+// opts.zoom = {onZoom(x0, x1), onReset()} the caller does the zooming instead (the trace
+// refetches finer data); opts.zoom === false turns zooming off.
 // For tests, the SVG carries its mapping: data-x-scale/data-y-scale (linear|log),
-// data-x-domain/data-y-domain ("lo hi") and data-plot ("left top right bottom", SVG units).
+// data-x-domain/data-y-domain ("lo hi"), data-plot ("left top right bottom", SVG units) and
+// data-zoomed (present while zoomed).
 //
 // Cost: O(points) per render; a readout is O(layers log points). The caller decimates data
 // to about the plot's pixel width.
@@ -233,6 +240,8 @@ export class Figure {
     this.opts = Object.assign({ xscale: 'linear', yscale: 'linear', height: 300 }, opts);
     this.layers = [];
     this.xrange = null;
+    // The user's zoom of the x-axis ([lo, hi]), kept across setData() until reset.
+    this.view = null;
     this.svg = null;
     this.points = 0;
     if (typeof ResizeObserver !== 'undefined') {
@@ -255,12 +264,38 @@ export class Figure {
     this.render();
   }
 
+  /** Zooms the x-axis to [lo, hi] (null, or a range covering all: the full range). */
+  zoomTo(range) {
+    const full = this.fullX;
+    // In the axis' own space, with a tolerance for the rounding of pixel round trips.
+    const t = (v) => (this.opts.xscale === 'log' ? Math.log10(v) : v);
+    const eps = full ? 1e-9 * (t(full[1]) - t(full[0])) : 0;
+    const covers = range && full && t(range[0]) <= t(full[0]) + eps && t(range[1]) >= t(full[1]) - eps;
+    this.view = range && range[1] > range[0] && !covers ? [range[0], range[1]] : null;
+    this.render();
+  }
+
+  /** How this plot zooms, for its accessible name. */
+  zoomHint() {
+    const z = this.opts.zoom;
+    if (z === false) return '';
+    if (z && z.onZoom) return '; drag across to zoom, double click to reset';
+    return '; drag across, or + and -, to zoom, Shift+drag to pan, double click or 0 to reset';
+  }
+
   /** Width of the plot in pixels (the container's). */
   width() {
     return Math.max(320, Math.floor(this.container.clientWidth || 640));
   }
 
   render() {
+    // A drag in progress keeps its SVG (a live plot redraws every 200 ms); the redraw follows
+    // the drag.
+    if (this.dragging) {
+      this.pendingRender = true;
+      return;
+    }
+    this.pendingRender = false;
     const o = this.opts;
     const W = this.width();
     const H = o.height;
@@ -287,19 +322,30 @@ export class Figure {
     const push = (dst, src) => {
       for (let i = 0; i < src.length; i++) dst.push(src[i]);
     };
+    const view = this.view;
+    // Within a zoomed range, only the points inside it set the y-axis.
+    const inView = (x) => !view || (x >= view[0] && x <= view[1]);
     for (const L of this.layers) {
+      if (L.kind === 'guide') continue;
       if (L.x) push(xs, L.x);
-      for (const k of ['y', 'lo', 'hi']) if (L[k]) push(ys, L[k]);
+      for (const k of ['y', 'lo', 'hi']) {
+        if (!L[k]) continue;
+        if (!view || !L.x) push(ys, L[k]);
+        else for (let i = 0; i < L[k].length; i++) if (inView(L.x[i])) ys.push(L[k][i]);
+      }
       if (L.kind === 'hband') {
         const vals = Array.isArray(L.value) ? L.value : [L.value];
-        for (const v of vals) if (finite(v)) ys.push(v, -v);
+        vals.forEach((v, i) => {
+          if (finite(v) && (!Array.isArray(L.value) || !L.x || inView(L.x[i]))) ys.push(v, -v);
+        });
       }
       if (L.kind === 'stems') {
         ys.push(0);
         zeroLine = true;
       }
     }
-    let xe = this.xrange || extent(xs, o.xscale, o.xscale === 'log' ? 0.04 : 0);
+    this.fullX = this.xrange || extent(xs, o.xscale, o.xscale === 'log' ? 0.04 : 0);
+    let xe = view || this.fullX;
     let ye = o.yrange || extent(ys, o.yscale, 0.06);
     this.points = this.layers.reduce((n, L) => n + ((L.x || L.y || []).length || 0), 0);
     const empty = !xe || !ye;
@@ -351,12 +397,15 @@ export class Figure {
     svg.setAttribute('data-x-domain', `${sx.lo} ${sx.hi}`);
     svg.setAttribute('data-y-domain', `${sy.lo} ${sy.hi}`);
     svg.setAttribute('data-plot', `${m.l} ${m.t} ${W - m.r} ${H - m.b}`);
-    if (o.zoom) this.attachZoom(svg, W, H, m);
+    if (view) svg.setAttribute('data-zoomed', '');
+    if (o.zoom !== false && !empty) this.attachZoom(svg, W, H, m);
     if (!empty) this.attachReadout(svg, W, H, m);
 
+    const hadFocus = this.svg && document.activeElement === this.svg;
     if (this.svg) this.container.replaceChild(svg, this.svg);
     else this.container.appendChild(svg);
     this.svg = svg;
+    if (hadFocus) svg.focus({ preventScroll: true });
     // New data under a resting pointer (a live plot): the readout follows it.
     if (!empty && this.hoverX !== null && this.hoverX !== undefined) {
       if (this.container.matches(':hover')) this.showReadout(this.hoverX);
@@ -499,6 +548,8 @@ export class Figure {
           class: 'series band', 'data-series': L.label,
         }, g);
       }
+    } else if (L.kind === 'guide') {
+      this.drawGuide(g, L, sx, sy);
     } else if (L.kind === 'envelope') {
       const top = [];
       const bottom = [];
@@ -518,9 +569,51 @@ export class Figure {
     }
   }
 
+  /** A power-law guide line, clipped to the plot, its label just inside where it leaves. */
+  drawGuide(g, L, sx, sy) {
+    if (sx.kind !== 'log' || sy.kind !== 'log' || !L.at || !(L.at[0] > 0) || !(L.at[1] > 0)) return;
+    const [x0, y0] = L.at;
+    // In log-log pixels the line is straight: its ends at the x-domain's edges.
+    const yAt = (x) => y0 * Math.pow(x / x0, L.slope);
+    let a = { x: sx.map(sx.lo), y: sy.map(yAt(sx.lo)) };
+    let b = { x: sx.map(sx.hi), y: sy.map(yAt(sx.hi)) };
+    const top = Math.min(sy.p0, sy.p1);
+    const bottom = Math.max(sy.p0, sy.p1);
+    const clip = (p, q) => {
+      // Moves p along p->q until it is within [top, bottom].
+      for (const edge of [top, bottom]) {
+        if ((p.y < top && edge === top) || (p.y > bottom && edge === bottom)) {
+          const t = (edge - p.y) / (q.y - p.y);
+          if (!(t >= 0 && t <= 1)) return null;
+          return { x: p.x + t * (q.x - p.x), y: edge };
+        }
+      }
+      return p;
+    };
+    const a2 = clip(a, b);
+    const b2 = a2 && clip(b, a2);
+    if (!a2 || !b2 || Math.hypot(b2.x - a2.x, b2.y - a2.y) < 20) return;
+    a = a2;
+    b = b2;
+    const color = L.color || COLORS.band;
+    el('path', {
+      d: `M${fmt(a.x)} ${fmt(a.y)}L${fmt(b.x)} ${fmt(b.y)}`, stroke: color, 'stroke-width': 1,
+      'stroke-dasharray': '2 4', 'stroke-opacity': 0.8, fill: 'none', class: 'guide', 'data-slope': L.slope,
+    }, g);
+    if (L.label) {
+      // The label at the right-hand end, pulled inside the plot.
+      const end = a.x > b.x ? a : b;
+      const tx = Math.min(end.x - 4, sx.p1 - 4);
+      const ty = Math.min(bottom - 4, Math.max(top + 12, end.y + (L.slope > 0 ? 12 : -4)));
+      el('text', {
+        x: fmt(tx), y: fmt(ty), 'text-anchor': 'end', fill: COLORS.muted, 'font-size': 11, class: 'guide-label',
+      }, g).textContent = L.label;
+    }
+  }
+
   /** Where the legend's items go: rows above the plot area, as wide as the plot. */
   legendLayout(W, m) {
-    const items = this.layers.filter((L) => L.label && !L.nolegend);
+    const items = this.layers.filter((L) => L.label && !L.nolegend && L.kind !== 'guide');
     const rowH = 18;
     const widthOf = (L) => 30 + L.label.length * 6.8;
     const place = [];
@@ -562,7 +655,7 @@ export class Figure {
    * the labelled layers; null when there is none.
    */
   readoutAt(x) {
-    const layers = this.layers.filter((L) => L.label && L.x && L.x.length && L.kind !== 'errorbars');
+    const layers = this.layers.filter((L) => L.label && L.x && L.x.length && L.kind !== 'errorbars' && L.kind !== 'guide');
     if (!layers.length) return null;
     const base = layers.find((L) => L.kind !== 'hband') || layers[0];
     const i = nearestIndex(base.x, x, this.sx);
@@ -665,7 +758,7 @@ export class Figure {
     });
     svg.addEventListener('pointerleave', hide);
     svg.setAttribute('tabindex', '0');
-    svg.setAttribute('aria-label', `${this.opts.ariaLabel || this.opts.name || 'plot'}: arrow keys read the values`);
+    svg.setAttribute('aria-label', `${this.opts.ariaLabel || this.opts.name || 'plot'}: arrow keys read the values${this.zoomHint()}`);
     svg.addEventListener('keydown', (ev) => {
       const layer = this.layers.find((L) => L.label && L.x && L.x.length && L.kind !== 'errorbars' && L.kind !== 'hband');
       if (!layer) return;
@@ -681,9 +774,17 @@ export class Figure {
     svg.addEventListener('blur', hide);
   }
 
+  /**
+   * Drag to zoom the x-range, Shift+drag to pan a zoomed plot, double click to reset; with
+   * opts.zoom {onZoom, onReset} the caller is told instead.
+   */
   attachZoom(svg, W, H, m) {
-    const zoom = this.opts.zoom;
+    const own = !(this.opts.zoom && this.opts.zoom.onZoom);
+    const zoom = own
+      ? { onZoom: (a, b) => this.zoomTo([a, b]), onReset: () => this.zoomTo(null) }
+      : this.opts.zoom;
     let start = null;
+    let pan = false;
     let sel = null;
     const px = (ev) => {
       const r = svg.getBoundingClientRect();
@@ -693,7 +794,9 @@ export class Figure {
     svg.addEventListener('pointerdown', (ev) => {
       if (ev.button !== 0) return;
       start = px(ev);
-      sel = el('rect', { x: start, y: m.t, width: 0, height: H - m.t - m.b, fill: COLORS.after, 'fill-opacity': 0.15, stroke: COLORS.after }, svg);
+      this.dragging = true;
+      pan = own && ev.shiftKey && !!this.view;
+      if (!pan) sel = el('rect', { x: start, y: m.t, width: 0, height: H - m.t - m.b, fill: COLORS.after, 'fill-opacity': 0.15, stroke: COLORS.after, class: 'zoom-selection' }, svg);
       svg.setPointerCapture(ev.pointerId);
     });
     svg.addEventListener('pointermove', (ev) => {
@@ -707,12 +810,40 @@ export class Figure {
       const p = px(ev);
       const a = Math.min(start, p);
       const b = Math.max(start, p);
+      const from = start;
       start = null;
+      this.dragging = false;
       if (sel) sel.remove();
       sel = null;
-      if (b - a > 4) zoom.onZoom(this.sx.invert(a), this.sx.invert(b));
+      if (pan && Math.abs(from - p) > 1) {
+        // The range moves with the pointer: the point grabbed stays under it.
+        const shift = from - p;
+        zoom.onZoom(this.sx.invert(m.l + shift), this.sx.invert(W - m.r + shift));
+      } else if (!pan && b - a > 4) zoom.onZoom(this.sx.invert(a), this.sx.invert(b));
+      else if (this.pendingRender) this.render();
+    });
+    svg.addEventListener('pointercancel', () => {
+      start = null;
+      this.dragging = false;
+      if (sel) sel.remove();
+      sel = null;
+      if (this.pendingRender) this.render();
     });
     svg.addEventListener('dblclick', () => zoom.onReset());
+    if (!own) return;
+    // From the keyboard: + and - zoom about the middle (in the axis' own space), 0 resets.
+    svg.addEventListener('keydown', (ev) => {
+      const f = ev.key === '+' || ev.key === '=' ? 0.25 : ev.key === '-' ? -0.5 : null;
+      if (ev.key === '0') {
+        ev.preventDefault();
+        zoom.onReset();
+      } else if (f !== null) {
+        ev.preventDefault();
+        const a = m.l + (W - m.r - m.l) * f;
+        const b = W - m.r - (W - m.r - m.l) * f;
+        zoom.onZoom(this.sx.invert(a), this.sx.invert(b));
+      }
+    });
   }
 
   /** The figure as a standalone SVG document. */
