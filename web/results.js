@@ -225,13 +225,33 @@ function renderAllan(report) {
   if (title) title.textContent = d.title;
   const note = $('#allan-note');
   if (note) note.textContent = `${d.note} with confidence intervals (error bars).`;
+  const guides = $('#allan-guides');
+  if (guides) guides.onchange = () => renderAllan(report);
+  const before = allanLayers(side('before'), COLORS.before, 'raw');
   fig('fig-allan', {
     xscale: 'log', yscale: 'log', xlabel: '\u03c4 (s)', ylabel: d.axis, height: 320,
     readout: { x: (v) => `\u03c4 = ${fmtDuration(v)}`, yunit: d.unit },
   }).setData([
-    ...allanLayers(side('before'), COLORS.before, 'raw'),
+    ...(guides && !guides.checked ? [] : slopeGuides(before)),
+    ...before,
     ...allanLayers(side('after'), COLORS.after, 'compensated'),
   ]);
+}
+
+/** The noise slopes of an Allan plot (frequency-data convention: positions), each through
+ * the middle point of the raw curve (in the order of tau), so that every line crosses the
+ * data and stays in view on both sides of it. */
+export const SLOPES = [
+  [-1, '\u03c4\u207b\u00b9'], [-0.5, '\u03c4\u207b\u00bd'], [0, '\u03c4\u2070'], [0.5, '\u03c4\u207a\u00bd'], [1, '\u03c4\u207a\u00b9'],
+];
+
+function slopeGuides(layers) {
+  const m = layers.find((L) => L.kind === 'markers');
+  if (!m) return [];
+  const drawn = m.x.map((x, k) => k).filter((k) => m.x[k] > 0 && m.y[k] > 0);
+  if (!drawn.length) return [];
+  const i = drawn[Math.floor(drawn.length / 2)];
+  return SLOPES.map(([slope, label]) => ({ kind: 'guide', slope, at: [m.x[i], m.y[i]], label }));
 }
 
 function renderPsd(report) {
