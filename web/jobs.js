@@ -1,5 +1,6 @@
 // jobs.js - the Jobs view (#/jobs): the jobs and the stored traces, newest first, with their
-// actions (open results, live replay, analyse, cancel, delete).
+// actions (open results, live replay, analyse, cancel, delete). A job shows its trace's name
+// and channel, the model it selected and its headline result (the job summary of the API).
 //
 // Contract: pages of 50 through the API's `before` cursor ("Load more"); while a job of the
 // first page is queued or running, the first page is refreshed every 1.5 s as long as this
@@ -8,12 +9,32 @@
 
 import { api } from './api.js';
 import { $, currentView, h, toast } from './dom.js';
-import { fmtBytes, fmtInt, fmtSeconds, fmtTime, isNum, shortId } from './format.js';
+import { fmtBytes, fmtInt, fmtNum, fmtSeconds, fmtTime, isNum, shortId } from './format.js';
 import { analyzeStored } from './upload.js';
 
 const lists = { jobsBefore: null, tracesBefore: null, timer: 0, names: new Map() };
 
-function jobRow(j, traceName) {
+/** "ref_series.csv · z_nm": the trace's name (from the job, else the trace list) and the
+ * analysed channel. */
+export function jobTraceName(j, names) {
+  const name = j.trace_name || (names && names.get(j.trace_id)) || `trace ${shortId(j.trace_id)}`;
+  return j.channel ? `${name} · ${j.channel}` : name;
+}
+
+/** The headline of a finished job: "variance ratio 1.006" and "ADEV(1 s) 0.52 → 0.31 nm"
+ * where the trace reaches 1 s; [] without a summary. */
+export function jobResult(j) {
+  const s = j.summary;
+  if (!s) return [];
+  const out = [];
+  if (isNum(s.variance_ratio)) out.push(`variance ratio ${fmtNum(s.variance_ratio)}`);
+  if (isNum(s.allan_1s_before_nm) && isNum(s.allan_1s_after_nm)) {
+    out.push(`ADEV(1 s) ${fmtNum(s.allan_1s_before_nm)} → ${fmtNum(s.allan_1s_after_nm)} nm`);
+  }
+  return out;
+}
+
+function jobRow(j, names) {
   const waited = j.started_at ? (new Date(j.started_at) - new Date(j.created_at)) / 1000 : null;
   const st = h('span', { class: `state ${j.status}`, text: j.status });
   const stateCell = h('td', null, st);
@@ -55,10 +76,14 @@ function jobRow(j, traceName) {
       },
     }));
   }
+  const result = jobResult(j);
   return h('tr', { 'data-job': j.id },
-    h('td', { text: fmtTime(j.created_at) }), h('td', { text: traceName || `trace ${shortId(j.trace_id)}` }),
+    h('td', { text: fmtTime(j.created_at) }), h('td', { text: jobTraceName(j, names), 'data-cell': 'trace' }),
     h('td', null, h('code', { text: shortId(j.id), title: j.id })), stateCell,
-    h('td', { class: 'num', text: fmtInt(j.samples) }), h('td', { class: 'num', text: fmtBytes(j.samples * 8) }),
+    h('td', { 'data-cell': 'model', text: j.summary ? j.summary.model : '—' }),
+    h('td', { 'data-cell': 'result' }, ...(result.length ? result.map((t) => h('div', { class: 'nowrap', text: t })) : ['—'])),
+    h('td', { class: 'num', text: fmtInt(j.samples) }), h('td', { class: 'num', text: isNum(j.rate_hz) ? `${fmtInt(j.rate_hz)} Hz` : '—' }),
+    h('td', { class: 'num', text: fmtBytes(j.samples * 8) }),
     h('td', { class: 'num', text: fmtSeconds(waited) }), h('td', { class: 'num', text: fmtSeconds(j.run_s) }), actions);
 }
 
@@ -104,9 +129,9 @@ export async function loadJobs(fresh) {
       tb.textContent = '';
     }
     for (const t of traces.items) lists.names.set(t.id, t.name || `trace ${shortId(t.id)}`);
-    for (const j of jobs.items) jb.appendChild(jobRow(j, lists.names.get(j.trace_id)));
+    for (const j of jobs.items) jb.appendChild(jobRow(j, lists.names));
     for (const t of traces.items) tb.appendChild(traceRow(t));
-    if (!jb.children.length) jb.appendChild(h('tr', null, h('td', { colspan: 9, class: 'meta', text: 'No jobs yet.' })));
+    if (!jb.children.length) jb.appendChild(h('tr', null, h('td', { colspan: 12, class: 'meta', text: 'No jobs yet.' })));
     if (!tb.children.length) tb.appendChild(h('tr', null, h('td', { colspan: 7, class: 'meta', text: 'No traces yet.' })));
     lists.jobsBefore = jobs.next_before;
     lists.tracesBefore = traces.next_before;

@@ -1,7 +1,8 @@
 // live.js - the Live view (#/live): streams a stored or freshly simulated trace to
 // /v1/stream over a WebSocket at its sampling rate (or a multiple), as an instrument would,
 // and plots what comes back: the last 2 s raw vs compensated, the running variance and the
-// running Allan deviation, with summary cards.
+// running Allan deviation with its intervals as error bars, with summary cards; the job
+// picker names each job's trace, model and result.
 //
 // Contract: the protocol of /v1/stream (docs/service.md): a `start` text frame, then binary
 // f32 little-endian sample frames; the server answers `ready`, binary frames of compensated
@@ -17,6 +18,7 @@ import { $, h } from './dom.js';
 import { fig } from './figures.js';
 import { arr, fmtBytes, fmtDuration, fmtInt, fmtNum, fmtSeconds, get, isNum, shortId } from './format.js';
 import { COLORS } from './plot.js';
+import { jobResult, jobTraceName } from './jobs.js';
 import { modelName } from './report.js';
 
 const WINDOW_S = 2;
@@ -60,7 +62,8 @@ export async function prepareLive(params) {
     if (!traces.items.length) ts.appendChild(h('option', { value: '', text: '(none stored yet)' }));
     const names = new Map(traces.items.map((t) => [t.id, t.name || `trace ${shortId(t.id)}`]));
     for (const j of jobs.items) {
-      js.appendChild(h('option', { value: j.id, text: `${names.get(j.trace_id) || `trace ${shortId(j.trace_id)}`} \u00b7 ${fmtInt(j.samples)} samples \u00b7 job ${shortId(j.id)}` }));
+      const parts = [jobTraceName(j, names), j.summary ? j.summary.model : null, ...jobResult(j), `${fmtInt(j.samples)} samples`, `job ${shortId(j.id)}`];
+      js.appendChild(h('option', { value: j.id, text: parts.filter(Boolean).join(' \u00b7 ') }));
     }
     if (!jobs.items.length) js.appendChild(h('option', { value: '', text: '(no finished job)' }));
     if (keepT) {
@@ -162,11 +165,21 @@ function drawLive(force) {
   const al = arr(get(live.lastStats, 'allan')).filter((p) => p && isNum(p.tau_s));
   if (al.length) {
     const x = al.map((p) => p.tau_s);
+    // The stream's 68.3 % intervals (white-noise EDF, docs/stream.md) as error bars, as on
+    // the results page.
+    const side = (dev, lo, hi, color, label) => {
+      const y = al.map((p) => p[dev]);
+      const l = al.map((p) => (isNum(p[lo]) ? p[lo] : NaN));
+      const u = al.map((p) => (isNum(p[hi]) ? p[hi] : NaN));
+      return [
+        { kind: 'errorbars', x, lo: l, hi: u, color },
+        { kind: 'line', x, y, color },
+        { kind: 'markers', x, y, lo: l, hi: u, color, label },
+      ];
+    };
     fig('fig-live-allan').setData([
-      { kind: 'line', x, y: al.map((p) => p.deviation_in_nm), color: COLORS.before },
-      { kind: 'markers', x, y: al.map((p) => p.deviation_in_nm), color: COLORS.before, label: 'raw' },
-      { kind: 'line', x, y: al.map((p) => p.deviation_out_nm), color: COLORS.after },
-      { kind: 'markers', x, y: al.map((p) => p.deviation_out_nm), color: COLORS.after, label: 'compensated' },
+      ...side('deviation_in_nm', 'lower_in_nm', 'upper_in_nm', COLORS.before, 'raw'),
+      ...side('deviation_out_nm', 'lower_out_nm', 'upper_out_nm', COLORS.after, 'compensated'),
     ]);
   }
 }
