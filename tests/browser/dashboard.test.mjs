@@ -679,6 +679,132 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       await page.mouse.move(0, 0);
     });
 
+    /** The x-domain of a plot's SVG and whether it is zoomed. */
+    const domainOf = (figId) => page.evaluate((fid) => {
+      const svg = document.querySelector(`#${fid} svg`);
+      return { domain: svg.dataset.xDomain.split(' ').map(Number), scale: svg.dataset.xScale, zoomed: svg.hasAttribute('data-zoomed'), plot: svg.dataset.plot.split(' ').map(Number) };
+    }, figId);
+    /** Drags across a plot from fraction f0 to f1 of its plot area (left to right). */
+    const dragAcross = async (figId, f0, f1, shift) => {
+      const svg = page.locator(`#${figId} svg`);
+      await svg.scrollIntoViewIfNeeded();
+      const box = await svg.boundingBox();
+      const { plot } = await domainOf(figId);
+      const k = box.width / Number(await svg.getAttribute('width'));
+      const at = (f) => box.x + (plot[0] + f * (plot[2] - plot[0])) * k;
+      const y = box.y + ((plot[1] + plot[3]) / 2) * k;
+      if (shift) await page.keyboard.down('Shift');
+      await page.mouse.move(at(f0), y);
+      await page.mouse.down();
+      await page.mouse.move(at(f1), y, { steps: 5 });
+      await page.mouse.up();
+      if (shift) await page.keyboard.up('Shift');
+    };
+    /** Zooms a plot to 25 %..60 % of its width and checks the new x-domain (in log space
+     * on a log axis); returns the domain before. Restores it with a double click unless
+     * `keep`. */
+    const checkZoom = async (figId, keep) => {
+      const before = await domainOf(figId);
+      assert.equal(before.zoomed, false, `${figId} starts unzoomed`);
+      await dragAcross(figId, 0.25, 0.6);
+      await page.waitForFunction((fid) => document.querySelector(`#${fid} svg`).hasAttribute('data-zoomed'), figId);
+      const after = await domainOf(figId);
+      const log = before.scale === 'log';
+      const t = (v) => (log ? Math.log10(v) : v);
+      const [a, b] = before.domain.map(t);
+      const want = [a + 0.25 * (b - a), a + 0.6 * (b - a)];
+      const got = after.domain.map(t);
+      // Within a pixel of the aimed positions.
+      const px = (b - a) / (before.plot[2] - before.plot[0]);
+      for (const i of [0, 1]) assert.ok(Math.abs(got[i] - want[i]) <= 1.5 * px, `${figId} zoomed to ${after.domain} (aimed at ${want}, ${log ? 'log' : 'linear'})`);
+      if (keep) return before;
+      await page.locator(`#${figId} svg`).dblclick();
+      await page.waitForFunction((fid) => !document.querySelector(`#${fid} svg`).hasAttribute('data-zoomed'), figId);
+      const reset = await domainOf(figId);
+      assert.deepEqual(reset.domain, before.domain, `${figId}: double click restores the x-domain`);
+      return before;
+    };
+
+    await t.test('every plot zooms its x-range (log axes in log space), double click restores it', async () => {
+      for (const id of ['fig-allan', 'fig-psd', 'fig-acf', 'fig-pacf']) await checkZoom(id);
+      // Zoomed, the y-axis fits the points in the range; Shift+drag pans; + / - / 0 from the keyboard.
+      const full = await domainOf('fig-allan');
+      await checkZoom('fig-allan', true);
+      const zoomed = await domainOf('fig-allan');
+      const ys = await page.evaluate(() => document.querySelector('#fig-allan svg').dataset.yDomain.split(' ').map(Number));
+      const inRange = get(report, 'allan.before.points').concat(get(report, 'allan.after.points'))
+        .filter((p) => p.tau_s >= zoomed.domain[0] && p.tau_s <= zoomed.domain[1]);
+      assert.ok(inRange.length >= 2, `points in the zoomed range: ${inRange.length}`);
+      for (const p of inRange) assert.ok(p.deviation >= ys[0] && p.deviation <= ys[1], `tau ${p.tau_s}: ${p.deviation} within the y-axis ${ys}`);
+      await dragAcross('fig-allan', 0.6, 0.4, true);
+      await page.waitForFunction((d) => document.querySelector('#fig-allan svg').dataset.xDomain !== d, `${zoomed.domain[0]} ${zoomed.domain[1]}`);
+      const panned = await domainOf('fig-allan');
+      const width = (d) => Math.log10(d[1]) - Math.log10(d[0]);
+      assert.ok(Math.abs(width(panned.domain) - width(zoomed.domain)) < 1e-9, 'a pan keeps the width');
+      assert.ok(panned.domain[0] > zoomed.domain[0], `dragged left, the range moves right: ${panned.domain} vs ${zoomed.domain}`);
+      await page.focus('#fig-allan svg');
+      await page.keyboard.press('0');
+      assert.deepEqual((await domainOf('fig-allan')).domain, full.domain, '0 resets');
+      await page.keyboard.press('+');
+      const plus = await domainOf('fig-allan');
+      assert.ok(plus.zoomed && Math.abs(width(plus.domain) - width(full.domain) / 2) < 1e-9, `+ halves the log range: ${plus.domain}`);
+      await page.keyboard.press('-');
+      assert.deepEqual((await domainOf('fig-allan')).domain, full.domain, '- undoes +');
+      await page.mouse.move(0, 0);
+    });
+
+    await t.test('the Allan plot: noise-slope guides through the middle raw point, toggled off and on', async () => {
+      const guides = () => page.$$eval('#fig-allan path.guide', (ps) => ps.map((p) => Number(p.dataset.slope)));
+      const slopes = await guides();
+      assert.deepEqual(slopes.sort((a, b) => a - b), [-1, -0.5, 0, 0.5, 1].filter((k) => slopes.includes(k)));
+      assert.ok(slopes.length >= 3, `guides drawn: ${slopes}`);
+      const labels = await page.$$eval('#fig-allan text.guide-label', (ts) => ts.map((x) => x.textContent));
+      assert.equal(labels.length, slopes.length);
+      for (const l of labels) assert.match(l, /^\u03c4[\u207b\u207a]?[\u00b9\u00bd\u2070]$/);
+      // Each passes through the middle raw marker: its pixel is on every guide's line.
+      const onLine = await page.evaluate(() => {
+        const svg = document.querySelector('#fig-allan svg');
+        const raw = svg.querySelector('path.series[data-series="raw"]').getAttribute('d');
+        const marks = [...raw.matchAll(/M([\d.]+) ([\d.]+)/g)];
+        const mid = marks[Math.floor(marks.length / 2)];
+        // A marker's path starts one radius (3) left of its centre.
+        const [x0, y0] = [Number(mid[1]) + 3, Number(mid[2])];
+        return Array.from(svg.querySelectorAll('path.guide')).map((p) => {
+          const [x1, y1, x2, y2] = p.getAttribute('d').match(/[\d.]+/g).map(Number);
+          return Math.abs((y2 - y1) * (x0 - x1) - (x2 - x1) * (y0 - y1)) / Math.hypot(x2 - x1, y2 - y1);
+        });
+      });
+      for (const dist of onLine) assert.ok(dist < 1.5, `a guide misses the first raw point by ${dist} px`);
+      // Not in the legend and not in the readout.
+      assert.doesNotMatch(await page.textContent('#fig-allan g.legend'), /\u03c4/);
+      await page.uncheck('#allan-guides');
+      assert.equal((await guides()).length, 0);
+      await page.check('#allan-guides');
+      assert.equal((await guides()).length, slopes.length);
+      // Log axes label 1, 2 and 5 of each decade (where a decade spans at least one).
+      for (const id of ['fig-allan', 'fig-psd']) {
+        const labels = await page.evaluate((fid) => {
+          const svg = document.querySelector(`#${fid} svg`);
+          return ['x', 'y'].map((a) => ({
+            domain: svg.dataset[`${a}Domain`].split(' ').map(Number),
+            values: Array.from(svg.querySelectorAll(`text.tick-label.${a}`)).map((t) => {
+              const sup = t.querySelector('tspan');
+              const base = (sup ? t.firstChild.textContent : t.textContent).replace('\u00d710', '');
+              const e = sup ? Number(sup.textContent.replace('\u2212', '-')) : 0;
+              return (base === '10' && sup ? 1 : Number(base)) * 10 ** e;
+            }),
+          }));
+        }, id);
+        for (const { domain, values } of labels) {
+          if (Math.log10(domain[1] / domain[0]) < 1) continue;
+          for (const v of values) {
+            const mant = Math.round(v / 10 ** Math.floor(Math.log10(v) + 1e-9));
+            assert.ok([1, 2, 5].includes(mant), `${id}: tick label ${v} is not 1, 2 or 5 times a power of ten (${values})`);
+          }
+        }
+      }
+    });
+
     await t.test('summary cards equal the report at the precision shown', async () => {
       await checkLayout('results');
       const cards = await page.evaluate(() => Array.from(document.querySelectorAll('#cards [data-field]')).map((e) => ({
@@ -912,9 +1038,83 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.match(offset, /^Means kept: the raw trace sits at .* nm and the compensated one at .* nm, because the analysis removes the trace's mean/);
       await page.check('#trace-demean');
       assert.equal(await page.textContent('#trace-offset'), '');
+      // The compensated CSV names the analysed column and has a time column; the
+      // dashboard's own reader (the API) takes it back at the same rate.
+      const href = await page.getAttribute('#dl-csv', 'href');
+      const csvText = await (await fetch(new URL(href, base))).text();
+      const header = csvText.split('\n').find((l) => l && !l.startsWith('#'));
+      assert.equal(header, 't_s,z_nm', 'the corrected CSV header names the analysed column');
+      const back = await fetch(`${base}/v1/traces?name=corrected.csv`, { method: 'POST', headers: { 'Content-Type': 'text/csv' }, body: csvText });
+      assert.equal(back.status, 201, await back.clone().text());
+      const backJson = await back.json();
+      assert.equal(backJson.rate_hz, ref.trace.rate_hz);
+      assert.equal(backJson.samples, ref.trace.samples);
+      assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${backJson.id}`)).status, 204);
+      // The Jobs table and the Live picker name its trace and channel, model and result.
+      const refJobInfo = (await apiJson(base, 'GET', `/v1/jobs/${refJob}`)).json;
+      assert.equal(refJobInfo.channel, 'z_nm');
+      assert.equal(refJobInfo.summary.model, sel.name);
+      assert.equal(refJobInfo.summary.variance_ratio, c.reduction_ratio);
+      await page.goto(`${base}/#/jobs`);
+      const refRow = `#jobs-table tr[data-job="${refJob}"]`;
+      await page.waitForSelector(refRow);
+      const cell = (name) => page.textContent(`${refRow} td[data-cell=${name}]`);
+      assert.equal(await cell('trace'), 'ref_series.csv \u00b7 z_nm');
+      assert.equal(await cell('model'), sel.name);
+      const ratioShown = /^variance ratio (\S+)/.exec(await cell('result'));
+      assert.ok(ratioShown, await cell('result'));
+      assertShown(ratioShown[1], c.reduction_ratio, 'jobs table variance ratio');
+      await page.goto(`${base}/#/live`);
+      await page.waitForSelector(`#live-job option[value="${refJob}"]`, { state: 'attached' });
+      const option = await page.textContent(`#live-job option[value="${refJob}"]`);
+      assert.match(option, new RegExp(`^ref_series\\.csv \u00b7 z_nm \u00b7 ${sel.name.replace(/[()]/g, '\\$&')} \u00b7 variance ratio \\S+ \u00b7 20\u2009000 samples \u00b7 job `));
+      await page.goto(`${base}/#/results/${refJob}`);
+      await page.waitForFunction((id) => document.body.dataset.resultsReady === id, refJob, { timeout: 60000 });
       await checkLayout('results (short trace)', 800);
       await checkLayout('results (short trace)', 1280);
       metrics.short_trace = { variance_change_pct: change, ljung_box_p: lb.p_value, reduction_ratio: c.reduction_ratio };
+    });
+
+    await t.test('the Allan family: the selector shows each deviation with error bars, guides and a (tau, deviation, interval) readout', async () => {
+      const tr = await apiJson(base, 'POST', '/v1/simulate', { preset: 'paper', samples: 200000, seed: 5 });
+      assert.equal(tr.status, 201, tr.text);
+      const devs = ['adev', 'mdev', 'hdev', 'tdev', 'totdev'];
+      const sub = await apiJson(base, 'POST', '/v1/jobs', { trace_id: tr.json.id, options: { allan: { deviations: devs } } });
+      assert.equal(sub.status, 202, sub.text);
+      let st = sub.json.status;
+      for (let i = 0; i < 600 && (st === 'queued' || st === 'running'); i++) {
+        await new Promise((r) => setTimeout(r, 100));
+        st = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}`)).json.status;
+      }
+      assert.equal(st, 'done');
+      const fam = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}/result`)).json;
+      await page.goto(`${base}/#/results/${sub.json.id}`);
+      await page.waitForFunction((id) => document.body.dataset.resultsReady === id, sub.json.id, { timeout: 60000 });
+      const options = await page.$$eval('#allan-deviation option', (os) => os.map((o) => o.value));
+      assert.deepEqual(options, devs);
+      for (const dev of devs) {
+        await page.selectOption('#allan-deviation', dev);
+        const curve = dev === 'adev' ? fam.allan : fam.allan.family.find((f) => f.deviation === dev);
+        const before = curve.before.points.filter((p) => p.deviation > 0);
+        const withBars = before.filter((p) => p.lower > 0 && p.upper > 0).length;
+        const bars = await page.$$eval('#fig-allan path.errorbars', (ps) => ps.map((p) => (p.getAttribute('d').match(/V/g) || []).length));
+        assert.equal(bars[0], withBars, `${dev}: one error bar per raw interval`);
+        assert.ok(await page.locator('#fig-allan path.guide').count() >= 3, `${dev}: slope guides`);
+        const aim = Math.floor(before.length / 2);
+        const r = await hoverAt('fig-allan', before[aim].tau_s, before[aim].deviation);
+        const i = shownIndex(before.map((p) => p.tau_s), r, aim, dev);
+        assert.match(r.lines[0], /^\u03c4 = /);
+        const line = r.lines.find((l) => l.startsWith('raw: '));
+        assert.match(line, new RegExp(` ${dev === 'tdev' ? 'nm s' : 'nm'} \\(interval .* to .*\\)$`), `${dev}: ${line}`);
+        const [d, lo, hi] = readoutNumbers(line);
+        assertShown(d, before[i].deviation, `${dev} readout deviation`);
+        assertShown(lo, before[i].lower, `${dev} readout lower`);
+        assertShown(hi, before[i].upper, `${dev} readout upper`);
+        await page.mouse.move(0, 0);
+      }
+      await page.selectOption('#allan-deviation', 'adev');
+      assert.equal((await apiJson(base, 'DELETE', `/v1/jobs/${sub.json.id}?purge=true`)).status, 204);
+      assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${tr.json.id}`)).status, 204);
     });
 
     await t.test('a partial report does not break the page', async () => {
@@ -944,14 +1144,23 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       await checkBothWidths('jobs');
       const job = (await apiJson(base, 'GET', `/v1/jobs/${jobId}`)).json;
       const cells = await page.$$eval(`#jobs-table tr[data-job="${jobId}"] td`, (tds) => tds.map((td) => td.textContent.trim()));
-      // The job names its trace (the uploaded file).
+      // The job names its trace (the uploaded file), the model it selected and its result.
       assert.equal(cells[1], 'bead-1e6.f64');
       assert.equal(cells[3], job.status);
-      assert.equal(cells[4], '1\u2009000\u2009000');
-      assert.equal(cells[5], '7.6 MiB');
-      const runMs = /^(\d+) ms$/.exec(cells[7]);
-      const runS = /^([\d.]+) s$/.exec(cells[7]);
-      assert.ok(runMs || runS, `run time shown: ${cells[7]}`);
+      assert.equal(cells[4], selected(report).name);
+      assert.equal(job.summary.model, selected(report).name);
+      const shownRatio = /^variance ratio (\S+)ADEV\(1 s\) (\S+) \u2192 (\S+) nm$/.exec(cells[5]);
+      assert.ok(shownRatio, `result cell: ${cells[5]}`);
+      assertShown(shownRatio[1], report.compensation.reduction_ratio, 'jobs table variance ratio');
+      assertShown(shownRatio[2], report.allan.at_1s_before_nm, 'jobs table ADEV(1 s) raw');
+      assertShown(shownRatio[3], report.allan.at_1s_after_nm, 'jobs table ADEV(1 s) compensated');
+      assert.equal(cells[6], '1\u2009000\u2009000');
+      // Rates with the thousands spacing used elsewhere.
+      assert.equal(cells[7], '100\u2009000 Hz');
+      assert.equal(cells[8], '7.6 MiB');
+      const runMs = /^(\d+) ms$/.exec(cells[10]);
+      const runS = /^([\d.]+) s$/.exec(cells[10]);
+      assert.ok(runMs || runS, `run time shown: ${cells[10]}`);
       // Rates with the thousands spacing used elsewhere.
       const rates = await page.$$eval('#traces-table tbody tr td:nth-child(4)', (tds) => tds.map((td) => td.textContent));
       assert.ok(rates.includes('100\u2009000 Hz'), JSON.stringify(rates));
@@ -1058,6 +1267,16 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
         st.skip('this server has no /v1/stream route (the stream branch is not merged)');
         return;
       }
+      // The server's messages, to compare the plots with.
+      let lastStats = null;
+      let summary = null;
+      const onSocket = (ws) => ws.on('framereceived', (f) => {
+        if (typeof f.payload !== 'string') return;
+        const m = JSON.parse(f.payload);
+        if (m.type === 'stats') lastStats = m;
+        if (m.type === 'summary') summary = m;
+      });
+      page.on('websocket', onSocket);
       await page.goto(`${base}/#/live`);
       await page.waitForSelector('#live-start:not([disabled])');
       await page.fill('#live-samples', '2000000');
@@ -1078,11 +1297,14 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       }
       const vin = await page.getAttribute('#live-cards [data-field="stats.variance_in_nm2"]', 'data-value');
       assert.ok(Number(vin) > 0);
-      // The running Allan deviation has a readout too.
+      // One comparison, one wording: raw and compensated, never in/out or before/after.
+      const liveText = await page.textContent('#view-live');
+      assert.doesNotMatch(liveText, /\b(in\s*\/\s*out|before\s*\/\s*after|in\s*\u2192\s*out)\b/i);
+      // The running Allan deviation has a readout too, with the interval.
       const tau = await page.evaluate(() => Number(document.querySelector('#fig-live-allan svg').dataset.xDomain.split(' ')[0]) * 3);
       const ra = await hoverAt('fig-live-allan', tau, null);
       assert.match(ra.lines[0], /^\u03c4 = [\d.]+ (\u00b5s|ms|s)$/);
-      assert.ok(ra.lines.some((l) => /^raw: \S+ nm$/.test(l)) && ra.lines.some((l) => /^compensated: \S+ nm$/.test(l)), JSON.stringify(ra.lines));
+      assert.ok(ra.lines.some((l) => /^raw: \S+ nm \(interval \S+ to \S+\)$/.test(l)) && ra.lines.some((l) => /^compensated: \S+ nm \(interval \S+ to \S+\)$/.test(l)), JSON.stringify(ra.lines));
       await page.mouse.move(0, 0);
       await checkLayout('live', 800);
       await page.screenshot({ path: path.join(SHOTS, 'live-800.png'), fullPage: true });
@@ -1091,6 +1313,30 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       // The stream may have ended on its own meanwhile; else stop it.
       if (await page.isEnabled('#live-stop')) await page.click('#live-stop');
       await page.waitForFunction(() => /finished|closed/.test(document.querySelector('#live-status').textContent), null, { timeout: 30000 });
+      page.off('websocket', onSocket);
+      // With the stream over, the live Allan plot holds the summary's points: one error bar
+      // per interval, and the readout at a known point shows its deviation and interval.
+      const final = get(summary, 'stats.allan') || get(lastStats, 'allan');
+      assert.ok(final && final.length >= 5, `Allan points at the end: ${final && final.length}`);
+      await page.waitForFunction((n) => {
+        const m = document.querySelector('#fig-live-allan path.series[data-series="raw"]');
+        return m && (m.getAttribute('d').match(/a/g) || []).length / 2 === n;
+      }, final.length, { timeout: 10000 });
+      const bars = await page.$$eval('#fig-live-allan path.errorbars', (ps) => ps.map((p) => (p.getAttribute('d').match(/V/g) || []).length));
+      const withBars = (lo, hi) => final.filter((p) => p[lo] > 0 && p[hi] > 0).length;
+      assert.deepEqual(bars, [withBars('lower_in_nm', 'upper_in_nm'), withBars('lower_out_nm', 'upper_out_nm')], 'live Allan error bars');
+      assert.ok(bars[0] >= 5, `live error bars: ${bars}`);
+      const aim = Math.floor(final.length / 2);
+      const lr = await hoverAt('fig-live-allan', final[aim].tau_s, final[aim].deviation_in_nm);
+      const li = shownIndex(final.map((p) => p.tau_s), lr, aim, 'live Allan');
+      const [ld, llo, lhi] = readoutNumbers(lr.lines.find((l) => l.startsWith('raw: ')));
+      assertShown(ld, final[li].deviation_in_nm, 'live Allan readout deviation');
+      assertShown(llo, final[li].lower_in_nm, 'live Allan readout lower');
+      assertShown(lhi, final[li].upper_in_nm, 'live Allan readout upper');
+      await page.mouse.move(0, 0);
+      // Every live plot zooms its x-range and a double click restores the full one.
+      for (const id of ['fig-live-trace', 'fig-live-var', 'fig-live-allan']) await checkZoom(id);
+      await page.mouse.move(0, 0);
     });
 
     await t.test('no request left localhost and the console stayed clean', async () => {
