@@ -488,10 +488,16 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
             control.interrupt(),
         )
     };
+    // The drift model's smoother holds two values per sample while the "before" curve's
+    // phase store would wait for reuse; that method frees the store instead.
+    let reuse_store = options.compensation.method == CompensationMethod::Kalman;
     let before_curve = |x: &[f64]| {
         let mut buffers = allan::AllanBuffers::default();
         let curve = curve_in(x, &mut buffers)?;
         let family = family_of(x)?;
+        if !reuse_store {
+            buffers = allan::AllanBuffers::default();
+        }
         Ok::<_, AnalysisError>((curve, buffers, family))
     };
     let (identification, compensation, before, after, family) = std::thread::scope(|scope| {

@@ -222,7 +222,8 @@ fn drift_free_loglik_and_fit_match_statsmodels_deterministic_drift() {
 
 /// The side-by-side evaluation the fit uses returns, for every model, exactly the value of a
 /// single evaluation: level + AR(1) models whose gains converge at different samples (more of
-/// them than one pass holds), a trend model, an AR(2) and a drift-free model.
+/// them than one pass holds), a trend model, an AR(2), and drift-free models (side by side,
+/// and one with a constant slope, alone).
 #[test]
 fn side_by_side_logliks_equal_single_evaluations() {
     let y = series();
@@ -256,7 +257,12 @@ fn side_by_side_logliks_equal_single_evaluations() {
     };
     models.push(other(DriftKind::Trend, vec![0.97], 1e-4, Some(1e-10)));
     models.push(other(DriftKind::Level, vec![0.6, 0.3], 1e-4, None));
-    models.push(other(DriftKind::Level, vec![0.97], 0.0, None));
+    for noise in [0.5, 1.0, 2.0] {
+        let mut free = other(DriftKind::Level, vec![0.97], 0.0, None);
+        free.measurement_variance = noise;
+        models.push(free);
+    }
+    models.push(other(DriftKind::Trend, vec![0.97], 0.0, Some(0.0)));
     for init in [
         Initialisation::ExactDiffuse,
         Initialisation::ApproximateDiffuse,

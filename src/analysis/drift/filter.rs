@@ -240,9 +240,21 @@ fn logliks_serial(
     let mut out: Vec<Result<f64, AnalysisError>> = Vec::with_capacity(models.len());
     // Level + AR(1) models in their steady state: (index in `out`, start, state, steady).
     let mut joint: Vec<(usize, usize, [f64; 2], Steady)> = Vec::new();
+    // Drift-free AR(1) models in their steady state: (index in `out`, pass).
+    let mut constant: Vec<(usize, fixed_drift::Pass)> = Vec::new();
     for ss in models {
         if init == Initialisation::ExactDiffuse && fixed_drift::applies(ss) {
-            out.push(forward_finite(ss, y, init, None, interrupt).map(|s| s.loglik));
+            match fixed_drift::Pass::start(ss, y, interrupt) {
+                Ok(pass) if pass.is_constant_ar1() => {
+                    constant.push((out.len(), pass));
+                    out.push(Ok(0.0));
+                }
+                Ok(mut pass) => out.push(
+                    pass.run_to(y, y.len(), interrupt)
+                        .and_then(|()| pass.finish()),
+                ),
+                Err(e) => out.push(Err(e)),
+            }
             continue;
         }
         let (m, d) = (ss.spec.dim(), ss.spec.drift.states());
@@ -258,6 +270,21 @@ fn logliks_serial(
             }
         });
         out.push(result);
+    }
+    for group in constant.chunks_mut(LANES) {
+        let joint_start = group.iter().map(|(_, p)| p.next).max().unwrap_or(y.len());
+        let result = group
+            .iter_mut()
+            .try_for_each(|(_, pass)| pass.run_to(y, joint_start, interrupt))
+            .and_then(|()| {
+                let mut passes: Vec<&mut fixed_drift::Pass> =
+                    group.iter_mut().map(|(_, pass)| pass).collect();
+                fixed_drift::run_constant_ar1_lanes(&mut passes, y, joint_start, interrupt)
+            });
+        for (index, pass) in group.iter_mut() {
+            let pass = std::mem::replace(pass, fixed_drift::Pass::empty());
+            out[*index] = result.clone().and_then(|()| pass.finish());
+        }
     }
     for group in joint.chunks(LANES) {
         match steady_level_ar1_group(group, y, interrupt) {
