@@ -12,7 +12,9 @@ use clap::Args;
 
 use crate::analysis::allan::{self, AllanOptions, DataKind, TauSpec};
 use crate::analysis::kalman::{self, KalmanOptions};
-use crate::analysis::pipeline::{self, CompensatedOutput, Compensation, Control, Options, Report};
+use crate::analysis::pipeline::{
+    self, CompensatedOutput, Compensation, CompensationMethod, Control, Options, Report,
+};
 use crate::analysis::selection::{self, Identification};
 use crate::analysis::simulate;
 use crate::analysis::state_space::{Form, MeasurementNoise, StateSpace};
@@ -106,6 +108,11 @@ fn replicate(args: &ReplicateArgs) -> Result<(), String> {
     let reproducing = reproducing_r(&series, &model).map_err(|e| e.to_string())?;
     let harvey = harvey_run(&trace).map_err(|e| e.to_string())?;
     let harvey_comp = kalman_section(&harvey)?;
+    let mut drift_options = Options::default();
+    drift_options.compensation.method = CompensationMethod::Drift;
+    let drift_run = pipeline::run(&trace, &drift_options, &Control::none())
+        .map_err(|e| e.to_string())?
+        .report;
 
     let text = document(
         args,
@@ -116,6 +123,7 @@ fn replicate(args: &ReplicateArgs) -> Result<(), String> {
         &reproducing,
         (&harvey, &harvey_comp),
     );
+    let text = text + &drift_section(&drift_run)?;
     if let Some(dir) = args.output.parent() {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
@@ -438,6 +446,76 @@ fn document(
     let _ = writeln!(md, "## Why the numbers differ\n");
     md.push_str(EXPLANATION);
     md
+}
+
+/// The structural drift model on the same record: the fit, and the Allan tail from 1 s on
+/// before and after the smoothed drift is removed, beside the paper's figures at 1 s.
+fn drift_section(report: &Report) -> Result<String, String> {
+    let drift = report
+        .drift
+        .as_ref()
+        .ok_or_else(|| "the drift run has no drift section".to_string())?;
+    let p = &drift.fit.params;
+    let mut md = String::new();
+    let _ = writeln!(md, "\n## Drift removed as a component of its own\n");
+    let _ = writeln!(
+        md,
+        "`compensation.method: drift` on the same record: the bead as AR(1), the drift as a \
+         random walk (local level), white detector noise, fitted by exact maximum likelihood \
+         (docs/method.md, section 7); the compensated trace is y minus the smoothed drift.\n"
+    );
+    let _ = writeln!(
+        md,
+        "Fitted: sigma2.level = {:.4e} nm^2 per sample (diffusion {:.3} nm^2/s, {:.3} nm/sqrt(s)), \
+         sigma2.ar = {:.3} nm^2, phi = {:.5}, sigma2.irregular = {:.3e} nm^2; {}. The drift holds \
+         {:.2} % of the variance; variance {:.2} -> {:.2} nm^2.\n",
+        p.sigma2_level,
+        drift.diffusion_nm2_per_s,
+        drift.diffusion_nm_per_sqrt_s,
+        p.sigma2_ar,
+        p.ar.first().copied().unwrap_or(f64::NAN),
+        p.sigma2_irregular,
+        drift.verdict,
+        100.0 * drift.drift_variance_share,
+        drift.variance_before_nm2,
+        drift.variance_after_nm2,
+    );
+    let _ = writeln!(
+        md,
+        "| tau (s) | ADEV before (nm) | 68 % interval | ADEV after (nm) | 68 % interval |\n|---|---|---|---|---|"
+    );
+    let allan = &report.allan;
+    for (b, a) in allan.before.points.iter().zip(&allan.after.points) {
+        if b.tau_s < 1.0 - 1e-9 {
+            continue;
+        }
+        let _ = writeln!(
+            md,
+            "| {:.5} | {:.3} | {:.3} - {:.3} | {:.3} | {:.3} - {:.3} |",
+            b.tau_s, b.deviation, b.lower, b.upper, a.deviation, a.lower, a.upper
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nThe paper: 0.7 -> 0.1 nm at 1 s. Here at 1 s: {} -> {} nm; minimum after {} nm at {} s.\n",
+        fmt_opt(allan.at_1s_before_nm, 3),
+        fmt_opt(allan.at_1s_after_nm, 3),
+        fmt_opt(allan.minimum_after.as_ref().map(|m| m.deviation_nm), 3),
+        fmt_opt(allan.minimum_after.as_ref().map(|m| m.tau_s), 5),
+    );
+    let _ = writeln!(
+        md,
+        "The variance falls only by the drift's share, so the bead's motion, which carries the \
+         calibration, stays. The tail after removal is not the bead's Allan deviation, though: a \
+         stationary AR(1) bead of this variance has about 0.1 nm at 1 s, falling as \
+         tau^-1/2, and y - d falls faster and lower. The smoothed drift is the drift's \
+         minimum-mean-square estimate, a low-pass of y whose gain tends to 1 at frequencies \
+         where the random walk's spectrum exceeds the bead's, so it takes the bead's motion \
+         there too, and y - d is a high-pass of the record. The Allan deviation of y - d at long \
+         tau therefore shows how completely the drift is gone, not how stable the bead is; \
+         the bead's own long-tau stability is the fitted AR part's (`drift.ar_after`)."
+    );
+    Ok(md)
 }
 
 const EXPLANATION: &str = "\
