@@ -110,6 +110,9 @@ function renderCards(report, job) {
       h('div', { class: 'sub' }, 'diffusion ', num(drift.diffusion_nm2_per_s, 'drift.diffusion_nm2_per_s'), ' nm\u00b2/s; ',
         num(isNum(drift.drift_variance_share) ? drift.drift_variance_share * 100 : null, 'drift.drift_variance_share_pct'), ' % of the variance'),
       isNum(drift.slope_nm_per_s) ? h('div', { class: 'sub' }, 'slope ', num(drift.slope_nm_per_s, 'drift.slope_nm_per_s'), ' nm/s') : null,
+      isNum(drift.drift_dominates_from_s)
+        ? h('div', { class: 'sub' }, 'drift dominates averages longer than ', num(drift.drift_dominates_from_s, 'drift.drift_dominates_from_s'), ' s')
+        : null,
       note(drift.verdict, !drift.drift_detected, 'no-drift')));
   }
   const { cand, name } = selectedCandidate(report);

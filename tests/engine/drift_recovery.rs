@@ -3,9 +3,12 @@
 //! The simulator draws each component from its own stream, so the difference of the two
 //! traces is the drift itself. Issue 17's acceptance: the smoothed drift's RMS error within
 //! 10 % of what the smoother's covariance predicts, and the bead's variance after removal
-//! within 1 % of the drift-free trace's.
+//! within 1 % of the drift-free trace's; and the averaging time from which the drift
+//! dominates, from the fitted model, inside the octave where the measured Allan deviations
+//! of the drift alone and of the drift-free trace cross.
 
-use driftlab::analysis::drift::{FitOptions, Spec, StructuralStateSpace, fit, smooth};
+use driftlab::analysis::allan::{AllanOptions, DataKind, overlapping_adev};
+use driftlab::analysis::drift::{FitOptions, Spec, StructuralStateSpace, fit, smooth, summarise};
 use driftlab::analysis::interrupt::Interrupt;
 use driftlab::analysis::simulate::{BeadParams, simulate_bead};
 
@@ -67,5 +70,40 @@ fn smoothed_drift_error_and_bead_variance_match_the_model() {
     assert!(
         (after / clean - 1.0).abs() <= 0.01,
         "variance {after} vs {clean}"
+    );
+}
+
+#[test]
+fn the_drift_dominates_from_where_the_measured_allan_curves_cross() {
+    let y = trace(100.0);
+    let free = trace(0.0);
+    let drift: Vec<f64> = y.iter().zip(&free).map(|(a, b)| a - b).collect();
+    let rate = 100_000.0;
+    let fitted = fit(&y, &FitOptions::default(), Interrupt::NEVER).expect("fit");
+    let spec = Spec {
+        drift: fitted.drift,
+        ar_order: fitted.ar_order,
+    };
+    let ss = StructuralStateSpace::new(&spec, &fitted.params).unwrap();
+    let s = smooth(&ss, &y, false, Interrupt::NEVER).expect("smooth");
+    let compensated: Vec<f64> = y.iter().zip(&s.drift).map(|(a, d)| a - d).collect();
+    let report = summarise(variance(&y), &compensated, fitted, &s, rate).expect("summary");
+    let crossing = report.drift_dominates_from_s.expect("drift detected");
+    let curve = |x: &[f64]| {
+        overlapping_adev(x, rate, DataKind::Frequency, &AllanOptions::default()).expect("adev")
+    };
+    let (bead, walk) = (curve(&free), curve(&drift));
+    let above = bead
+        .points
+        .iter()
+        .zip(&walk.points)
+        .position(|(b, w)| w.deviation > b.deviation)
+        .expect("the drift's curve rises above the bead's");
+    assert!(above > 0, "the drift dominates already at the shortest tau");
+    let (low, high) = (bead.points[above - 1].tau_s, bead.points[above].tau_s);
+    eprintln!("model crossing {crossing:.4e} s, measured between {low:.4e} and {high:.4e} s");
+    assert!(
+        low <= crossing && crossing <= high,
+        "model crossing {crossing} s outside the measured octave {low}-{high} s"
     );
 }

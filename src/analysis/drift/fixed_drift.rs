@@ -23,6 +23,9 @@
 //! O(p^3) per sample until the AR filter's gain converges (tens of samples), then O(p k) per
 //! sample, k = 1 or 2 columns; memory O(p^2).
 
+// Matrix code indexes rows and columns explicitly; iterator chains would hide the formulas.
+#![allow(clippy::needless_range_loop)]
+
 use nalgebra::DMatrix;
 
 use super::filter::{LN_2PI, Monitor, degenerate};

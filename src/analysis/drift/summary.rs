@@ -9,6 +9,14 @@
 //! sec. 3.3), `sigma2_ar / (1 - phi^2)` for AR(1); the bead's AR parameters after removal are
 //! Yule-Walker's on `y - d` (the detector noise stays in it, as in any record).
 //!
+//! The averaging time from which the drift dominates: the overlapping Allan variance of a
+//! stationary series at averaging factor m tends to `S0 / m`, `S0 = sum_k gamma_k` its
+//! long-run variance, `sigma2_ar / (1 - sum phi)^2 + sigma2_irregular` for the AR(p) bead plus
+//! white noise (Brockwell & Davis 1991, sec. 5.2); that of a random walk of increment variance
+//! `s` per sample is `s (2 m^2 + 1) / (6 m)` (NIST SP 1065, sec. 5.2.2, random-walk FM). The
+//! two curves cross at `m* = sqrt(3 S0 / s - 1/2)`, reported as `m* / rate` in seconds; the
+//! trend model's slope noise is left out of the drift's curve.
+//!
 //! Contract: `compensated = y - d`, `variance_before` the variance of `y`. Complexity: O(N)
 //! time, O(1) memory besides the inputs.
 
@@ -49,6 +57,10 @@ pub struct DriftReport {
     pub ar_after_sigma2_nm2: f64,
     /// The fitted bead's corner frequency for AR(1), `-rate ln(phi) / (2 pi)`, Hz.
     pub corner_frequency_hz: Option<f64>,
+    /// The averaging time, s, beyond which the drift's Allan deviation exceeds the bead's and
+    /// the detector noise's (the crossing of the model's curves, module doc); absent without
+    /// detected drift.
+    pub drift_dominates_from_s: Option<f64>,
     /// False when the likelihood-ratio test's p-value is at or above 0.05 or the drift
     /// variance sits at its bound: then `verdict` says "no drift detected".
     pub drift_detected: bool,
@@ -108,7 +120,16 @@ pub fn summarise(
     let slope = (spec.drift == DriftKind::Trend).then(|| smoothed.mean_state[1] * rate_hz);
     let corner = (spec.ar_order == 1 && fit.params.ar[0] > 0.0)
         .then(|| -rate_hz * fit.params.ar[0].ln() / (2.0 * std::f64::consts::PI));
+    let long_run = fit.params.sigma2_ar / (1.0 - fit.params.ar.iter().sum::<f64>()).powi(2)
+        + fit.params.sigma2_irregular;
+    let crossing = (detected && fit.params.sigma2_level > 0.0).then(|| {
+        (3.0 * long_run / fit.params.sigma2_level - 0.5)
+            .max(0.0)
+            .sqrt()
+            / rate_hz
+    });
     Ok(DriftReport {
+        drift_dominates_from_s: crossing,
         diffusion_nm2_per_s: fit.params.sigma2_level * rate_hz,
         diffusion_nm_per_sqrt_s: (fit.params.sigma2_level * rate_hz).sqrt(),
         slope_nm_per_s: slope,
