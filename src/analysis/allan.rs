@@ -454,71 +454,136 @@ fn curve(
     let prep = Prepared::new(x, kind)?;
     let np = kind.phase_points(x.len());
     let ms = averaging_factors(&opts.taus, np)?;
+    let wanted = identification_wanted(opts, kind, np, &ms);
+    let parts = CurveParts::build(x, kind, &prep, &ms, &wanted, parallel, buffers, interrupt)?;
+    let curve = adev_curve(
+        &parts.store,
+        &parts.sums,
+        &parts.identified,
+        rate_hz,
+        kind,
+        opts,
+    )?;
+    buffers.store = Some(parts.store);
+    Ok(curve)
+}
+
+/// Where the ADEV curve at the factors `ms` identifies the noise: every factor without a
+/// chosen exponent, except the last when only a handful of averages remain there (Stable32
+/// keeps the previous tau's alpha then).
+fn identification_wanted(
+    opts: &AllanOptions,
+    kind: DataKind,
+    np: usize,
+    ms: &[usize],
+) -> Vec<bool> {
     let n_taus = ms.len();
-    // Stable32 does not identify the noise at the last tau when only a handful of averages
-    // remain there; it keeps the previous tau's alpha.
-    let keep_previous = |index: usize| {
-        index > 0
-            && index + 1 == n_taus
-            && noise_id::acf_points(np, kind, ms[index]) < noise_id::MIN_POINTS_ACF
-    };
-    let given: Vec<Option<i32>> = ms.iter().map(|&m| chosen_alpha(opts, m)).collect();
-    let wanted: Vec<bool> = (0..n_taus)
-        .map(|i| given[i].is_none() && !keep_previous(i))
-        .collect();
-    let lag1 = || noise_id::identify_lag1(x, &prep, kind, &ms, &wanted, interrupt);
-    let spare = buffers.store.take();
-    let (store, sums, mut identified) = if !parallel {
-        // One thread: the near Allan sums run inside the build, on the newest points while
-        // they are in cache, instead of a second pass over the store.
-        let mut fused = sums::FusedSums::new(&ms, np);
-        let mut lag = noise_id::Lag1Stream::new(x.len(), &prep, kind, &ms, &wanted);
-        // Phase point `k` of frequency data needs the samples `..k - 1`.
-        let lead = usize::from(kind == DataKind::Frequency);
-        // The build cannot be left early, so once interrupted the visits do nothing and the
-        // (cheap) rest of the build runs out.
-        let (mut stopped, mut since_poll) = (false, 0);
-        let store = PhaseStore::build_visiting(x, kind, &prep, spare, &mut |points| {
-            since_poll += points.len();
-            if since_poll >= POLL_STRIDE {
-                since_poll = 0;
-                stopped = stopped || interrupt.is_raised();
+    (0..n_taus)
+        .map(|i| {
+            let keep_previous = i > 0
+                && i + 1 == n_taus
+                && noise_id::acf_points(np, kind, ms[i]) < noise_id::MIN_POINTS_ACF;
+            chosen_alpha(opts, ms[i]).is_none() && !keep_previous
+        })
+        .collect()
+}
+
+/// What a curve is made of: the phase store, the overlapping Allan sums at its factors and
+/// the noise exponents identified where wanted (`None` elsewhere).
+struct CurveParts {
+    store: PhaseStore,
+    sums: Vec<sums::TauSum>,
+    identified: Vec<Option<i32>>,
+}
+
+impl CurveParts {
+    /// The parts at the factors `ms`, identifying where `wanted`; on two threads when
+    /// `parallel`, the store built in `buffers`' memory when it is large enough. The result
+    /// depends on neither.
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        x: &[f64],
+        kind: DataKind,
+        prep: &Prepared,
+        ms: &[usize],
+        wanted: &[bool],
+        parallel: bool,
+        buffers: &mut AllanBuffers,
+        interrupt: Interrupt,
+    ) -> Result<Self, AnalysisError> {
+        let np = kind.phase_points(x.len());
+        let lag1 = || noise_id::identify_lag1(x, prep, kind, ms, wanted, interrupt);
+        let spare = buffers.store.take();
+        let (store, sums, mut identified) = if !parallel {
+            // One thread: the near Allan sums run inside the build, on the newest points
+            // while they are in cache, instead of a second pass over the store.
+            let mut fused = sums::FusedSums::new(ms, np);
+            let mut lag = noise_id::Lag1Stream::new(x.len(), prep, kind, ms, wanted);
+            // Phase point `k` of frequency data needs the samples `..k - 1`.
+            let lead = usize::from(kind == DataKind::Frequency);
+            // The build cannot be left early, so once interrupted the visits do nothing and
+            // the (cheap) rest of the build runs out.
+            let (mut stopped, mut since_poll) = (false, 0);
+            let store = PhaseStore::build_visiting(x, kind, prep, spare, &mut |points| {
+                since_poll += points.len();
+                if since_poll >= POLL_STRIDE {
+                    since_poll = 0;
+                    stopped = stopped || interrupt.is_raised();
+                }
+                if !stopped {
+                    fused.advance(points);
+                    lag.feed(x, points.len() - lead);
+                }
+            });
+            if stopped {
+                return Err(AnalysisError::Cancelled);
             }
-            if !stopped {
-                fused.advance(points);
-                lag.feed(x, points.len() - lead);
-            }
-        });
-        if stopped {
-            return Err(AnalysisError::Cancelled);
-        }
-        let sums = fused.finish(&store, interrupt);
-        (store, sums, lag.finish(x))
-    } else if x.len() >= PARALLEL_MIN_SAMPLES {
-        let (store, identified) = std::thread::scope(|scope| {
-            let handle = scope.spawn(lag1);
-            let store = PhaseStore::build(x, kind, &prep, spare);
-            // The worker runs only this module's code; a panic there is a bug, re-raise it.
-            let identified = handle
-                .join()
-                .unwrap_or_else(|p| std::panic::resume_unwind(p));
-            (store, identified)
-        });
+            let sums = fused.finish(&store, interrupt);
+            (store, sums, lag.finish(x))
+        } else if x.len() >= PARALLEL_MIN_SAMPLES {
+            let (store, identified) = std::thread::scope(|scope| {
+                let handle = scope.spawn(lag1);
+                let store = PhaseStore::build(x, kind, prep, spare);
+                // The worker runs only this module's code; a panic there is a bug, re-raise it.
+                let identified = handle
+                    .join()
+                    .unwrap_or_else(|p| std::panic::resume_unwind(p));
+                (store, identified)
+            });
+            interrupt.check()?;
+            let sums = sums::allan_sums(&store, ms, true, interrupt);
+            (store, sums, identified)
+        } else {
+            let store = PhaseStore::build(x, kind, prep, spare);
+            interrupt.check()?;
+            let sums = sums::allan_sums(&store, ms, true, interrupt);
+            (store, sums, lag1())
+        };
         interrupt.check()?;
-        let sums = sums::allan_sums(&store, &ms, true, interrupt);
-        (store, sums, identified)
-    } else {
-        let store = PhaseStore::build(x, kind, &prep, spare);
-        interrupt.check()?;
-        let sums = sums::allan_sums(&store, &ms, true, interrupt);
-        (store, sums, lag1())
-    };
-    interrupt.check()?;
-    debug_assert_eq!(store.len(), np);
-    noise_id::identify_few_points(&store, &sums, &wanted, &mut identified);
-    let mut points = Vec::with_capacity(n_taus);
+        debug_assert_eq!(store.len(), np);
+        noise_id::identify_few_points(&store, &sums, wanted, &mut identified);
+        Ok(Self {
+            store,
+            sums,
+            identified,
+        })
+    }
+}
+
+/// The ADEV curve from the Allan sums at its factors and the exponents identified there
+/// (`None` where none is wanted).
+fn adev_curve(
+    store: &PhaseStore,
+    sums: &[sums::TauSum],
+    identified: &[Option<i32>],
+    rate_hz: f64,
+    kind: DataKind,
+    opts: &AllanOptions,
+) -> Result<AllanCurve, AnalysisError> {
+    let np = store.len();
+    let mut points = Vec::with_capacity(sums.len());
     let mut previous_alpha = 0;
-    for (index, s) in sums.iter().enumerate() {
+    for (s, id) in sums.iter().zip(identified) {
         let mf = s.m as f64;
         // Deviation in the store's integer units per sample step, then back to x units.
         let dev_scaled = (s.sum_sq / (2.0 * s.terms as f64)).sqrt() / mf;
@@ -526,7 +591,7 @@ fn curve(
             DataKind::Frequency => store.to_sample_units(dev_scaled),
             DataKind::Phase => store.to_sample_units(dev_scaled) * rate_hz,
         };
-        let alpha = given[index].or(identified[index]).unwrap_or(previous_alpha);
+        let alpha = chosen_alpha(opts, s.m).or(*id).unwrap_or(previous_alpha);
         previous_alpha = alpha;
         let edf = greenhall_edf(alpha, 2, s.m, np, true, false)?;
         let (lower, upper) = chi2_interval(deviation, edf, opts.confidence)?;
@@ -541,7 +606,6 @@ fn curve(
             upper,
         });
     }
-    buffers.store = Some(store);
     Ok(AllanCurve {
         kind,
         confidence: opts.confidence,

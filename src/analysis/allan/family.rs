@@ -28,8 +28,9 @@ use super::deviation::{Deviation, deviation_factors};
 use super::phase::{PhaseStore, Prepared};
 use super::totdev::totdev_edf;
 use super::{
-    AllanBuffers, AllanCurve, AllanOptions, AllanPoint, DataKind, chi2_interval, chosen_alpha,
-    curve, greenhall_edf, mdev, noise_id, sums, tdev, totdev, validate,
+    AllanBuffers, AllanCurve, AllanOptions, AllanPoint, CurveParts, DataKind, adev_curve,
+    chi2_interval, chosen_alpha, curve, greenhall_edf, identification_wanted, mdev, noise_id, sums,
+    tdev, totdev, validate,
 };
 use crate::analysis::AnalysisError;
 use crate::analysis::interrupt::Interrupt;
@@ -114,57 +115,51 @@ fn family(
         .iter()
         .map(|&d| deviation_factors(d, &opts.taus, np))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut buffers = AllanBuffers::default();
-    let adev = if wanted.contains(&Deviation::Adev) {
-        Some(curve(
+    let others = wanted.iter().any(|&d| d != Deviation::Adev);
+    if !others {
+        let adev = curve(
             x,
             rate_hz,
             kind,
             opts,
             false,
-            &mut buffers,
+            &mut AllanBuffers::default(),
             interrupt,
-        )?)
-    } else {
-        None
-    };
-    let others = wanted.iter().any(|&d| d != Deviation::Adev);
-    let shared = if others {
-        Some(Shared::new(
-            x, kind, opts, &wanted, &factors, buffers, interrupt,
-        )?)
-    } else {
-        None
+        )?;
+        return Ok(vec![DeviationCurve {
+            deviation: Deviation::Adev,
+            curve: adev,
+        }]);
+    }
+    let shared = Shared::new(x, kind, opts, &wanted, &factors, interrupt)?;
+    let adev = match wanted.iter().position(|&d| d == Deviation::Adev) {
+        Some(i) => Some(shared.adev(&factors[i], rate_hz, kind, opts, interrupt)?),
+        None => None,
     };
     let mut out = Vec::with_capacity(wanted.len());
     let mut modified: Option<AllanCurve> = None;
     for (&d, ms) in wanted.iter().zip(&factors) {
-        let curve = match (d, &shared) {
-            (Deviation::Adev, _) => adev.clone().expect("computed above"),
-            (_, Some(s)) => match d {
-                Deviation::Mdev | Deviation::Tdev => {
-                    let mcurve = match &modified {
-                        Some(c) => c.clone(),
-                        None => {
-                            let c = s.curve(Deviation::Mdev, ms, rate_hz, kind, opts)?;
-                            modified = Some(c.clone());
-                            c
-                        }
-                    };
-                    if d == Deviation::Tdev {
-                        AllanCurve {
-                            points: mcurve.points.iter().map(tdev::from_modified).collect(),
-                            ..mcurve
-                        }
-                    } else {
-                        mcurve
+        let curve = match d {
+            Deviation::Adev => adev.clone().expect("computed above"),
+            Deviation::Mdev | Deviation::Tdev => {
+                let mcurve = match &modified {
+                    Some(c) => c.clone(),
+                    None => {
+                        let c = shared.curve(Deviation::Mdev, ms, rate_hz, kind, opts)?;
+                        modified = Some(c.clone());
+                        c
                     }
+                };
+                if d == Deviation::Tdev {
+                    AllanCurve {
+                        points: mcurve.points.iter().map(tdev::from_modified).collect(),
+                        ..mcurve
+                    }
+                } else {
+                    mcurve
                 }
-                _ => s.curve(d, ms, rate_hz, kind, opts)?,
-            },
-            (_, None) => {
-                unreachable!("the shared store exists whenever a non-ADEV deviation is asked")
             }
+            _ => shared.curve(d, ms, rate_hz, kind, opts)?,
         };
         out.push(DeviationCurve {
             deviation: d,
@@ -174,8 +169,8 @@ fn family(
     Ok(out)
 }
 
-/// What the non-ADEV deviations share: the phase store, the union of their factors, the
-/// Allan sums there and the noise exponents identified there.
+/// What the deviations share: the phase store, the union of their factors, the Allan sums
+/// there and the noise exponents identified there, all from one build (`CurveParts`).
 struct Shared {
     store: PhaseStore,
     union: Vec<usize>,
@@ -193,12 +188,10 @@ impl Shared {
         opts: &AllanOptions,
         deviations: &[Deviation],
         factors: &[Vec<usize>],
-        mut buffers: AllanBuffers,
         interrupt: Interrupt,
     ) -> Result<Self, AnalysisError> {
         interrupt.check()?;
         let prep = Prepared::new(x, kind)?;
-        let store = PhaseStore::build(x, kind, &prep, buffers.store.take());
         let mut union: Vec<usize> = factors.iter().flatten().copied().collect();
         union.sort_unstable();
         union.dedup();
@@ -206,12 +199,20 @@ impl Shared {
             .iter()
             .map(|&m| chosen_alpha(opts, m).is_none())
             .collect();
-        interrupt.check()?;
-        let mut identified = noise_id::identify_lag1(x, &prep, kind, &union, &want, interrupt);
-        interrupt.check()?;
-        let allan = sums::allan_sums(&store, &union, false, interrupt);
-        interrupt.check()?;
-        noise_id::identify_few_points(&store, &allan, &want, &mut identified);
+        let CurveParts {
+            store,
+            sums: allan,
+            identified,
+        } = CurveParts::build(
+            x,
+            kind,
+            &prep,
+            &union,
+            &want,
+            false,
+            &mut AllanBuffers::default(),
+            interrupt,
+        )?;
         let needs_modified: Vec<usize> = deviations
             .iter()
             .zip(factors)
@@ -237,6 +238,41 @@ impl Shared {
             identified,
             modified,
         })
+    }
+
+    /// The ADEV curve at its factors `ms`, exactly what `overlapping_adev` returns: the
+    /// union's Allan sums where they are bitwise that curve's (`sums::sums_of_part`), else
+    /// a pass of its own; the union's exponents where that curve identifies the noise.
+    fn adev(
+        &self,
+        ms: &[usize],
+        rate_hz: f64,
+        kind: DataKind,
+        opts: &AllanOptions,
+        interrupt: Interrupt,
+    ) -> Result<AllanCurve, AnalysisError> {
+        let np = self.store.len();
+        let own = match sums::sums_of_part(&self.union, &self.allan, ms, np) {
+            Some(s) => s,
+            None => {
+                let s = sums::allan_sums(&self.store, ms, false, interrupt);
+                interrupt.check()?;
+                s
+            }
+        };
+        let wanted = identification_wanted(opts, kind, np, ms);
+        let identified: Vec<Option<i32>> = ms
+            .iter()
+            .zip(&wanted)
+            .map(|(&m, &w)| {
+                if w {
+                    self.identified[self.index(m)]
+                } else {
+                    None
+                }
+            })
+            .collect();
+        adev_curve(&self.store, &own, &identified, rate_hz, kind, opts)
     }
 
     fn modified(&self, m: usize) -> mdev::ModifiedSums {

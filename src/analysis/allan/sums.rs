@@ -228,6 +228,52 @@ pub(crate) fn allan_sums(
     layout.combine(ms, &first, &second)
 }
 
+/// The sums of the factors `part` (each one of `ms`, both increasing) taken from `sums`, the
+/// sums of `ms`, when bitwise what [`allan_sums`] of `part` gives: when both lists' layouts
+/// cut every factor of `part` into the same pieces summed into the same half (near in both
+/// with the same split, or far in groups of the same stride and window); `None` otherwise.
+/// A list that only adds far factors to `part` beyond its largest, such as the total
+/// deviation's longer named lists, leaves the layout of `part` as it is. Cost: O(taus^2).
+pub(crate) fn sums_of_part(
+    ms: &[usize],
+    sums: &[TauSum],
+    part: &[usize],
+    np: usize,
+) -> Option<Vec<TauSum>> {
+    let whole = Layout::new(ms, np);
+    let own = Layout::new(part, np);
+    part.iter()
+        .enumerate()
+        .map(|(ip, m)| {
+            let iw = ms.binary_search(m).ok()?;
+            let same = match (whole.cut(iw), own.cut(ip)) {
+                (Cut::Near, Cut::Near) => whole.split == own.split,
+                (a, b) => a == b,
+            };
+            same.then_some(sums[iw])
+        })
+        .collect()
+}
+
+/// How [`Layout`] cuts one factor's terms: in near blocks, or in the windows of a far group.
+#[derive(Debug, PartialEq)]
+enum Cut {
+    Near,
+    Far { stride: usize, window: usize },
+}
+
+impl Layout {
+    fn cut(&self, t: usize) -> Cut {
+        match self.plan.groups.iter().find(|g| g.members.contains(&t)) {
+            Some(g) => Cut::Far {
+                stride: g.stride,
+                window: g.window,
+            },
+            None => Cut::Near,
+        }
+    }
+}
+
 /// [`allan_sums`] on one thread, with the near pass run while the phase store is being
 /// built: [`FusedSums::advance`] sums every near block whose streams the store already holds,
 /// while they are still in cache, and [`FusedSums::finish`] adds the chain walks over the
