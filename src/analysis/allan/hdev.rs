@@ -23,13 +23,13 @@ pub(super) fn hadamard_term(p: &[i64], j: usize, m: usize) -> i128 {
     a - 2 * b + c
 }
 
-/// `H_j(m)` in wrapping `i64` arithmetic: exact when `|H_j| < 2^63`, which the caller
-/// guarantees from the store's bounds; needs `j + 3m < p.len()`.
+/// `H_j(m)` from `P_j, P_{j+m}, P_{j+2m}, P_{j+3m}` in wrapping `i64` arithmetic: exact
+/// when `|H_j| < 2^63`, which the caller guarantees from the store's bounds.
 #[inline(always)]
-pub(super) fn hadamard_term_i64(p: &[i64], j: usize, m: usize) -> i64 {
-    let a = p[j + 3 * m].wrapping_sub(p[j + 2 * m]);
-    let b = p[j + 2 * m].wrapping_sub(p[j + m]);
-    let c = p[j + m].wrapping_sub(p[j]);
+pub(super) fn hadamard_term_i64(p0: i64, p1: i64, p2: i64, p3: i64) -> i64 {
+    let a = p3.wrapping_sub(p2);
+    let b = p2.wrapping_sub(p1);
+    let c = p1.wrapping_sub(p0);
     a.wrapping_sub(b.wrapping_add(b)).wrapping_add(c)
 }
 

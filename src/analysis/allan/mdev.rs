@@ -61,17 +61,8 @@ pub(crate) fn modified_sums(
     // every window is at most m |D|: the narrowest exact integer type for each.
     let span = store.span_bound(kind, m);
     let fits = |bound: u128| bound < 1 << 63;
-    let h64 = fits(4 * span);
-    let w64 = fits(2 * m as u128 * span + 4 * span);
-    let (wsum, hsum) = if h64 && w64 {
-        pass(
-            had_terms,
-            window as i64,
-            |j| hadamard_term_i64(p, j, m),
-            interrupt,
-        )
-    } else if h64 {
-        pass(had_terms, window, |j| hadamard_term_i64(p, j, m), interrupt)
+    let (wsum, hsum) = if fits(4 * span) {
+        pass_i64(p, m, had_terms, window, interrupt)
     } else {
         pass(had_terms, window, |j| hadamard_term(p, j, m), interrupt)
     };
@@ -81,16 +72,114 @@ pub(crate) fn modified_sums(
     })
 }
 
+/// [`pass`] for Hadamard terms that fit `i64`, with the window in `i64` too for as long as
+/// it stays there: each stretch of [`POLL_STRIDE`] terms runs in wrapping `i64` arithmetic
+/// and notes whether an addition overflowed; if one did, the stretch is summed again from
+/// its start with the window in `i128`. Every window value is exact either way, and rounds
+/// to the same f64 (`hdev::to_f64` of a value that fits `i64` is `as f64`), so the sums are
+/// bitwise [`pass`]'s, whatever the store's bounds. The streams are four slices of equal
+/// length, so the loop needs no bounds checks.
+fn pass_i64(p: &[i64], m: usize, terms: usize, window: i128, interrupt: Interrupt) -> (f64, f64) {
+    let s = [
+        &p[..terms],
+        &p[m..m + terms],
+        &p[2 * m..2 * m + terms],
+        &p[3 * m..3 * m + terms],
+    ];
+    let term = |j: usize| hadamard_term_i64(s[0][j], s[1][j], s[2][j], s[3][j]);
+    let first = to_f64(window);
+    let mut state = Lanes {
+        window,
+        wsum: [first * first, 0.0, 0.0, 0.0],
+        hsum: [0.0; LANES],
+    };
+    let full = terms - terms % LANES;
+    for start in (0..full).step_by(POLL_STRIDE) {
+        if interrupt.is_raised() {
+            break;
+        }
+        let end = (start + POLL_STRIDE).min(full);
+        let fast = i64::try_from(state.window)
+            .ok()
+            .and_then(|w| stretch_i64(s, start..end, w, state.wsum, state.hsum));
+        match fast {
+            Some(next) => state = next,
+            None => {
+                for j0 in (start..end).step_by(LANES) {
+                    for lane in 0..LANES {
+                        state.add(lane, term(j0 + lane));
+                    }
+                }
+            }
+        }
+    }
+    for j in full..terms {
+        state.add(0, term(j));
+    }
+    state.totals()
+}
+
+/// The loop state of [`pass_i64`]'s slow stretches: the window and the lane sums.
+struct Lanes {
+    window: i128,
+    wsum: [f64; LANES],
+    hsum: [f64; LANES],
+}
+
+impl Lanes {
+    #[inline(always)]
+    fn add(&mut self, lane: usize, h: i64) {
+        self.window += i128::from(h);
+        let (hf, wf) = (h as f64, to_f64(self.window));
+        self.hsum[lane] += hf * hf;
+        self.wsum[lane] += wf * wf;
+    }
+
+    fn totals(&self) -> (f64, f64) {
+        let (w, h) = (&self.wsum, &self.hsum);
+        ((w[0] + w[1]) + (w[2] + w[3]), (h[0] + h[1]) + (h[2] + h[3]))
+    }
+}
+
+/// The terms `range` (whole groups of [`LANES`]) of the streams `s` with the window in
+/// wrapping `i64`; `None` when an addition to the window overflowed (then the values are
+/// wrong and the caller sums the stretch again).
+#[inline(always)]
+fn stretch_i64(
+    s: [&[i64]; 4],
+    range: std::ops::Range<usize>,
+    mut window: i64,
+    mut wsum: [f64; LANES],
+    mut hsum: [f64; LANES],
+) -> Option<Lanes> {
+    let (a, b) = (&s[0][range.clone()], &s[1][range.clone()]);
+    let (c, d) = (&s[2][range.clone()], &s[3][range]);
+    let mut overflowed = false;
+    let groups = a
+        .chunks_exact(LANES)
+        .zip(b.chunks_exact(LANES))
+        .zip(c.chunks_exact(LANES).zip(d.chunks_exact(LANES)));
+    for ((a, b), (c, d)) in groups {
+        for lane in 0..LANES {
+            let h = hadamard_term_i64(a[lane], b[lane], c[lane], d[lane]);
+            let (w, o) = window.overflowing_add(h);
+            window = w;
+            overflowed |= o;
+            let (hf, wf) = (h as f64, w as f64);
+            hsum[lane] += hf * hf;
+            wsum[lane] += wf * wf;
+        }
+    }
+    (!overflowed).then_some(Lanes {
+        window: i128::from(window),
+        wsum,
+        hsum,
+    })
+}
+
 /// An exact integer type of the loop and its rounding to f64.
 trait Exact: Copy + std::ops::AddAssign {
     fn to_f64(self) -> f64;
-}
-
-impl Exact for i64 {
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
 }
 
 impl Exact for i128 {
@@ -138,4 +227,73 @@ fn pass<H: Exact, W: Exact + From<H>>(
         (wsum[0] + wsum[1]) + (wsum[2] + wsum[3]),
         (hsum[0] + hsum[1]) + (hsum[2] + hsum[3]),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A phase whose third difference is `2^44` plus a small jitter, in wrapping `i64`
+    /// (the store's arithmetic), so the window climbs by about `2^44` a term.
+    fn climbing_phase(n: usize) -> Vec<i64> {
+        let mut state = 0x2545_F491_4F6C_DD1D_u64;
+        let (mut p, mut d1, mut d2) = (0i64, 0i64, 0i64);
+        (0..n)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                let jitter = (state >> 44) as i64 - (1 << 19);
+                d2 = d2.wrapping_add((1 << 44) + jitter);
+                d1 = d1.wrapping_add(d2);
+                p = p.wrapping_add(d1);
+                p
+            })
+            .collect()
+    }
+
+    /// The window starts far below `i64` and ends far above it, so stretches run in `i128`,
+    /// in `i64`, and in `i64` until an overflow sends them back: the sums are bitwise those
+    /// of the all-`i128` loop.
+    #[test]
+    fn the_i64_window_gives_the_i128_sums_across_overflows() {
+        for m in [1usize, 3] {
+            let terms = 3 << 20;
+            let p = climbing_phase(terms + 3 * m + 1);
+            let start: i128 = -(3 << 63);
+            let want = pass(
+                terms,
+                start,
+                |j| {
+                    i128::from(hadamard_term_i64(
+                        p[j],
+                        p[j + m],
+                        p[j + 2 * m],
+                        p[j + 3 * m],
+                    ))
+                },
+                Interrupt::NEVER,
+            );
+            let got = pass_i64(&p, m, terms, start, Interrupt::NEVER);
+            assert_eq!(got.0.to_bits(), want.0.to_bits(), "modified sum, m = {m}");
+            assert_eq!(got.1.to_bits(), want.1.to_bits(), "Hadamard sum, m = {m}");
+            let fast = pass_i64(&p, m, terms, 0, Interrupt::NEVER);
+            assert_ne!(fast.0, got.0, "the start changes the windows");
+        }
+    }
+
+    /// `hdev::to_f64` rounds an `i128` that fits `i64` as `as f64` does, which is what lets
+    /// a stretch switch between the two types.
+    #[test]
+    fn to_f64_of_an_i64_value_is_its_rounding() {
+        let mut v = 0x9E37_79B9_7F4A_7C15_u64;
+        for _ in 0..100_000 {
+            v = v.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            let x = (v as i64) >> (v % 60);
+            assert_eq!(to_f64(i128::from(x)).to_bits(), (x as f64).to_bits(), "{x}");
+        }
+        for x in [i64::MIN, i64::MAX, (1 << 53) + 1, -(1 << 53) - 3, -1, 0] {
+            assert_eq!(to_f64(i128::from(x)).to_bits(), (x as f64).to_bits(), "{x}");
+        }
+    }
 }
