@@ -496,3 +496,58 @@ pub(crate) fn modified_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)>
     }
     Some((total, n_terms))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::allan::DataKind;
+    use crate::analysis::allan::phase::Prepared;
+
+    fn store(n: usize) -> PhaseStore {
+        let x: Vec<f64> = (0..n)
+            .map(|k| ((k * 7919) % 1009) as f64 * 0.37 + (k as f64 * 1e-4).sin() * 50.0)
+            .collect();
+        let prep = Prepared::new(&x, DataKind::Frequency).expect("finite samples");
+        PhaseStore::build(&x, DataKind::Frequency, &prep, None)
+    }
+
+    /// Whenever a part's sums are taken from a longer list, they are bitwise the part's own;
+    /// a list that adds far factors beyond the part's largest always lends them, one that
+    /// moves the near split does not.
+    #[test]
+    fn a_part_lends_only_the_sums_of_its_own_layout() {
+        let st = store(3 << 20);
+        let np = st.len();
+        let octave: Vec<usize> = (0..19).map(|k| 1usize << k).collect();
+        let cases: [(Vec<usize>, Vec<usize>, bool); 3] = [
+            // ADEV's octave list and the total deviation's longer one.
+            (
+                octave.clone(),
+                [octave.clone(), vec![1 << 19, 1 << 20]].concat(),
+                true,
+            ),
+            // A near factor added beyond the part moves the split of the near blocks.
+            (
+                (1..=8).collect(),
+                (1..=3000).step_by(7).chain([8]).collect(),
+                false,
+            ),
+            // A far factor without a window joins the near blocks; here the split stays.
+            (vec![3, 4096, 8192], vec![3, 4096, 8192, 4099], true),
+        ];
+        for (part, mut whole, lends) in cases {
+            whole.sort_unstable();
+            whole.dedup();
+            let all = allan_sums(&st, &whole, false, Interrupt::NEVER);
+            let own = allan_sums(&st, &part, false, Interrupt::NEVER);
+            let lent = sums_of_part(&whole, &all, &part, np);
+            assert_eq!(lent.is_some(), lends, "{part:?}");
+            if let Some(lent) = lent {
+                for (a, b) in lent.iter().zip(&own) {
+                    assert_eq!((a.m, a.terms), (b.m, b.terms));
+                    assert_eq!(a.sum_sq.to_bits(), b.sum_sq.to_bits(), "m = {}", a.m);
+                }
+            }
+        }
+    }
+}
