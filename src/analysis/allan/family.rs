@@ -9,7 +9,7 @@
 //! (`allan/totdev.rs`).
 //!
 //! Conventions: those of [`overlapping_adev`](super::overlapping_adev) (data kinds, units,
-//! taus, confidence). The ADEV curve is exactly what `overlapping_adev` returns. Every other
+//! taus, confidence). The ADEV curve is exactly what `overlapping_adev` returns. Every
 //! deviation is computed on the same exact integer phase (`allan/phase.rs`). The noise
 //! exponent at each factor is, in order, [`AllanOptions::alpha_per_m`], [`AllanOptions::alpha`],
 //! or the module's one identification (lag-1 autocorrelation with at least 30 points, else
@@ -18,9 +18,20 @@
 //! exponent (white FM without one), as for ADEV. Units: MDEV, HDEV and TOTDEV as ADEV; TDEV
 //! in ADEV's unit times seconds (`allan/tdev.rs`).
 //!
-//! Cost: ADEV as documented there; the phase store (one O(N) build, 8 bytes per point), the
-//! union's Allan sums (O(N) per tau, shared by TOTDEV and the identification), MDEV and HDEV
-//! one O(N) pass per tau for both (`allan/mdev.rs`), TOTDEV O(m) per tau beyond the Allan sum, TDEV O(1) per tau.
+//! Algorithm: one build of the phase store over the union of the requested factors, with
+//! the Allan sums and the noise identification there (the one-thread build of
+//! `overlapping_adev`). The ADEV curve takes its factors' sums from the union's when the
+//! union's layout cuts them into the same pieces (`sums::sums_of_part`; so for the octave and
+//! decade lists once the total deviation's extra factors, all beyond ADEV's, are far ones,
+//! `m >= 4096`), else sums them again; its exponents are the union's at the factors where it
+//! identifies the noise, bitwise its own identification (a factor's series there derives
+//! only from the smaller factors of the list, and the extra factors are larger).
+//!
+//! Cost: one O(N) build of the phase store (8 bytes per point) with the union's Allan sums
+//! (O(N) per tau, shared by ADEV, TOTDEV and the identification) and the identification
+//! (O(N) in all); MDEV and HDEV one O(N) pass per tau for both (`allan/mdev.rs`), TOTDEV
+//! O(m) per tau beyond the Allan sum, ADEV and TDEV O(1) per tau; in the rare case of a
+//! layout that differs, one more O(N) pass per ADEV tau.
 
 use serde::{Deserialize, Serialize};
 

@@ -10,13 +10,18 @@
 //! `D_{j+m} - D_j` is the Hadamard term `H_j(m)` (`allan/hdev.rs`), so after the first
 //! window (O(m)) each term costs one exact integer addition (the loop-unrolled form of
 //! allantools, after `adev_lib.c`), and the Hadamard terms `H_0..H_{Np-3m-1}` pass through
-//! the same loop: their squares are the Hadamard sum. `W_j` stays exact (`i64` where the
-//! store's bounds keep `|W_j| < 2^63`, else `i128`; `|W_j| < m 2^63`), so no rounding
-//! accumulates along the slide; each `W_j` and `H_j` is rounded to f64
-//! (`hdev::to_f64`) and squared into one of four lane sums (term `j` into lane `j mod 4`),
-//! added pairwise at the end.
+//! the same loop: their squares are the Hadamard sum. `W_j` stays exact (`|W_j| < m 2^63`):
+//! where the store's bounds keep every `|H_j| < 2^63`, each stretch of `POLL_STRIDE` terms
+//! runs the window in wrapping `i64` and is summed again with an `i128` window only if an
+//! addition overflowed (the bounds are loose: the window of a tweezer trace stays far
+//! inside `i64` where they would call for `i128`); otherwise all of it is `i128`. No
+//! rounding accumulates along the slide; each `W_j` and `H_j` is rounded to f64 once
+//! (`hdev::to_f64`, which is `as f64` for a value that fits `i64`) and squared into one of
+//! four lane sums (term `j` into lane `j mod 4`), added pairwise at the end.
 //!
-//! Contract: `3m <= Np`. Cost: O(Np) per tau for both sums, memory O(1).
+//! Contract: `3m <= Np`; the sums do not depend on which stretches ran in `i64`. Cost:
+//! O(Np) per tau for both sums (one more pass over a stretch whose window leaves `i64`),
+//! memory O(1).
 
 use super::DataKind;
 use super::hdev::{hadamard_term, hadamard_term_i64, to_f64};
