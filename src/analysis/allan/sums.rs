@@ -228,6 +228,52 @@ pub(crate) fn allan_sums(
     layout.combine(ms, &first, &second)
 }
 
+/// The sums of the factors `part` (each one of `ms`, both increasing) taken from `sums`, the
+/// sums of `ms`, when bitwise what [`allan_sums`] of `part` gives: when both lists' layouts
+/// cut every factor of `part` into the same pieces summed into the same half (near in both
+/// with the same split, or far in groups of the same stride and window); `None` otherwise.
+/// A list that only adds far factors to `part` beyond its largest, such as the total
+/// deviation's longer named lists, leaves the layout of `part` as it is. Cost: O(taus^2).
+pub(crate) fn sums_of_part(
+    ms: &[usize],
+    sums: &[TauSum],
+    part: &[usize],
+    np: usize,
+) -> Option<Vec<TauSum>> {
+    let whole = Layout::new(ms, np);
+    let own = Layout::new(part, np);
+    part.iter()
+        .enumerate()
+        .map(|(ip, m)| {
+            let iw = ms.binary_search(m).ok()?;
+            let same = match (whole.cut(iw), own.cut(ip)) {
+                (Cut::Near, Cut::Near) => whole.split == own.split,
+                (a, b) => a == b,
+            };
+            same.then_some(sums[iw])
+        })
+        .collect()
+}
+
+/// How [`Layout`] cuts one factor's terms: in near blocks, or in the windows of a far group.
+#[derive(Debug, PartialEq)]
+enum Cut {
+    Near,
+    Far { stride: usize, window: usize },
+}
+
+impl Layout {
+    fn cut(&self, t: usize) -> Cut {
+        match self.plan.groups.iter().find(|g| g.members.contains(&t)) {
+            Some(g) => Cut::Far {
+                stride: g.stride,
+                window: g.window,
+            },
+            None => Cut::Near,
+        }
+    }
+}
+
 /// [`allan_sums`] on one thread, with the near pass run while the phase store is being
 /// built: [`FusedSums::advance`] sums every near block whose streams the store already holds,
 /// while they are still in cache, and [`FusedSums::finish`] adds the chain walks over the
@@ -449,4 +495,59 @@ pub(crate) fn modified_sum(store: &PhaseStore, m: usize) -> Option<(f64, usize)>
         total += inner * inner;
     }
     Some((total, n_terms))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::allan::DataKind;
+    use crate::analysis::allan::phase::Prepared;
+
+    fn store(n: usize) -> PhaseStore {
+        let x: Vec<f64> = (0..n)
+            .map(|k| ((k * 7919) % 1009) as f64 * 0.37 + (k as f64 * 1e-4).sin() * 50.0)
+            .collect();
+        let prep = Prepared::new(&x, DataKind::Frequency).expect("finite samples");
+        PhaseStore::build(&x, DataKind::Frequency, &prep, None)
+    }
+
+    /// Whenever a part's sums are taken from a longer list, they are bitwise the part's own;
+    /// a list that adds far factors beyond the part's largest always lends them, one that
+    /// moves the near split does not.
+    #[test]
+    fn a_part_lends_only_the_sums_of_its_own_layout() {
+        let st = store(3 << 20);
+        let np = st.len();
+        let octave: Vec<usize> = (0..19).map(|k| 1usize << k).collect();
+        let cases: [(Vec<usize>, Vec<usize>, bool); 3] = [
+            // ADEV's octave list and the total deviation's longer one.
+            (
+                octave.clone(),
+                [octave.clone(), vec![1 << 19, 1 << 20]].concat(),
+                true,
+            ),
+            // A near factor added beyond the part moves the split of the near blocks.
+            (
+                (1..=8).collect(),
+                (1..=3000).step_by(7).chain([8]).collect(),
+                false,
+            ),
+            // A far factor without a window joins the near blocks; here the split stays.
+            (vec![3, 4096, 8192], vec![3, 4096, 8192, 4099], true),
+        ];
+        for (part, mut whole, lends) in cases {
+            whole.sort_unstable();
+            whole.dedup();
+            let all = allan_sums(&st, &whole, false, Interrupt::NEVER);
+            let own = allan_sums(&st, &part, false, Interrupt::NEVER);
+            let lent = sums_of_part(&whole, &all, &part, np);
+            assert_eq!(lent.is_some(), lends, "{part:?}");
+            if let Some(lent) = lent {
+                for (a, b) in lent.iter().zip(&own) {
+                    assert_eq!((a.m, a.terms), (b.m, b.terms));
+                    assert_eq!(a.sum_sq.to_bits(), b.sum_sq.to_bits(), "m = {}", a.m);
+                }
+            }
+        }
+    }
 }
