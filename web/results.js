@@ -352,9 +352,19 @@ function drawTrace() {
   };
   // The compensated band is drawn opaque over a light raw band, so the two never mix into
   // one grey.
+  // The drift method's removed drift, on the raw trace's scale, as a line over both bands.
+  const drift = pv.drift && Array.isArray(pv.drift.min_nm) ? pv.drift : null;
+  const driftOff = demean && isNum(get(pv, 'raw.mean_nm')) ? pv.raw.mean_nm : 0;
   fig('fig-trace').setData([
     layer(pv.raw, COLORS.before, demean ? 'raw (mean subtracted)' : 'raw', 0.35),
     layer(pv.compensated, COLORS.after, demean ? 'compensated (mean subtracted)' : 'compensated', 0.85),
+    drift ? {
+      kind: 'line',
+      x: drift.min_nm.map((_, i) => (pv.start + (i + 0.5) * per) / rate),
+      y: drift.min_nm.map((v, i) => (v + drift.max_nm[i]) / 2 - driftOff),
+      color: COLORS.third,
+      label: 'drift removed',
+    } : null,
   ], [pv.start / rate, pv.end / rate]);
   const offset = $('#trace-offset');
   const rm = get(pv, 'raw.mean_nm');

@@ -13,6 +13,10 @@
 //! A zoomed request reads only its range. The whole-file checksum is not verified here (that
 //! would mean reading the whole file for a zoomed view); the downloads verify it.
 //!
+//! For a job of the drift method (`compensation.method: drift`) the envelope of the drift it
+//! removed, `raw - compensated` sample by sample, comes with them: on the raw trace's scale
+//! (the mean the analysis subtracted included), so it is drawn over the raw trace.
+//!
 //! Costs: O(end - start) time, O(points) memory besides one 1 MiB buffer per series.
 
 use std::fs::File;
@@ -29,6 +33,7 @@ use uuid::Uuid;
 use super::AppState;
 use super::error::{ApiError, ApiQuery};
 use super::traces::parse_id;
+use crate::analysis::pipeline::CompensationMethod;
 use crate::store::JobStatus;
 use crate::store::files::SAMPLE_BYTES;
 
@@ -87,6 +92,9 @@ pub struct Preview {
     pub raw: Option<Envelope>,
     /// The compensated trace; null until the job is done.
     pub compensated: Option<Envelope>,
+    /// The drift removed, `raw - compensated`, for a done job of the drift method; null
+    /// otherwise.
+    pub drift: Option<Envelope>,
 }
 
 /// How `[start, end)` is cut: (samples per bucket, buckets).
@@ -101,52 +109,134 @@ pub fn bucketing(len: u64, points: u64) -> (u64, u64) {
 
 /// Min/max envelope of samples `[start, end)` of a little-endian f64 file, read in blocks.
 pub fn envelope(path: &FsPath, start: u64, end: u64, per: u64) -> io::Result<Envelope> {
-    let mut file = File::open(path)?;
-    let have = file.metadata()?.len() / SAMPLE_BYTES;
-    if have < end {
-        return Err(io::Error::new(
-            io::ErrorKind::UnexpectedEof,
-            format!("{} holds {have} samples, fewer than {end}", path.display()),
-        ));
+    let mut reader = RangeReader::open(path, start, end)?;
+    let mut buckets = Buckets::new(end - start, per);
+    while let Some(block) = reader.next_block()? {
+        buckets.add_block(block.iter().copied());
     }
-    file.seek(SeekFrom::Start(start * SAMPLE_BYTES))?;
-    let buckets = (end - start).div_ceil(per) as usize;
-    let mut min_nm = Vec::with_capacity(buckets);
-    let mut max_nm = Vec::with_capacity(buckets);
-    let mut buf = vec![0u8; BLOCK_BYTES];
-    let mut left = end - start;
-    // State of the bucket being filled.
-    let (mut lo, mut hi, mut in_bucket) = (f64::INFINITY, f64::NEG_INFINITY, 0u64);
-    let mut sum = 0.0;
-    while left > 0 {
-        let want = (left * SAMPLE_BYTES).min(BLOCK_BYTES as u64) as usize;
-        file.read_exact(&mut buf[..want])?;
-        left -= (want as u64) / SAMPLE_BYTES;
+    Ok(buckets.finish())
+}
+
+/// Min/max envelope of `a - b` over samples `[start, end)` of two sample files of the same
+/// length, read in lockstep.
+pub fn difference_envelope(
+    a: &FsPath,
+    b: &FsPath,
+    start: u64,
+    end: u64,
+    per: u64,
+) -> io::Result<Envelope> {
+    let (mut ra, mut rb) = (
+        RangeReader::open(a, start, end)?,
+        RangeReader::open(b, start, end)?,
+    );
+    let mut buckets = Buckets::new(end - start, per);
+    while let (Some(x), Some(y)) = (ra.next_block()?, rb.next_block()?) {
+        buckets.add_block(x.iter().zip(y).map(|(p, q)| p - q));
+    }
+    Ok(buckets.finish())
+}
+
+/// Samples `[start, end)` of a little-endian f64 file, one block at a time.
+struct RangeReader {
+    file: File,
+    left: u64,
+    bytes: Vec<u8>,
+    values: Vec<f64>,
+}
+
+impl RangeReader {
+    fn open(path: &FsPath, start: u64, end: u64) -> io::Result<Self> {
+        let mut file = File::open(path)?;
+        let have = file.metadata()?.len() / SAMPLE_BYTES;
+        if have < end {
+            return Err(io::Error::new(
+                io::ErrorKind::UnexpectedEof,
+                format!("{} holds {have} samples, fewer than {end}", path.display()),
+            ));
+        }
+        file.seek(SeekFrom::Start(start * SAMPLE_BYTES))?;
+        Ok(Self {
+            file,
+            left: end - start,
+            bytes: vec![0u8; BLOCK_BYTES],
+            values: Vec::with_capacity(BLOCK_BYTES / SAMPLE_BYTES as usize),
+        })
+    }
+
+    /// The next block of samples, or None at the range's end.
+    fn next_block(&mut self) -> io::Result<Option<&[f64]>> {
+        if self.left == 0 {
+            return Ok(None);
+        }
+        let want = (self.left * SAMPLE_BYTES).min(BLOCK_BYTES as u64) as usize;
+        self.file.read_exact(&mut self.bytes[..want])?;
+        self.left -= (want as u64) / SAMPLE_BYTES;
+        self.values.clear();
+        self.values.extend(
+            self.bytes[..want]
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]])),
+        );
+        Ok(Some(&self.values))
+    }
+}
+
+/// The buckets being filled: each one's minimum and maximum, and the range's sum.
+struct Buckets {
+    per: u64,
+    len: u64,
+    min_nm: Vec<f64>,
+    max_nm: Vec<f64>,
+    lo: f64,
+    hi: f64,
+    in_bucket: u64,
+    sum: f64,
+}
+
+impl Buckets {
+    fn new(len: u64, per: u64) -> Self {
+        let buckets = len.div_ceil(per) as usize;
+        Self {
+            per,
+            len,
+            min_nm: Vec::with_capacity(buckets),
+            max_nm: Vec::with_capacity(buckets),
+            lo: f64::INFINITY,
+            hi: f64::NEG_INFINITY,
+            in_bucket: 0,
+            sum: 0.0,
+        }
+    }
+
+    fn add_block(&mut self, values: impl Iterator<Item = f64>) {
         let mut block_sum = 0.0;
-        for c in buf[..want].chunks_exact(8) {
-            let x = f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+        for x in values {
             block_sum += x;
-            lo = lo.min(x);
-            hi = hi.max(x);
-            in_bucket += 1;
-            if in_bucket == per {
-                min_nm.push(lo);
-                max_nm.push(hi);
-                (lo, hi, in_bucket) = (f64::INFINITY, f64::NEG_INFINITY, 0);
+            self.lo = self.lo.min(x);
+            self.hi = self.hi.max(x);
+            self.in_bucket += 1;
+            if self.in_bucket == self.per {
+                self.min_nm.push(self.lo);
+                self.max_nm.push(self.hi);
+                (self.lo, self.hi, self.in_bucket) = (f64::INFINITY, f64::NEG_INFINITY, 0);
             }
         }
         // Summing per block keeps the rounding error of the mean at O(block) terms.
-        sum += block_sum;
+        self.sum += block_sum;
     }
-    if in_bucket > 0 {
-        min_nm.push(lo);
-        max_nm.push(hi);
+
+    fn finish(mut self) -> Envelope {
+        if self.in_bucket > 0 {
+            self.min_nm.push(self.lo);
+            self.max_nm.push(self.hi);
+        }
+        Envelope {
+            mean_nm: self.sum / self.len as f64,
+            min_nm: self.min_nm,
+            max_nm: self.max_nm,
+        }
     }
-    Ok(Envelope {
-        mean_nm: sum / (end - start) as f64,
-        min_nm,
-        max_nm,
-    })
 }
 
 /// A job's raw and compensated traces, min/max-decimated for a plot.
@@ -209,7 +299,26 @@ pub async fn job_preview(
                 .map_err(|e| ApiError::internal("reading the sample file", e)),
         }
     };
-    let (raw, compensated) = tokio::join!(read(raw_path), read(comp_path));
+    let drift_method =
+        serde_json::from_str::<crate::analysis::pipeline::Options>(&job.options_json)
+            .is_ok_and(|o| o.compensation.method == CompensationMethod::Drift);
+    let drift_paths = match (&raw_path, &comp_path) {
+        (Some(r), Some(c)) if drift_method => Some((r.clone(), c.clone())),
+        _ => None,
+    };
+    let drift = async move {
+        match drift_paths {
+            None => Ok(None),
+            Some((r, c)) => {
+                tokio::task::spawn_blocking(move || difference_envelope(&r, &c, start, end, per))
+                    .await
+                    .map_err(|e| ApiError::internal("decimating the drift", e))?
+                    .map(Some)
+                    .map_err(|e| ApiError::internal("reading the sample files", e))
+            }
+        }
+    };
+    let (raw, compensated, drift) = tokio::join!(read(raw_path), read(comp_path), drift);
     Ok(axum::Json(Preview {
         job_id: job.id,
         samples: n,
@@ -220,6 +329,7 @@ pub async fn job_preview(
         buckets,
         raw: raw?,
         compensated: compensated?,
+        drift: drift?,
     }))
 }
 

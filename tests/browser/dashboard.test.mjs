@@ -685,12 +685,20 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       return { domain: svg.dataset.xDomain.split(' ').map(Number), scale: svg.dataset.xScale, zoomed: svg.hasAttribute('data-zoomed'), plot: svg.dataset.plot.split(' ').map(Number) };
     }, figId);
     /** Drags across a plot from fraction f0 to f1 of its plot area (left to right). */
+    // A live plot replaces its SVG with every message, so the figure's container (which
+    // stays) is scrolled into view and the SVG's box read in one step in the page.
+    const svgBox = async (figId) => {
+      await page.locator(`#${figId}`).scrollIntoViewIfNeeded();
+      return page.evaluate((fid) => {
+        const svg = document.querySelector(`#${fid} svg`);
+        const r = svg.getBoundingClientRect();
+        return { x: r.x, y: r.y, width: r.width, attrWidth: Number(svg.getAttribute('width')) };
+      }, figId);
+    };
     const dragAcross = async (figId, f0, f1, shift) => {
-      const svg = page.locator(`#${figId} svg`);
-      await svg.scrollIntoViewIfNeeded();
-      const box = await svg.boundingBox();
+      const box = await svgBox(figId);
       const { plot } = await domainOf(figId);
-      const k = box.width / Number(await svg.getAttribute('width'));
+      const k = box.width / box.attrWidth;
       const at = (f) => box.x + (plot[0] + f * (plot[2] - plot[0])) * k;
       const y = box.y + ((plot[1] + plot[3]) / 2) * k;
       if (shift) await page.keyboard.down('Shift');
@@ -718,7 +726,9 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       const px = (b - a) / (before.plot[2] - before.plot[0]);
       for (const i of [0, 1]) assert.ok(Math.abs(got[i] - want[i]) <= 1.5 * px, `${figId} zoomed to ${after.domain} (aimed at ${want}, ${log ? 'log' : 'linear'})`);
       if (keep) return before;
-      await page.locator(`#${figId} svg`).dblclick();
+      const box = await svgBox(figId);
+      const k = box.width / box.attrWidth;
+      await page.mouse.dblclick(box.x + ((after.plot[0] + after.plot[2]) / 2) * k, box.y + ((after.plot[1] + after.plot[3]) / 2) * k);
       await page.waitForFunction((fid) => !document.querySelector(`#${fid} svg`).hasAttribute('data-zoomed'), figId);
       const reset = await domainOf(figId);
       assert.deepEqual(reset.domain, before.domain, `${figId}: double click restores the x-domain`);
@@ -1113,6 +1123,33 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
         await page.mouse.move(0, 0);
       }
       await page.selectOption('#allan-deviation', 'adev');
+      assert.equal((await apiJson(base, 'DELETE', `/v1/jobs/${sub.json.id}?purge=true`)).status, 204);
+      assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${tr.json.id}`)).status, 204);
+    });
+
+    await t.test('a drift-method job: the drift card and the removed drift drawn over the raw trace', async () => {
+      const tr = await apiJson(base, 'POST', '/v1/simulate', { preset: 'paper', samples: 200000, seed: 6 });
+      assert.equal(tr.status, 201, tr.text);
+      const sub = await apiJson(base, 'POST', '/v1/jobs', { trace_id: tr.json.id, options: { compensation: { method: 'drift' } } });
+      assert.equal(sub.status, 202, sub.text);
+      let st = sub.json.status;
+      for (let i = 0; i < 600 && (st === 'queued' || st === 'running'); i++) {
+        await new Promise((r) => setTimeout(r, 100));
+        st = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}`)).json.status;
+      }
+      assert.equal(st, 'done');
+      const report = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}/result`)).json;
+      await page.goto(`${base}/#/results/${sub.json.id}`);
+      await page.waitForFunction((id) => document.body.dataset.resultsReady === id, sub.json.id, { timeout: 60000 });
+      const crossing = report.drift.drift_dominates_from_s;
+      if (report.drift.drift_detected) {
+        assert.ok(crossing > 0, 'a detected drift has a crossing time');
+        const shown = await page.textContent('[data-field="drift.drift_dominates_from_s"]');
+        assertShown(shown, crossing, 'drift dominates from');
+      } else {
+        assert.equal(await page.locator('[data-field="drift.drift_dominates_from_s"]').count(), 0);
+      }
+      await page.waitForFunction(() => (document.querySelector('#fig-trace svg')?.textContent || '').includes('drift removed'), null, { timeout: 30000 });
       assert.equal((await apiJson(base, 'DELETE', `/v1/jobs/${sub.json.id}?purge=true`)).status, 204);
       assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${tr.json.id}`)).status, 204);
     });

@@ -347,5 +347,55 @@ async fn preview_envelopes_equal_a_direct_computation() {
         .await
         .expect("json");
     assert!(pv["raw"].is_null());
+    assert!(pv["drift"].is_null(), "a Kalman job has no drift series");
     assert_eq!(floats(&pv["compensated"]["max_nm"]).len(), 10);
+}
+
+/// A drift-method job's preview carries the drift it removed, `raw - compensated` per
+/// sample, min/max-decimated like the other series.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drift_job_previews_the_drift_it_removed() {
+    let s = TestServer::start().await;
+    let trace = simulate(&s, 20_000, 4).await;
+    let tid = trace["id"].as_str().expect("id");
+    let resp = s
+        .client
+        .post(format!("{}/v1/jobs", s.base))
+        .json(&json!({"trace_id": tid, "options": {"compensation": {"method": "drift"}}}))
+        .send()
+        .await
+        .expect("job");
+    assert_eq!(resp.status(), 202);
+    let job: Value = resp.json().await.expect("json");
+    let jid = job["id"].as_str().expect("id").to_string();
+    let done = wait_job(&s.client, &s.base, &jid, Duration::from_secs(120)).await;
+    assert_eq!(done["status"], "done", "{done}");
+    let get = |url: String| {
+        let c = s.client.clone();
+        async move {
+            c.get(url)
+                .send()
+                .await
+                .expect("get")
+                .bytes()
+                .await
+                .expect("bytes")
+        }
+    };
+    let raw = parse_f64(&get(format!("{}/v1/traces/{tid}/samples?format=f64", s.base)).await);
+    let comp = parse_f64(&get(format!("{}/v1/jobs/{jid}/corrected?format=f64", s.base)).await);
+    let drift: Vec<f64> = raw.iter().zip(&comp).map(|(r, c)| r - c).collect();
+    let pv: Value = s
+        .client
+        .get(format!("{}/v1/jobs/{jid}/preview?points=300", s.base))
+        .send()
+        .await
+        .expect("preview")
+        .json()
+        .await
+        .expect("json");
+    let per = pv["bucket_samples"].as_u64().expect("per") as usize;
+    let (lo, hi) = naive(&drift, 0, drift.len(), per);
+    assert_eq!(floats(&pv["drift"]["min_nm"]), lo);
+    assert_eq!(floats(&pv["drift"]["max_nm"]), hi);
 }
