@@ -112,6 +112,16 @@ async function apiJson(base, method, url, body) {
   return { status: res.status, json, text };
 }
 
+/** Polls a job until it leaves the queue (at most 60 s); resolves with its final status. */
+async function jobEnd(base, id) {
+  let st = 'queued';
+  for (let i = 0; i < 600 && (st === 'queued' || st === 'running'); i++) {
+    if (i > 0) await new Promise((r) => setTimeout(r, 100));
+    st = (await apiJson(base, 'GET', `/v1/jobs/${id}`)).json.status;
+  }
+  return st;
+}
+
 function get(obj, p) {
   let v = obj;
   for (const k of p.split('.')) {
@@ -1091,12 +1101,7 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       const devs = ['adev', 'mdev', 'hdev', 'tdev', 'totdev'];
       const sub = await apiJson(base, 'POST', '/v1/jobs', { trace_id: tr.json.id, options: { allan: { deviations: devs } } });
       assert.equal(sub.status, 202, sub.text);
-      let st = sub.json.status;
-      for (let i = 0; i < 600 && (st === 'queued' || st === 'running'); i++) {
-        await new Promise((r) => setTimeout(r, 100));
-        st = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}`)).json.status;
-      }
-      assert.equal(st, 'done');
+      assert.equal(await jobEnd(base, sub.json.id), 'done');
       const fam = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}/result`)).json;
       await page.goto(`${base}/#/results/${sub.json.id}`);
       await page.waitForFunction((id) => document.body.dataset.resultsReady === id, sub.json.id, { timeout: 60000 });
@@ -1132,12 +1137,7 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.equal(tr.status, 201, tr.text);
       const sub = await apiJson(base, 'POST', '/v1/jobs', { trace_id: tr.json.id, options: { compensation: { method: 'drift' } } });
       assert.equal(sub.status, 202, sub.text);
-      let st = sub.json.status;
-      for (let i = 0; i < 600 && (st === 'queued' || st === 'running'); i++) {
-        await new Promise((r) => setTimeout(r, 100));
-        st = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}`)).json.status;
-      }
-      assert.equal(st, 'done');
+      assert.equal(await jobEnd(base, sub.json.id), 'done');
       const report = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}/result`)).json;
       await page.goto(`${base}/#/results/${sub.json.id}`);
       await page.waitForFunction((id) => document.body.dataset.resultsReady === id, sub.json.id, { timeout: 60000 });

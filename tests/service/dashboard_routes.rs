@@ -246,15 +246,13 @@ fn floats(v: &Value) -> Vec<f64> {
         .collect()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn preview_envelopes_equal_a_direct_computation() {
-    let s = TestServer::start().await;
-    let trace = simulate(&s, 123_457, 3).await;
-    let tid = trace["id"].as_str().expect("id");
+/// Runs a job with `options` on trace `tid` to completion; returns its id, the trace's
+/// samples and the compensated ones, as the downloads give them.
+async fn finished_job(s: &TestServer, tid: &str, options: Value) -> (String, Vec<f64>, Vec<f64>) {
     let resp = s
         .client
         .post(format!("{}/v1/jobs", s.base))
-        .json(&json!({"trace_id": tid}))
+        .json(&json!({"trace_id": tid, "options": options}))
         .send()
         .await
         .expect("job");
@@ -277,6 +275,15 @@ async fn preview_envelopes_equal_a_direct_computation() {
     };
     let raw = parse_f64(&get(format!("{}/v1/traces/{tid}/samples?format=f64", s.base)).await);
     let comp = parse_f64(&get(format!("{}/v1/jobs/{jid}/corrected?format=f64", s.base)).await);
+    (jid, raw, comp)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn preview_envelopes_equal_a_direct_computation() {
+    let s = TestServer::start().await;
+    let trace = simulate(&s, 123_457, 3).await;
+    let tid = trace["id"].as_str().expect("id");
+    let (jid, raw, comp) = finished_job(&s, tid, json!({})).await;
     for (query, start, end, per) in [
         ("points=1000", 0usize, 123_457usize, 124usize),
         ("points=300&start=1000&end=51000", 1000, 51_000, 167),
@@ -358,32 +365,8 @@ async fn a_drift_job_previews_the_drift_it_removed() {
     let s = TestServer::start().await;
     let trace = simulate(&s, 20_000, 4).await;
     let tid = trace["id"].as_str().expect("id");
-    let resp = s
-        .client
-        .post(format!("{}/v1/jobs", s.base))
-        .json(&json!({"trace_id": tid, "options": {"compensation": {"method": "drift"}}}))
-        .send()
-        .await
-        .expect("job");
-    assert_eq!(resp.status(), 202);
-    let job: Value = resp.json().await.expect("json");
-    let jid = job["id"].as_str().expect("id").to_string();
-    let done = wait_job(&s.client, &s.base, &jid, Duration::from_secs(120)).await;
-    assert_eq!(done["status"], "done", "{done}");
-    let get = |url: String| {
-        let c = s.client.clone();
-        async move {
-            c.get(url)
-                .send()
-                .await
-                .expect("get")
-                .bytes()
-                .await
-                .expect("bytes")
-        }
-    };
-    let raw = parse_f64(&get(format!("{}/v1/traces/{tid}/samples?format=f64", s.base)).await);
-    let comp = parse_f64(&get(format!("{}/v1/jobs/{jid}/corrected?format=f64", s.base)).await);
+    let (jid, raw, comp) =
+        finished_job(&s, tid, json!({"compensation": {"method": "drift"}})).await;
     let drift: Vec<f64> = raw.iter().zip(&comp).map(|(r, c)| r - c).collect();
     let pv: Value = s
         .client
