@@ -184,18 +184,7 @@ fn corrected_trace_is_written_in_the_requested_format() {
     )
     .expect("read corrected");
     assert_eq!(corrected.samples.len(), 60000);
-    let n = corrected.samples.len() as f64;
-    let mean = corrected.samples.iter().sum::<f64>() / n;
-    let variance = corrected
-        .samples
-        .iter()
-        .map(|v| (v - mean) * (v - mean))
-        .sum::<f64>()
-        / n;
-    let reported = report["compensation"]["variance_after_nm2"]
-        .as_f64()
-        .expect("variance");
-    assert!((variance - reported).abs() / reported < 1e-9);
+    assert_variance_is_the_reported_one(&corrected.samples, &report);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -244,19 +233,23 @@ fn corrected_csv_names_the_analysed_channel_and_has_a_time_column() {
         "{}",
         again.rate_hz
     );
-    let n = back.samples.len() as f64;
-    let mean = back.samples.iter().sum::<f64>() / n;
-    let variance = back
-        .samples
-        .iter()
-        .map(|v| (v - mean) * (v - mean))
-        .sum::<f64>()
-        / n;
+    assert_variance_is_the_reported_one(&back.samples, &report);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The variance of `samples` (a corrected trace read back) equals the report's
+/// `compensation.variance_after_nm2` within 1e-9 relative.
+fn assert_variance_is_the_reported_one(samples: &[f64], report: &Value) {
+    let n = samples.len() as f64;
+    let mean = samples.iter().sum::<f64>() / n;
+    let variance = samples.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
     let reported = report["compensation"]["variance_after_nm2"]
         .as_f64()
         .expect("variance");
-    assert!((variance - reported).abs() / reported < 1e-9);
-    let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        (variance - reported).abs() / reported < 1e-9,
+        "{variance} vs {reported}"
+    );
 }
 
 fn assert_one_line_error(out: &Output, needle: &str) {

@@ -246,6 +246,18 @@ fn floats(v: &Value) -> Vec<f64> {
         .collect()
 }
 
+/// `GET /v1/jobs/{jid}/preview?{query}` as JSON.
+async fn preview(s: &TestServer, jid: &str, query: &str) -> Value {
+    s.client
+        .get(format!("{}/v1/jobs/{jid}/preview?{query}", s.base))
+        .send()
+        .await
+        .expect("preview")
+        .json()
+        .await
+        .expect("json")
+}
+
 /// Runs a job with `options` on trace `tid` to completion; returns its id, the trace's
 /// samples and the compensated ones, as the downloads give them.
 async fn finished_job(s: &TestServer, tid: &str, options: Value) -> (String, Vec<f64>, Vec<f64>) {
@@ -289,15 +301,7 @@ async fn preview_envelopes_equal_a_direct_computation() {
         ("points=300&start=1000&end=51000", 1000, 51_000, 167),
         ("points=2000&start=77&end=577", 77, 577, 1),
     ] {
-        let pv: Value = s
-            .client
-            .get(format!("{}/v1/jobs/{jid}/preview?{query}", s.base))
-            .send()
-            .await
-            .expect("preview")
-            .json()
-            .await
-            .expect("json");
+        let pv = preview(&s, &jid, query).await;
         assert_eq!(pv["start"], start as u64, "{query}");
         assert_eq!(pv["end"], end as u64);
         assert_eq!(pv["samples"], 123_457);
@@ -344,15 +348,7 @@ async fn preview_envelopes_equal_a_direct_computation() {
         .await
         .expect("delete");
     assert_eq!(r.status(), 204);
-    let pv: Value = s
-        .client
-        .get(format!("{}/v1/jobs/{jid}/preview?points=10", s.base))
-        .send()
-        .await
-        .expect("preview")
-        .json()
-        .await
-        .expect("json");
+    let pv = preview(&s, &jid, "points=10").await;
     assert!(pv["raw"].is_null());
     assert!(pv["drift"].is_null(), "a Kalman job has no drift series");
     assert_eq!(floats(&pv["compensated"]["max_nm"]).len(), 10);
@@ -368,15 +364,7 @@ async fn a_drift_job_previews_the_drift_it_removed() {
     let (jid, raw, comp) =
         finished_job(&s, tid, json!({"compensation": {"method": "drift"}})).await;
     let drift: Vec<f64> = raw.iter().zip(&comp).map(|(r, c)| r - c).collect();
-    let pv: Value = s
-        .client
-        .get(format!("{}/v1/jobs/{jid}/preview?points=300", s.base))
-        .send()
-        .await
-        .expect("preview")
-        .json()
-        .await
-        .expect("json");
+    let pv = preview(&s, &jid, "points=300").await;
     let per = pv["bucket_samples"].as_u64().expect("per") as usize;
     let (lo, hi) = naive(&drift, 0, drift.len(), per);
     assert_eq!(floats(&pv["drift"]["min_nm"]), lo);

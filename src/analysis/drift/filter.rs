@@ -281,8 +281,7 @@ fn logliks_serial(
                     group.iter_mut().map(|(_, pass)| pass).collect();
                 fixed_drift::run_constant_ar1_lanes(&mut passes, y, joint_start, interrupt)
             });
-        for (index, pass) in group.iter_mut() {
-            let pass = std::mem::replace(pass, fixed_drift::Pass::empty());
+        for (index, pass) in group.iter() {
             out[*index] = result.clone().and_then(|()| pass.finish());
         }
     }

@@ -198,24 +198,6 @@ impl Pass {
         })
     }
 
-    /// A placeholder pass of an empty record.
-    pub(crate) fn empty() -> Self {
-        Self {
-            d: 1,
-            p: 1,
-            n: 0,
-            next: 0,
-            converged_at: None,
-            a: [[0.0; P]; C],
-            cross: [[0.0; C]; C],
-            raw: [[0.0; C]; C],
-            sum_ln_f: 0.0,
-            am: [[0.0; P]; P],
-            b: [0.0; P],
-            f: 1.0,
-        }
-    }
-
     /// The steady state from `next` up to sample `end` of `y`, on this pass alone.
     pub(crate) fn run_to(
         &mut self,
@@ -245,7 +227,7 @@ impl Pass {
     }
 
     /// The log-likelihood once the steady state has run to the record's end.
-    pub(crate) fn finish(self) -> Result<f64, AnalysisError> {
+    pub(crate) fn finish(&self) -> Result<f64, AnalysisError> {
         let (d, n) = (self.d, self.n);
         let mut cross = self.cross;
         let mut sum_ln_f = self.sum_ln_f;
