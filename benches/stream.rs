@@ -84,6 +84,7 @@ fn start_message(format: SampleFormat) -> StartMessage {
         offset_nm: None,
         restore_offset: false,
         allan_max_m: None,
+        channels: None,
     }
 }
 

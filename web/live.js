@@ -2,7 +2,10 @@
 // /v1/stream over a WebSocket at its sampling rate (or a multiple), as an instrument would,
 // and plots what comes back: the last 2 s raw vs compensated, the running variance and the
 // running Allan deviation with its intervals as error bars, with summary cards; the job
-// picker names each job's trace, model and result.
+// picker names each job's trace, model and result. The method is the Kalman filter or the
+// drift model ("kalman": {"method": "drift"}), whose output is the samples minus their
+// filtered drift: then the trace plot also draws that drift (raw minus reply, per sample)
+// and a card shows the last `stats` value of it with its standard deviation.
 //
 // Contract: the protocol of /v1/stream (docs/service.md): a `start` text frame, then binary
 // f32 little-endian sample frames; the server answers `ready`, binary frames of compensated
@@ -98,6 +101,10 @@ function liveCards() {
   const r = live.ready;
   box.appendChild(card('Model', h('div', { class: 'big', text: r ? r.model_name || modelName(r.model) : 'waiting for the warm-up' }),
     h('div', { class: 'sub', text: r ? `${r.model_source || ''}${r.warmup_samples ? ` on ${fmtInt(r.warmup_samples)} samples` : ''}` : '' })));
+  if (r && r.method === 'drift') {
+    box.appendChild(card('Filtered drift', h('div', { class: 'big' }, num(s.drift_nm, 'stats.drift_nm'), ' nm'),
+      h('div', { class: 'sub', 'data-field': 'live-drift-sd', text: isNum(s.drift_sd_nm) ? `\u00b1 ${fmtNum(s.drift_sd_nm)} nm (1 sd) \u00b7 ${r.drift ? r.model_name : ''}` : 'no sample filtered yet' })));
+  }
   const at1 = arr(s.allan).reduce((best, p) => (!best || Math.abs(Math.log(p.tau_s)) < Math.abs(Math.log(best.tau_s)) ? p : best), null);
   const exact = at1 && Math.abs(at1.tau_s - 1) <= 1e-9;
   box.appendChild(card('Allan deviation at \u03c4 = 1 s',
@@ -130,12 +137,15 @@ function drawLive(force) {
     const rhi = [];
     const clo = [];
     const chi = [];
+    const drift = live.ready && live.ready.method === 'drift';
+    const dmean = [];
     for (let b = start; b < end; b += per) {
       const e = Math.min(end, b + per);
       let a0 = Infinity;
       let a1 = -Infinity;
       let c0 = Infinity;
       let c1 = -Infinity;
+      let dsum = 0;
       for (let i = b; i < e; i++) {
         const r = live.data[i] - live.offset;
         const c = live.ring[i % W];
@@ -143,7 +153,10 @@ function drawLive(force) {
         if (r > a1) a1 = r;
         if (c < c0) c0 = c;
         if (c > c1) c1 = c;
+        // The reply is y - drift, so the drift (offset removed) is raw - reply.
+        dsum += r - c;
       }
+      if (drift) dmean.push(dsum / (e - b));
       x.push((b + (e - b) / 2) / live.rate);
       rlo.push(a0);
       rhi.push(a1);
@@ -153,6 +166,7 @@ function drawLive(force) {
     fig('fig-live-trace').setData([
       { kind: 'envelope', x, lo: rlo, hi: rhi, color: COLORS.before, label: 'raw (offset removed)', opacity: 0.35 },
       { kind: 'envelope', x, lo: clo, hi: chi, color: COLORS.after, label: 'compensated', opacity: 0.85 },
+      ...(drift ? [{ kind: 'line', x, y: dmean, color: COLORS.third, label: 'filtered drift' }] : []),
     ], [Math.max(0, end / live.rate - WINDOW_S), Math.max(WINDOW_S, end / live.rate)]);
   }
   const hs = live.history;
@@ -277,6 +291,7 @@ async function startLive(ev) {
     live.ready = null;
     live.offset = 0;
     const start = { type: 'start', rate_hz: live.rate, unit: 'nm', sample_format: 'f32le' };
+    if ($('#live-method').value === 'drift') start.kalman = { method: 'drift' };
     if (useJob) {
       const j = $('#live-job').value;
       if (!j) throw new ApiProblem(0, 'Choose a finished job for its model (or identify on the warm-up).');

@@ -407,6 +407,7 @@ async fn stream_file(args: &StreamArgs) -> Result<(), String> {
         offset_nm: args.offset_nm,
         restore_offset: args.restore_offset,
         allan_max_m: None,
+        channels: None,
     };
     let run = stream_samples(
         &args.url,
@@ -481,6 +482,16 @@ fn print_report(run: &StreamRun, start: &StartMessage, n: usize, args: &StreamAr
             r.measurement_variance_nm2,
             r.offset_nm
         );
+        if let Some(d) = &r.drift {
+            println!(
+                "drift model {}: diffusion {:.4e} nm^2/s, irregular variance {:.4} nm^2, \
+                 likelihood-ratio p = {:.3e}; the output is the samples minus the filtered drift",
+                d.name(),
+                d.diffusion_nm2_per_s,
+                d.params.sigma2_irregular,
+                d.drift_free_p_value
+            );
+        }
     }
     if let Some(s) = &run.summary {
         if let (Some(a), Some(b)) = (s.stats.variance_in_nm2, s.stats.variance_out_nm2) {
@@ -491,6 +502,9 @@ fn print_report(run: &StreamRun, start: &StartMessage, n: usize, args: &StreamAr
                 "Allan deviation at tau = {:.4} s: {:.4} -> {:.4} nm",
                 p.tau_s, p.deviation_in_nm, p.deviation_out_nm
             );
+        }
+        if let (Some(d), Some(sd)) = (s.stats.drift_nm, s.stats.drift_sd_nm) {
+            println!("filtered drift at the last sample: {d:.4} nm (sd {sd:.4} nm)");
         }
     }
     println!(

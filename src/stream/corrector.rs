@@ -3,7 +3,10 @@
 //! [`Corrector::process`] subtracts the stream's offset (the zero-mean model's level), runs
 //! [`KalmanFilter::process`] on the frame (for the `residual` output, subtracts the estimate
 //! from the measurement, as the pipeline does), and folds input and output into the running
-//! variance and Allan deviation. The filter carries its whole state across calls and its
+//! variance and Allan deviation. A corrector of `"method": "drift"` ([`Corrector::drift`])
+//! runs the structural drift model's [`OnlineDriftFilter`] instead and outputs the samples
+//! minus their filtered drift, `y - d(t|t)`, the same values as
+//! `analysis::drift::filtered_drift` on the concatenated samples. The filter carries its whole state across calls and its
 //! switch to the steady-state gain depends only on the sample index, so frames of any sizes
 //! give exactly the output of `analysis::kalman::filter` on the concatenated samples (the
 //! batch pipeline's compensation step).
@@ -21,6 +24,7 @@
 //! buffers are reused from frame to frame.
 
 use crate::analysis::allan::{chi2_interval, greenhall_edf};
+use crate::analysis::drift::{OnlineDriftFilter, StructuralStateSpace};
 use crate::analysis::kalman::{KalmanFilter, KalmanOptions};
 use crate::analysis::pipeline::CompensatedOutput;
 use crate::analysis::state_space::{Form, StateSpace};
@@ -181,11 +185,22 @@ impl Default for CorrectorSettings {
     }
 }
 
+/// The filter of a corrector, its state carried across frames.
+// One per stream channel, built once and never moved in a loop: boxing the larger variant
+// would only add an indirection to every frame.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+enum Engine {
+    /// The Kalman filter of an ARMA model (`"method": "kalman"`).
+    Kalman(KalmanFilter),
+    /// The structural drift model's filtered drift (`"method": "drift"`).
+    Drift(OnlineDriftFilter),
+}
+
 /// The streaming compensation of one stream.
 #[derive(Debug, Clone)]
 pub struct Corrector {
-    /// The Kalman filter, state carried across frames.
-    filter: KalmanFilter,
+    filter: Engine,
     /// Offset and output settings.
     settings: CorrectorSettings,
     /// Scratch: the current frame minus the offset (capacity reused).
@@ -216,9 +231,37 @@ impl Corrector {
                 format!("must be finite, got {}", settings.offset_nm),
             ));
         }
+        Corrector::with_engine(Engine::Kalman(KalmanFilter::new(ss, kalman)?), settings)
+    }
+
+    /// A corrector of the structural drift model at sample 0: its output is the offset-free
+    /// input minus the filtered drift. `settings.output` must be the default and
+    /// `restore_offset` false (the output is a deviation from the drift, which carries the
+    /// level).
+    pub fn drift(
+        ss: &StructuralStateSpace,
+        settings: CorrectorSettings,
+    ) -> Result<Corrector, StreamError> {
+        if settings.restore_offset || settings.output != CompensatedOutput::Estimate {
+            return Err(StreamError::invalid(
+                "kalman.method",
+                "\"drift\" outputs the samples minus the filtered drift; restore_offset and \
+                 output \"residual\" apply to \"kalman\" only",
+            ));
+        }
+        if !settings.offset_nm.is_finite() {
+            return Err(StreamError::invalid(
+                "offset_nm",
+                format!("must be finite, got {}", settings.offset_nm),
+            ));
+        }
+        Corrector::with_engine(Engine::Drift(OnlineDriftFilter::new(ss)), settings)
+    }
+
+    fn with_engine(filter: Engine, settings: CorrectorSettings) -> Result<Corrector, StreamError> {
         let allan_in = RunningAllan::octave(settings.rate_hz, settings.allan_max_m)?;
         Ok(Corrector {
-            filter: KalmanFilter::new(ss, kalman)?,
+            filter,
             settings,
             shifted: Vec::new(),
             var_in: RunningVariance::new(),
@@ -239,8 +282,17 @@ impl Corrector {
         let offset = self.settings.offset_nm;
         self.shifted.clear();
         self.shifted.extend(input_nm.iter().map(|&v| v - offset));
-        self.filter.process(&self.shifted, out_nm)?;
-        if self.settings.output == CompensatedOutput::Residual {
+        let residual = match &mut self.filter {
+            Engine::Kalman(filter) => {
+                filter.process(&self.shifted, out_nm)?;
+                self.settings.output == CompensatedOutput::Residual
+            }
+            Engine::Drift(filter) => {
+                filter.process(&self.shifted, out_nm)?;
+                true
+            }
+        };
+        if residual {
             for (o, &y) in out_nm.iter_mut().zip(&self.shifted) {
                 *o = y - *o;
             }
@@ -327,7 +379,22 @@ impl Corrector {
 
     /// Index of the first sample filtered with the steady-state gain.
     pub fn converged_at(&self) -> Option<usize> {
-        self.filter.converged_at()
+        match &self.filter {
+            Engine::Kalman(filter) => filter.converged_at(),
+            Engine::Drift(filter) => filter.converged_at(),
+        }
+    }
+
+    /// `"method": "drift"`: the filtered drift of the last sample in the input's frame (the
+    /// offset added back), nm, and its standard deviation, nm; None for the Kalman method and
+    /// before the first sample.
+    pub fn drift_nm(&self) -> Option<(f64, f64)> {
+        match &self.filter {
+            Engine::Kalman(_) => None,
+            Engine::Drift(filter) => filter
+                .last()
+                .map(|(d, var)| (d + self.settings.offset_nm, var.max(0.0).sqrt())),
+        }
     }
 
     /// Heap memory held by the statistics and scratch, bytes.

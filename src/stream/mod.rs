@@ -8,6 +8,7 @@
 //! - [`corrector`]: [`corrector::Corrector`], the Kalman filter of `analysis::kalman` applied
 //!   frame by frame with its state carried across frames, plus the running statistics; and the
 //!   frame codec (little-endian f32/f64, validated: whole samples, finite values).
+//! - [`channels`]: interleaved channels, one corrector each.
 //! - [`warmup`]: the `"auto"` warm-up: the held frames (bounded by `warmup_samples` plus one
 //!   frame) and the identification by the batch pipeline itself (`analysis::pipeline::run`).
 //! - [`running_allan`]: running overlapping Allan deviation at octave factors in bounded
@@ -17,8 +18,11 @@
 //! Streaming the samples of a trace through a [`corrector::Corrector`] in frames of any sizes
 //! gives the same compensated samples as `analysis::kalman::filter` on the whole trace with
 //! the same state space (the filter's steady-state switch depends only on the sample index),
-//! and the running Allan deviation at the end equals the batch overlapping ADEV.
+//! and the running Allan deviation at the end equals the batch overlapping ADEV. The same
+//! holds for `"method": "drift"` against `analysis::drift::filtered_drift`, and for each
+//! channel of an interleaved stream against a stream of that channel alone.
 
+pub mod channels;
 pub mod corrector;
 pub mod protocol;
 pub mod running_allan;
@@ -40,6 +44,11 @@ pub enum StreamError {
         "frame of {bytes} bytes is not a whole, non-zero number of {sample_bytes}-byte samples"
     )]
     BadFrameLength { bytes: usize, sample_bytes: usize },
+    /// A frame of interleaved channels holds a partial sample group.
+    #[error(
+        "frame of {samples} samples is not a whole number of {channels}-channel sample groups          (samples are interleaved x0 y0 x1 y1 ..)"
+    )]
+    RaggedGroups { samples: usize, channels: usize },
     /// A binary frame holds more samples than allowed.
     #[error("frame of {samples} samples exceeds the limit of {max} samples per frame")]
     FrameTooLarge { samples: usize, max: usize },

@@ -12,17 +12,22 @@
 //! [`MAX_ALLAN_M`] (the running Allan deviation holds `32 (2 m + 4096)` bytes), `warmup_samples`
 //! within [`StartLimits`] (at most [`MAX_WARMUP_SAMPLES`]),
 //! an offset within the readers' sample magnitude, a `from_job` id of at most
-//! [`MAX_JOB_ID_CHARS`] characters, and the filter settings and an explicit model within the
-//! batch pipeline's limits (`pipeline::CompensationOptions::validate`). O(1) apart from the
-//! model's coefficients.
+//! [`MAX_JOB_ID_CHARS`] characters, `channels` in 1..=[`MAX_CHANNELS`], the drift method's
+//! rules (its model from a job or the warm-up, an AR order in 1..=4, a warm-up long enough
+//! for its fit, no Kalman-only output settings), and the filter settings and an explicit
+//! model within the batch pipeline's limits (`pipeline::CompensationOptions::validate`). O(1)
+//! apart from the model's coefficients.
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use super::StreamError;
 use super::warmup::MAX_WARMUP_SAMPLES;
 use crate::analysis::ArmaModel;
+use crate::analysis::drift::{self, DriftKind, Fit, Params, Spec};
 use crate::analysis::kalman::KalmanOptions;
-use crate::analysis::pipeline::{self, CompensatedOutput, CompensationOptions, OptionError};
+use crate::analysis::pipeline::{
+    self, CompensatedOutput, CompensationMethod, CompensationOptions, OptionError,
+};
 use crate::analysis::state_space::{Form, MeasurementNoise};
 use crate::trace::{DEFAULT_MIN_SAMPLES, MAX_ABS_SAMPLE_NM, MAX_RATE_HZ, MIN_RATE_HZ, Unit};
 
@@ -137,6 +142,17 @@ impl Serialize for ModelSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct KalmanSettings {
+    /// `"kalman"` (default: the Kalman filter of an ARMA model) or `"drift"` (the structural
+    /// drift model: the output is the samples minus their filtered drift; the model from a
+    /// drift-method job or fitted on the `auto` warm-up).
+    #[serde(skip_serializing_if = "is_kalman")]
+    pub method: CompensationMethod,
+    /// `"drift"` with `auto`: the drift component, `"level"` (default) or `"trend"`.
+    #[serde(skip_serializing_if = "is_level")]
+    pub drift_model: DriftKind,
+    /// `"drift"` with `auto`: the bead's AR order, 1..=4 (default 1).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub drift_ar_order: Option<usize>,
     /// State-space form: `"paper"` (default, Wang et al. 2014 as written) or `"harvey"`.
     pub form: Form,
     /// Paper form: Q = q_scale sigma_a^2 I (default 10, the paper's).
@@ -158,6 +174,9 @@ impl Default for KalmanSettings {
     fn default() -> Self {
         let k = KalmanOptions::default();
         KalmanSettings {
+            method: CompensationMethod::Kalman,
+            drift_model: DriftKind::Level,
+            drift_ar_order: None,
             form: Form::Paper,
             q_scale: 10.0,
             measurement_noise: MeasurementNoise::SigmaA2,
@@ -181,13 +200,15 @@ impl KalmanSettings {
     /// selected one).
     pub fn compensation_options(&self) -> CompensationOptions {
         CompensationOptions {
+            method: self.method,
+            drift_model: self.drift_model,
+            drift_ar_order: self.drift_ar_order,
             form: self.form,
             q_scale: self.q_scale,
             measurement_noise: self.measurement_noise,
             model: None,
             output: self.output,
             kalman: self.kalman_options(),
-            ..CompensationOptions::default()
         }
     }
 
@@ -200,6 +221,17 @@ impl KalmanSettings {
         }
     }
 }
+
+fn is_kalman(m: &CompensationMethod) -> bool {
+    *m == CompensationMethod::Kalman
+}
+
+fn is_level(k: &DriftKind) -> bool {
+    *k == DriftKind::Level
+}
+
+/// Most interleaved channels of one stream (`"channels"`).
+pub const MAX_CHANNELS: usize = 8;
 
 /// Default `warmup_samples` for `"model": "auto"`: 100,000 (1 s at 100 kHz).
 pub const DEFAULT_WARMUP_SAMPLES: usize = 100_000;
@@ -289,9 +321,20 @@ pub struct StartMessage {
     /// 131072; at most 262144, [`MAX_ALLAN_M`]). Memory is 32 (2 m + 4096) bytes per stream.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub allan_max_m: Option<usize>,
+    /// Number of interleaved channels, 1..=[`MAX_CHANNELS`] (absent: one). Frames carry
+    /// sample groups `x0 y0 x1 y1 ..`, a whole number of groups each; every channel has its
+    /// own filter state, and the reply is interleaved the same way. `warmup_samples` counts
+    /// samples per channel.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channels: Option<usize>,
 }
 
 impl StartMessage {
+    /// Number of interleaved channels (1 when `channels` is absent).
+    pub fn channel_count(&self) -> usize {
+        self.channels.unwrap_or(1)
+    }
+
     /// Checks the message against `limits` and the protocol's documented maxima (see the
     /// module doc); the error names the field.
     pub fn validate(&self, limits: &StartLimits) -> Result<(), StreamError> {
@@ -332,6 +375,15 @@ impl StartMessage {
                 "applies to the estimate output only; a residual carries no offset",
             ));
         }
+        if let Some(n) = self.channels
+            && !(1..=MAX_CHANNELS).contains(&n)
+        {
+            return Err(StreamError::invalid(
+                "channels",
+                format!("got {n}, allowed 1..={MAX_CHANNELS}"),
+            ));
+        }
+        self.validate_drift()?;
         let mut compensation = self.kalman.compensation_options();
         match &self.model {
             ModelSpec::Auto => {
@@ -343,6 +395,18 @@ impl StartMessage {
                         "warmup_samples",
                         format!("got {n}, allowed {least}..={most}"),
                     ));
+                }
+                if self.kalman.method == CompensationMethod::Drift {
+                    let needed = drift::fit::min_samples(&Spec {
+                        drift: self.kalman.drift_model,
+                        ar_order: self.kalman.drift_ar_order.unwrap_or(1),
+                    });
+                    if n < needed {
+                        return Err(StreamError::invalid(
+                            "warmup_samples",
+                            format!("got {n}, the drift model's fit needs at least {needed}"),
+                        ));
+                    }
                 }
             }
             other => {
@@ -379,9 +443,59 @@ impl StartMessage {
         compensation.validate()?;
         Ok(())
     }
+
+    /// The drift method's own rules: its model from a job or the warm-up, its output the
+    /// samples minus the drift, an AR order in 1..=4. (A warm-up cut short by `stop` below
+    /// the fit's minimum fails at the fit, with `identification_failed`.)
+    fn validate_drift(&self) -> Result<(), StreamError> {
+        let k = &self.kalman;
+        if k.method != CompensationMethod::Drift {
+            if k.drift_ar_order.is_some() || k.drift_model != DriftKind::Level {
+                return Err(StreamError::invalid(
+                    "kalman.drift_model",
+                    "drift_model and drift_ar_order apply to \"method\": \"drift\" only",
+                ));
+            }
+            return Ok(());
+        }
+        if k.output != CompensatedOutput::Estimate || self.restore_offset {
+            return Err(StreamError::invalid(
+                "kalman.method",
+                "\"drift\" outputs the samples minus the filtered drift; restore_offset and \
+                 output \"residual\" apply to \"kalman\" only",
+            ));
+        }
+        let ar_order = k.drift_ar_order.unwrap_or(1);
+        if !(1..=drift::MAX_AR_ORDER).contains(&ar_order) {
+            return Err(StreamError::invalid(
+                "kalman.drift_ar_order",
+                format!("got {ar_order}, allowed 1..={}", drift::MAX_AR_ORDER),
+            ));
+        }
+        match &self.model {
+            ModelSpec::Explicit(_) => Err(StreamError::invalid(
+                "model",
+                "\"method\": \"drift\" takes its model from a drift-method job \
+                 ({\"from_job\": <id>}) or fits it on the warm-up (\"auto\"), not from ARMA \
+                 coefficients",
+            )),
+            ModelSpec::FromJob(_)
+                if k.drift_ar_order.is_some() || k.drift_model != DriftKind::Level =>
+            {
+                Err(StreamError::invalid(
+                    "kalman.drift_model",
+                    "drift_model and drift_ar_order apply to the auto warm-up; a job's drift \
+                     model has its own",
+                ))
+            }
+            ModelSpec::Auto | ModelSpec::FromJob(_) => Ok(()),
+        }
+    }
 }
 
 /// A message from the client.
+// Parsed once or twice per stream; boxing `start` would only change its users' types.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ClientMessage {
@@ -449,6 +563,116 @@ pub struct ReadyMessage {
     /// The candidates compared on the warm-up samples (empty unless `auto`).
     #[serde(default)]
     pub candidates: Vec<CandidateSummary>,
+    /// `"drift"` when the structural drift model runs (absent for `"kalman"`).
+    #[serde(default, skip_serializing_if = "is_kalman")]
+    pub method: CompensationMethod,
+    /// `"drift"`: the structural model that runs (of channel 0 with several channels); then
+    /// `model` is its bead's AR(p) and `measurement_variance_nm2` its irregular variance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift: Option<DriftModelInfo>,
+    /// With `"channels"` in `start`: every channel's model, in channel order (the fields
+    /// above are channel 0's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channels: Option<Vec<ChannelModel>>,
+}
+
+/// The structural drift model a `"method": "drift"` stream runs, in `ready` and `summary`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DriftModelInfo {
+    /// `"level"` or `"trend"`.
+    pub drift_model: DriftKind,
+    /// The bead's AR order.
+    pub ar_order: usize,
+    /// The parameters (statsmodels' `UnobservedComponents` names and order; variances per
+    /// sample, nm^2).
+    pub params: Params,
+    /// The drift's diffusion coefficient, nm^2/s (`sigma2_level * rate_hz`).
+    pub diffusion_nm2_per_s: f64,
+    /// The fit's maximised log-likelihood (exact diffuse).
+    pub loglik: f64,
+    /// p-value of the fit's likelihood-ratio test against the drift-free model.
+    pub drift_free_p_value: f64,
+}
+
+impl DriftModelInfo {
+    /// The model of a finished fit, for a stream at `rate_hz`.
+    pub fn from_fit(fit: &Fit, rate_hz: f64) -> DriftModelInfo {
+        DriftModelInfo {
+            drift_model: fit.drift,
+            ar_order: fit.ar_order,
+            params: fit.params.clone(),
+            diffusion_nm2_per_s: fit.params.sigma2_level * rate_hz,
+            loglik: fit.loglik,
+            drift_free_p_value: fit.drift_free.p_value,
+        }
+    }
+
+    /// The model's shape.
+    pub fn spec(&self) -> Spec {
+        Spec {
+            drift: self.drift_model,
+            ar_order: self.ar_order,
+        }
+    }
+
+    /// The bead component as an ARMA model (AR(p), innovation variance `sigma2_ar`).
+    pub fn bead_model(&self) -> ArmaModel {
+        ArmaModel {
+            phi: self.params.ar.clone(),
+            theta: Vec::new(),
+            sigma2: self.params.sigma2_ar,
+        }
+    }
+
+    /// A short name, e.g. `level + AR(1)`.
+    pub fn name(&self) -> String {
+        let kind = match self.drift_model {
+            DriftKind::Level => "level",
+            DriftKind::Trend => "trend",
+        };
+        format!("{kind} + AR({})", self.ar_order)
+    }
+}
+
+/// One channel's model, in `ready` and `summary` of a stream with `"channels"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelModel {
+    /// Channel index, 0-based (its position in a sample group).
+    pub channel: usize,
+    /// The ARMA model (for `"drift"`, the bead's AR(p)).
+    pub model: ArmaModel,
+    pub model_name: String,
+    /// Measurement variance R (for `"drift"`, the irregular variance), nm^2.
+    pub measurement_variance_nm2: f64,
+    /// Level subtracted before filtering, nm.
+    pub offset_nm: f64,
+    /// `"drift"`: the structural model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift: Option<DriftModelInfo>,
+    /// `auto` with `"kalman"`: the warm-up's stationarity verdict.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warmup_stationary: Option<bool>,
+    /// `auto` with `"kalman"`: the candidates compared on this channel's warm-up samples.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub candidates: Vec<CandidateSummary>,
+    /// In `summary`: the first sample of this channel filtered with the steady-state gain.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub converged_at: Option<usize>,
+}
+
+/// One channel's running statistics, in `stats` and `summary` of a stream with `"channels"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelStats {
+    /// Channel index, 0-based.
+    pub channel: usize,
+    pub variance_in_nm2: Option<f64>,
+    pub variance_out_nm2: Option<f64>,
+    pub allan: Vec<AllanPair>,
+    /// `"drift"`: the last sample's filtered drift, nm, and its standard deviation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift_nm: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift_sd_nm: Option<f64>,
 }
 
 /// The running Allan deviation at one averaging factor, before and after compensation.
@@ -503,6 +727,17 @@ pub struct StreamStats {
     pub variance_out_nm2: Option<f64>,
     /// Overlapping Allan deviation before and after, at the octave factors that have terms.
     pub allan: Vec<AllanPair>,
+    /// `"drift"`: the filtered drift of the last sample, in the input's frame (offset
+    /// included), nm; absent for `"kalman"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift_nm: Option<f64>,
+    /// `"drift"`: its standard deviation from the filter's variance, nm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift_sd_nm: Option<f64>,
+    /// With `"channels"`: every channel's statistics (the fields above are channel 0's; the
+    /// counts are of all channels' samples).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channels: Option<Vec<ChannelStats>>,
 }
 
 /// A message from the server.
@@ -634,6 +869,12 @@ pub struct SummaryMessage {
     pub model: Option<ArmaModel>,
     /// Index of the first sample filtered with the steady-state gain.
     pub converged_at: Option<usize>,
+    /// `"drift"`: the structural model that ran (channel 0's with several channels).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub drift: Option<DriftModelInfo>,
+    /// With `"channels"`: every channel's model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channels: Option<Vec<ChannelModel>>,
 }
 
 #[cfg(test)]

@@ -21,9 +21,20 @@
 //! space. The pipeline's default preprocessing does not difference a series a runs test calls
 //! non-stationary (it reports the verdict); neither does the stream, which reports the verdict
 //! in `ready` (`warmup_stationary`).
+//!
+//! With `"kalman": {"method": "drift"}` the warm-up fits the structural drift model instead
+//! ([`identify_drift`]): `analysis::drift::fit` (exact maximum likelihood, the fit of the
+//! batch drift method) on the warm-up samples minus their mean, as the pipeline fits the
+//! demeaned series.
+//!
+//! With `"channels": N` every channel is identified on its own `warmup_samples` samples
+//! (the held frames carry `N warmup_samples` samples, interleaved); the buffer bound is N
+//! times the one above.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use crate::analysis::drift::{self, Fit, FitOptions, Spec, StructuralStateSpace};
+use crate::analysis::interrupt::Interrupt;
 use crate::analysis::pipeline::{self, Control};
 use crate::analysis::state_space::StateSpace;
 use crate::analysis::{AnalysisError, ArmaModel};
@@ -109,6 +120,52 @@ pub fn identify(
     })
 }
 
+/// The outcome of the drift warm-up fit.
+#[derive(Debug, Clone)]
+pub struct DriftIdentified {
+    /// The maximum-likelihood fit.
+    pub fit: Fit,
+    /// Its state space.
+    pub state_space: StructuralStateSpace,
+    /// Mean of the warm-up samples, nm (removed before the fit).
+    pub mean_nm: f64,
+}
+
+/// Fits the structural drift model (`settings.drift_model`, AR order
+/// `settings.drift_ar_order`, default 1) on the warm-up samples (nm) minus their mean with
+/// `analysis::drift::fit`. `cancelled` is polled by the fit. Fewer samples than the fit needs
+/// is an error naming both counts. Cost: that of the fit (tens of likelihood passes over the
+/// samples), plus one copy of them.
+pub fn identify_drift(
+    samples_nm: &[f64],
+    settings: &KalmanSettings,
+    cancelled: &AtomicBool,
+) -> Result<DriftIdentified, StreamError> {
+    let mean_nm = if samples_nm.is_empty() {
+        0.0
+    } else {
+        samples_nm.iter().sum::<f64>() / samples_nm.len() as f64
+    };
+    let demeaned: Vec<f64> = samples_nm.iter().map(|v| v - mean_nm).collect();
+    let options = FitOptions {
+        drift: settings.drift_model,
+        ar_order: settings.drift_ar_order.unwrap_or(1),
+        ..FitOptions::default()
+    };
+    let is_cancelled = || cancelled.load(Ordering::Relaxed);
+    let fit = drift::fit(&demeaned, &options, Interrupt::new(&is_cancelled))?;
+    let spec = Spec {
+        drift: fit.drift,
+        ar_order: fit.ar_order,
+    };
+    let state_space = StructuralStateSpace::new(&spec, &fit.params)?;
+    Ok(DriftIdentified {
+        fit,
+        state_space,
+        mean_nm,
+    })
+}
+
 /// The held warm-up frames of one stream.
 #[derive(Debug, Clone)]
 pub struct Warmup {
@@ -125,15 +182,27 @@ impl Warmup {
     /// is reserved up front for `target + max_frame_samples` samples, so holding never
     /// reallocates.
     pub fn new(target: usize, max_frame_samples: usize) -> Result<Warmup, StreamError> {
-        if !(1..=MAX_WARMUP_SAMPLES).contains(&target) {
+        Warmup::for_channels(target, 1, max_frame_samples)
+    }
+
+    /// A warm-up of `channels` interleaved channels that identifies each on `per_channel`
+    /// samples (1..=[`MAX_WARMUP_SAMPLES`]): it holds `channels * per_channel` samples plus
+    /// one frame.
+    pub fn for_channels(
+        per_channel: usize,
+        channels: usize,
+        max_frame_samples: usize,
+    ) -> Result<Warmup, StreamError> {
+        if !(1..=MAX_WARMUP_SAMPLES).contains(&per_channel) {
             return Err(StreamError::invalid(
                 "warmup_samples",
-                format!("got {target}, allowed 1..={MAX_WARMUP_SAMPLES}"),
+                format!("got {per_channel}, allowed 1..={MAX_WARMUP_SAMPLES}"),
             ));
         }
+        let target = per_channel.saturating_mul(channels.max(1));
         Ok(Warmup {
             target,
-            samples: Vec::with_capacity(target + max_frame_samples),
+            samples: Vec::with_capacity(target.saturating_add(max_frame_samples)),
             frame_lens: Vec::new(),
         })
     }

@@ -1,12 +1,14 @@
 //! The structural drift model against statsmodels' `UnobservedComponents(level='llevel',
 //! autoregressive=1, irregular=True)` on the seeded trace of `tests/data/drift/` (see
 //! `tests/data/README.md` and `scripts/reference/drift_uc.py`): the log-likelihood at given
-//! parameters under both initialisations, the maximum-likelihood fit, and the smoothed
-//! level. Tolerances are issue 17's.
+//! parameters under both initialisations, the maximum-likelihood fit, the smoothed level, and
+//! the filtered level of the online drift (`tests/data/drift/uc_filtered_level.json`, from
+//! `scripts/reference/drift_filtered.py`). Tolerances are issue 17's.
 
 use driftlab::analysis::drift::filter::logliks;
 use driftlab::analysis::drift::{
-    DriftKind, FitOptions, Initialisation, Params, Spec, StructuralStateSpace, fit, loglik, smooth,
+    DriftKind, FitOptions, Initialisation, Params, Spec, StructuralStateSpace, filtered_drift, fit,
+    loglik, smooth,
 };
 use driftlab::analysis::interrupt::Interrupt;
 use serde_json::Value;
@@ -174,6 +176,39 @@ fn smoothed_level_matches_at_statsmodels_fit() {
         worst_var <= 1e-6,
         "smoothed variance off by {worst_var:e} relative"
     );
+}
+
+/// The filtered level `E[level(t) | y(0..=t)]` and its variance at statsmodels' parameters
+/// (the level model at its fit, the trend model at the stated parameters), under the same
+/// approximate diffuse prior: within 1e-6 nm, as the smoothed level, and 1e-6 relative.
+#[test]
+fn filtered_level_matches_statsmodels() {
+    let y = series();
+    let text = std::fs::read_to_string("tests/data/drift/uc_filtered_level.json").expect("json");
+    let r: Value = serde_json::from_str(&text).expect("valid JSON");
+    for (key, drift) in [("llevel", DriftKind::Level), ("lltrend", DriftKind::Trend)] {
+        let spec = Spec { drift, ar_order: 1 };
+        let p = params(&r[key]["params"], &spec);
+        let ss = StructuralStateSpace::new(&spec, &p).unwrap();
+        let f = filtered_drift(&ss, &y, Interrupt::NEVER).expect("filter");
+        let idx = r[key]["index"].as_array().unwrap();
+        let val = r[key]["value_nm"].as_array().unwrap();
+        let var = r[key]["variance_nm2"].as_array().unwrap();
+        assert!(idx.len() > 1000, "{key}: {} points", idx.len());
+        let mut worst = 0.0_f64;
+        let mut worst_var = 0.0_f64;
+        for ((k, v), w) in idx.iter().zip(val).zip(var) {
+            let k = k.as_u64().unwrap() as usize;
+            let (v, w) = (v.as_f64().unwrap(), w.as_f64().unwrap());
+            worst = worst.max((f.drift[k] - v).abs());
+            worst_var = worst_var.max(((f.variance[k] - w) / w).abs());
+        }
+        assert!(worst <= 1e-6, "{key}: filtered level off by {worst:e} nm");
+        assert!(
+            worst_var <= 1e-6,
+            "{key}: filtered variance off by {worst_var:e} relative"
+        );
+    }
 }
 
 /// The drift-free model of the likelihood-ratio test (drift variances 0, filtered by the

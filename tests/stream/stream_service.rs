@@ -161,3 +161,187 @@ async fn from_job_reads_the_store() {
     }
     running.shutdown();
 }
+
+/// Posts `body` to `path` with the token; returns the JSON answer after checking `status`.
+async fn post_json(
+    http: &reqwest::Client,
+    addr: std::net::SocketAddr,
+    path: &str,
+    body: serde_json::Value,
+    status: u16,
+) -> serde_json::Value {
+    let resp = http
+        .post(format!("http://{addr}{path}"))
+        .bearer_auth(TOKEN)
+        .json(&body)
+        .send()
+        .await
+        .expect("post");
+    assert_eq!(resp.status().as_u16(), status, "{path}");
+    resp.json().await.expect("json")
+}
+
+/// Runs a job on `trace` with `options` to completion; returns its id and its report text.
+async fn finished_job(
+    http: &reqwest::Client,
+    addr: std::net::SocketAddr,
+    trace: &str,
+    options: serde_json::Value,
+) -> (String, String) {
+    let job = post_json(
+        http,
+        addr,
+        "/v1/jobs",
+        serde_json::json!({"trace_id": trace, "options": options}),
+        202,
+    )
+    .await;
+    let id = job["id"].as_str().expect("job id").to_string();
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    loop {
+        let job: serde_json::Value = http
+            .get(format!("http://{addr}/v1/jobs/{id}"))
+            .bearer_auth(TOKEN)
+            .send()
+            .await
+            .expect("poll")
+            .json()
+            .await
+            .expect("json");
+        match job["status"].as_str() {
+            Some("done") => break,
+            Some("queued" | "running") => {}
+            other => panic!("job ended {other:?}: {job}"),
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "job {id} did not finish"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let report = http
+        .get(format!("http://{addr}/v1/jobs/{id}/result"))
+        .bearer_auth(TOKEN)
+        .send()
+        .await
+        .expect("result")
+        .text()
+        .await
+        .expect("body");
+    (id, report)
+}
+
+/// `"kalman": {"method": "drift"}` with `from_job`: a drift-method job's fitted structural
+/// model runs, bit for bit, and a Kalman-method job's report is refused with a sentence that
+/// says why and what to use.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn from_job_runs_a_drift_jobs_model_and_refuses_a_kalman_job_for_drift() {
+    use driftlab::analysis::drift::{Spec, StructuralStateSpace};
+    use driftlab::api::stream::drift_fit_from_report;
+    use driftlab::stream::corrector::{Corrector, CorrectorSettings};
+
+    let running = start_server("drift").await;
+    let addr = running.addr;
+    let http = reqwest::Client::new();
+    let trace = post_json(
+        &http,
+        addr,
+        "/v1/simulate",
+        serde_json::json!({"preset": "paper", "samples": 60000, "seed": 17}),
+        201,
+    )
+    .await;
+    let tid = trace["id"].as_str().expect("trace id");
+    let (drift_job, report) = finished_job(
+        &http,
+        addr,
+        tid,
+        serde_json::json!({"compensation": {"method": "drift"}}),
+    )
+    .await;
+    let (kalman_job, _) = finished_job(&http, addr, tid, serde_json::json!({})).await;
+    let fit = drift_fit_from_report(&report).expect("the drift job's fit");
+
+    let mut ws = connect(addr, Some(TOKEN)).await.expect("authorised");
+    let start = format!(
+        r#"{{"type":"start","rate_hz":100000,"sample_format":"f64le","model":{{"from_job":"{drift_job}"}},
+            "kalman":{{"method":"drift"}},"allan_max_m":64}}"#
+    );
+    ws.send(Message::text(start)).await.expect("start");
+    let ready = next_json(&mut ws, "ready").await;
+    assert_eq!(ready["model_source"], "from_job");
+    assert_eq!(ready["job_id"].as_str(), Some(drift_job.as_str()));
+    assert_eq!(ready["method"], "drift");
+    assert_eq!(
+        ready["drift"]["params"],
+        serde_json::to_value(&fit.params).expect("json")
+    );
+    let spec = Spec {
+        drift: fit.drift,
+        ar_order: fit.ar_order,
+    };
+    let ss = StructuralStateSpace::new(&spec, &fit.params).expect("state space");
+    let settings = CorrectorSettings {
+        rate_hz: 100_000.0,
+        allan_max_m: 64,
+        ..CorrectorSettings::default()
+    };
+    let mut local = Corrector::drift(&ss, settings).expect("corrector");
+    let mut want = Vec::new();
+    for k in 0..5 {
+        let x: Vec<f64> = (0..997)
+            .map(|i| 30.0 + ((k * 997 + i) as f64 * 0.013).sin() * 20.0)
+            .collect();
+        ws.send(Message::binary(
+            x.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>(),
+        ))
+        .await
+        .expect("frame");
+        let got = loop {
+            match ws.next().await.expect("open").expect("ok") {
+                Message::Binary(b) => {
+                    break b
+                        .chunks_exact(8)
+                        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+                        .collect::<Vec<f64>>();
+                }
+                _ => continue,
+            }
+        };
+        local.process_into(&x, &mut want).expect("local");
+        assert_eq!(got, want, "frame {k}");
+    }
+    ws.send(Message::text(r#"{"type":"stop"}"#))
+        .await
+        .expect("stop");
+    let summary = next_json(&mut ws, "summary").await;
+    assert_eq!(
+        summary["stats"]["drift_nm"].as_f64(),
+        local.drift_nm().map(|d| d.0)
+    );
+
+    let mut ws = connect(addr, Some(TOKEN)).await.expect("authorised");
+    let start = format!(
+        r#"{{"type":"start","rate_hz":100000,"sample_format":"f64le","model":{{"from_job":"{kalman_job}"}},
+            "kalman":{{"method":"drift"}}}}"#
+    );
+    ws.send(Message::text(start)).await.expect("start");
+    let err = next_json(&mut ws, "error").await;
+    assert_eq!(err["code"], "unknown_job");
+    let msg = err["message"].as_str().expect("message");
+    assert!(
+        msg.contains(&kalman_job) && msg.contains("compensation method \"kalman\""),
+        "{msg}"
+    );
+    assert_eq!(close_code(&mut ws).await, 1008);
+
+    // The drift job's identified ARMA model still serves the Kalman method.
+    let mut ws = connect(addr, Some(TOKEN)).await.expect("authorised");
+    let start = format!(
+        r#"{{"type":"start","rate_hz":100000,"sample_format":"f64le","model":{{"from_job":"{drift_job}"}}}}"#
+    );
+    ws.send(Message::text(start)).await.expect("start");
+    let ready = next_json(&mut ws, "ready").await;
+    assert!(ready.get("method").is_none(), "{ready}");
+    running.shutdown();
+}

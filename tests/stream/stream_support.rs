@@ -149,3 +149,88 @@ pub fn samples(n: usize, seed: u64) -> Vec<f64> {
         })
         .collect()
 }
+
+/// Standard normal draws: Box-Muller on SplitMix64 uniforms (seeded).
+pub struct Normal {
+    state: u64,
+    spare: Option<f64>,
+}
+
+impl Normal {
+    pub fn new(seed: u64) -> Normal {
+        Normal {
+            state: seed,
+            spare: None,
+        }
+    }
+
+    fn uniform(&mut self) -> f64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        // In (0, 1]: the logarithm below stays finite.
+        (((z ^ (z >> 31)) >> 11) as f64 + 1.0) / (1u64 << 53) as f64
+    }
+
+    pub fn next(&mut self) -> f64 {
+        if let Some(v) = self.spare.take() {
+            return v;
+        }
+        let (u1, u2) = (self.uniform(), self.uniform());
+        let r = (-2.0 * u1.ln()).sqrt();
+        let a = 2.0 * std::f64::consts::PI * u2;
+        self.spare = Some(r * a.sin());
+        r * a.cos()
+    }
+}
+
+/// A trapped bead with drift: `y = level + d + b + e` with the bead `b` an AR(1) of
+/// coefficient `phi` and standard deviation `bead_sd` nm, the drift `d` a random walk from 0
+/// with increment variance `q_level` nm^2 per sample, and white noise `e` of `noise_sd` nm.
+/// Returns (y, level + d), seeded.
+pub fn drifting_bead(
+    n: usize,
+    seed: u64,
+    level: f64,
+    phi: f64,
+    bead_sd: f64,
+    q_level: f64,
+    noise_sd: f64,
+) -> (Vec<f64>, Vec<f64>) {
+    let mut g = Normal::new(seed);
+    let shock = bead_sd * (1.0 - phi * phi).sqrt();
+    let mut b = bead_sd * g.next();
+    let mut d = 0.0;
+    let mut y = Vec::with_capacity(n);
+    let mut truth = Vec::with_capacity(n);
+    for _ in 0..n {
+        y.push(level + d + b + noise_sd * g.next());
+        truth.push(level + d);
+        b = phi * b + shock * g.next();
+        d += q_level.sqrt() * g.next();
+    }
+    (y, truth)
+}
+
+/// Splits `n` samples into frames of 1..=`most` groups of `group` samples (seeded).
+pub fn random_frames(
+    n: usize,
+    group: usize,
+    most: usize,
+    seed: u64,
+) -> Vec<std::ops::Range<usize>> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut frames = Vec::new();
+    let mut at = 0;
+    while at < n {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        let len = (1 + (s % most as u64) as usize) * group;
+        let end = (at + len).min(n);
+        frames.push(at..end);
+        at = end;
+    }
+    frames
+}

@@ -101,6 +101,8 @@ pub(crate) struct Steady {
     /// `P(t)`, row-major.
     pub p: Vec<f64>,
     pub f: f64,
+    /// The gain `K = P Z' / F`.
+    pub k: Vec<f64>,
 }
 
 /// The result of a forward pass.
@@ -183,6 +185,69 @@ pub(crate) fn forward_finite(
         loglik: tr.loglik,
         converged_at: tr.converged_at,
     })
+}
+
+/// The filtered drift of every sample, from the batch forward pass.
+#[derive(Debug, Clone)]
+pub struct FilteredDrift {
+    /// `E[level(t) | y(0..=t)]`, nm.
+    pub drift: Vec<f64>,
+    /// Its variance `P(t|t)[0][0]`, nm^2.
+    pub variance: Vec<f64>,
+    /// Sample from which the steady-state recursion ran.
+    pub converged_at: Option<usize>,
+}
+
+/// The filtered drift `a(t|t)[0] = a(t)[0] + K(t)[0] v(t)` of every sample of `y` under `ss`
+/// with the approximate diffuse prior (the smoother's forward pass, from its recording), and
+/// its variance. Memory: four values per sample. Polls `interrupt` every [`POLL_STRIDE`]
+/// samples.
+pub fn filtered_drift(
+    ss: &StructuralStateSpace,
+    y: &[f64],
+    interrupt: Interrupt,
+) -> Result<FilteredDrift, AnalysisError> {
+    let mut rec = Recording::default();
+    let summary = forward(
+        ss,
+        y,
+        Initialisation::ApproximateDiffuse,
+        Some(&mut rec),
+        interrupt,
+    )?;
+    let m = ss.spec.dim();
+    let d = ss.spec.drift.states();
+    let stride = record_stride(m);
+    let mut drift = std::mem::take(&mut rec.level);
+    let mut variance = vec![0.0; y.len()];
+    let steady = rec
+        .steady
+        .as_ref()
+        .map(|s| (s.k[0], steady_level_variance(s, d)));
+    for (t, (level, var)) in drift.iter_mut().zip(variance.iter_mut()).enumerate() {
+        let (k0, v0) = if t < rec.transient {
+            let r = &rec.transient_records[t * stride..(t + 1) * stride];
+            let p = &r[m..m + m * m];
+            let f = r[stride - 1];
+            let m0 = p[0] + p[d];
+            (r[m + m * m], p[0] - m0 * m0 / f)
+        } else {
+            steady.unwrap_or((f64::NAN, f64::NAN))
+        };
+        *level += k0 * rec.innovations[t];
+        *var = v0;
+    }
+    Ok(FilteredDrift {
+        drift,
+        variance,
+        converged_at: summary.converged_at,
+    })
+}
+
+/// The filtered variance of the level in the steady state, `P[0][0] - (P Z')[0]^2 / F`.
+pub(super) fn steady_level_variance(s: &Steady, d: usize) -> f64 {
+    let m0 = s.p[0] + s.p[d];
+    s.p[0] - m0 * m0 / s.f
 }
 
 /// The log-likelihoods of several models of one record, each equal to [`loglik`] of that
@@ -395,40 +460,23 @@ fn transient(
         if i.is_multiple_of(POLL_STRIDE) {
             interrupt.check()?;
         }
-        // P Z' = column 0 + column d (Z has ones there).
-        for r in 0..m {
-            k[r] = p[r * m] + p[r * m + d];
+        if let Some(r) = rec.as_deref_mut() {
+            r.level[i] = a[0];
+            r.transient_records.extend_from_slice(&a);
+            r.transient_records.extend_from_slice(&p);
         }
-        let f = k[0] + k[d] + h;
-        if !(f > 0.0 && f.is_finite()) {
-            return Err(degenerate(i));
-        }
-        let v = y[i] - a[0] - a[d];
+        let Update { v, f, .. } = transient_step(
+            &t, &q, h, d, y[i], i, &mut a, &mut p, &mut k, &mut att, &mut tp,
+        )?;
         if i >= burn {
             ll -= 0.5 * (LN_2PI + f.ln() + v * v / f);
         }
         if let Some(r) = rec.as_deref_mut() {
             r.innovations[i] = v;
-            r.level[i] = a[0];
-            r.transient_records.extend_from_slice(&a);
-            r.transient_records.extend_from_slice(&p);
-        }
-        // P(t|t) = P - M M' / F with M = P Z'; then K = M / F.
-        for r in 0..m {
-            for c in 0..m {
-                p[r * m + c] -= k[r] * k[c] / f;
-            }
-        }
-        for r in 0..m {
-            k[r] /= f;
-            att[r] = a[r] + k[r] * v;
-        }
-        if let Some(r) = rec.as_deref_mut() {
             r.transient_records.extend_from_slice(&k);
             r.transient_records.push(f);
             r.transient = i + 1;
         }
-        predict(&t, &q, m, &att, &mut a, &mut p, &mut tp);
         i += 1;
         if monitor.converged(&k, &k_prev, f, f_prev) {
             converged_at = Some(i);
@@ -517,6 +565,64 @@ fn transient_level_ar1(
     Ok((k0, k1, converged))
 }
 
+/// What one step of the transient filter leaves besides the next prediction.
+pub(super) struct Update {
+    /// The innovation `v = y - Z a`.
+    pub v: f64,
+    /// Its variance `F`.
+    pub f: f64,
+    /// The filtered variance of the level, `P(t|t)[0][0]`.
+    pub level_variance: f64,
+}
+
+/// One step of the filter of the module doc from the prediction `a, p` of sample `i`: leaves
+/// the gain `K` in `k`, the update `a(t|t)` in `att` and the next prediction in `a, p`. The
+/// batch pass and the online filter (`online.rs`) both run it, so they do the same
+/// arithmetic.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) fn transient_step(
+    t: &[f64],
+    q: &[f64],
+    h: f64,
+    d: usize,
+    y: f64,
+    i: usize,
+    a: &mut [f64],
+    p: &mut [f64],
+    k: &mut [f64],
+    att: &mut [f64],
+    tp: &mut [f64],
+) -> Result<Update, AnalysisError> {
+    let m = a.len();
+    // P Z' = column 0 + column d (Z has ones there).
+    for r in 0..m {
+        k[r] = p[r * m] + p[r * m + d];
+    }
+    let f = k[0] + k[d] + h;
+    if !(f > 0.0 && f.is_finite()) {
+        return Err(degenerate(i));
+    }
+    let v = y - a[0] - a[d];
+    // P(t|t) = P - M M' / F with M = P Z'; then K = M / F.
+    for r in 0..m {
+        for c in 0..m {
+            p[r * m + c] -= k[r] * k[c] / f;
+        }
+    }
+    let level_variance = p[0];
+    for r in 0..m {
+        k[r] /= f;
+        att[r] = a[r] + k[r] * v;
+    }
+    predict(t, q, m, att, a, p, tp);
+    Ok(Update {
+        v,
+        f,
+        level_variance,
+    })
+}
+
 /// `a = T att`, `P = T P T' + Q`.
 fn predict(
     t: &[f64],
@@ -603,7 +709,7 @@ fn diffuse_step(
 }
 
 /// The steady state's `A = T (I - K Z)` and `b = T K`.
-fn steady_state(t: &[f64], k: &[f64], p: &[f64], f: f64, m: usize, d: usize) -> Steady {
+pub(super) fn steady_state(t: &[f64], k: &[f64], p: &[f64], f: f64, m: usize, d: usize) -> Steady {
     let mut a = vec![0.0; m * m];
     let mut b = vec![0.0; m];
     for r in 0..m {
@@ -618,6 +724,7 @@ fn steady_state(t: &[f64], k: &[f64], p: &[f64], f: f64, m: usize, d: usize) -> 
         b,
         p: p.to_vec(),
         f,
+        k: k.to_vec(),
     }
 }
 
@@ -775,7 +882,7 @@ pub(super) fn degenerate(i: usize) -> AnalysisError {
 }
 
 /// The convergence test of the gain (see the module doc).
-#[derive(Debug, Default)]
+#[derive(Debug, Clone, Default)]
 pub(super) struct Monitor {
     prev_change: f64,
     passes: usize,

@@ -11,18 +11,22 @@
 //! Files: `model` (the state space and its parametrisation), `filter` (the Kalman filter and
 //! the log-likelihood), `fixed_drift` (the drift-free model's likelihood by the augmented
 //! filter), `fit` (maximum likelihood with argmin, standard errors, the
-//! likelihood-ratio test), `smoother` (the smoothed drift), `summary` (the figures a
-//! physicist reports).
+//! likelihood-ratio test), `smoother` (the smoothed drift), `online` (the filtered drift,
+//! sample by sample, for a live stream), `summary` (the figures a physicist reports).
 
 pub mod filter;
 pub mod fit;
 mod fixed_drift;
 pub mod model;
+pub mod online;
 pub mod smoother;
 pub mod summary;
 
-pub use filter::{FilterSummary, Initialisation, loglik, loglik_interruptible};
+pub use filter::{
+    FilterSummary, FilteredDrift, Initialisation, filtered_drift, loglik, loglik_interruptible,
+};
 pub use fit::{Fit, FitOptions, fit};
 pub use model::{DriftKind, MAX_AR_ORDER, Params, Spec, StructuralStateSpace};
+pub use online::OnlineDriftFilter;
 pub use smoother::{Smoothed, smooth};
 pub use summary::{DriftReport, summarise};

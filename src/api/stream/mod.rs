@@ -12,12 +12,12 @@
 //! labels); [`models`] the `from_job` model lookup over the typed report.
 //!
 //! Memory: the only frames held are the `auto` warm-up frames, at most
-//! `warmup_samples + max_frame_samples` samples, with `warmup_samples` capped by
-//! [`StreamConfig::max_warmup_samples`]. WebSocket messages are capped at
+//! `N warmup_samples + max_frame_samples` samples for N channels, with `warmup_samples`
+//! capped by [`StreamConfig::max_warmup_samples`]. WebSocket messages are capped at
 //! [`StreamConfig::max_message_bytes`]; a frame above the per-stream sample limit (but under
 //! that cap) gets a `frame_too_large` error. Per stream, memory is the two running-Allan rings
-//! (8.5 MB at the default `allan_max_m = 2^17`), two frame-sized scratch buffers and the
-//! warm-up buffer while warming up.
+//! per channel (8.5 MB at the default `allan_max_m = 2^17`), two frame-sized scratch buffers
+//! (four with several channels) and the warm-up buffer while warming up.
 //!
 //! Limits: [`StreamConfig::max_streams`] streams at once (the next is closed with 1013 "try
 //! again later" after a `server_full` error); [`StreamConfig::idle_timeout`] without a
@@ -46,7 +46,10 @@ use crate::stream::protocol::MAX_ALLAN_M;
 use crate::stream::protocol::{ErrorCode, ErrorMessage, ServerMessage};
 
 pub use hub::StreamHub;
-pub use models::{JobModelFuture, JobModels, StoreJobModels, model_from_report};
+pub use models::{
+    JobDriftFuture, JobModelFuture, JobModels, StoreJobModels, drift_fit_from_report,
+    model_from_report,
+};
 use session::{End, Session};
 
 /// Limits and timings of the live streams of one server.

@@ -1,9 +1,11 @@
 //! Where `{"model": {"from_job": "<id>"}}` finds its model: [`JobModels`], and
 //! [`StoreJobModels`] over the service's store, which reads a finished job's report as the
 //! typed identification section of [`crate::analysis::pipeline::Report`] and takes its selected
-//! candidate.
+//! candidate; with `"method": "drift"`, the report's `drift` section and its fitted
+//! structural model ([`drift_fit_from_report`]).
 //!
-//! Contract: only a `done` job has a model; every refusal is a sentence shown to the client.
+//! Contract: only a `done` job has a model; only a drift-method job has a drift model; every
+//! refusal is a sentence shown to the client.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -13,17 +15,31 @@ use serde::Deserialize;
 use uuid::Uuid;
 
 use crate::analysis::ArmaModel;
+use crate::analysis::drift::Fit;
 use crate::analysis::selection::Identification;
 use crate::store::{JobStatus, Store};
 
 /// The future of a [`JobModels`] lookup.
 pub type JobModelFuture<'a> = Pin<Box<dyn Future<Output = Result<ArmaModel, String>> + Send + 'a>>;
 
+/// The future of a [`JobModels::drift_model`] lookup.
+pub type JobDriftFuture<'a> = Pin<Box<dyn Future<Output = Result<Fit, String>> + Send + 'a>>;
+
 /// Where `{"model": {"from_job": id}}` finds a finished job's selected model.
 pub trait JobModels: Send + Sync {
     /// The model selected by the finished job `job_id`, or, as `Err`, why there is none (the
     /// text is shown to the client).
     fn selected_model<'a>(&'a self, job_id: &'a str) -> JobModelFuture<'a>;
+
+    /// The structural drift model fitted by the finished drift-method job `job_id`, or, as
+    /// `Err`, why there is none. Default: none (a store of ARMA models only).
+    fn drift_model<'a>(&'a self, job_id: &'a str) -> JobDriftFuture<'a> {
+        Box::pin(async move {
+            Err(format!(
+                "job {job_id}: this server's job store holds no drift models"
+            ))
+        })
+    }
 }
 
 /// [`JobModels`] over the service's store: a finished (`done`) job's report, its selected
@@ -42,26 +58,65 @@ impl StoreJobModels {
 impl JobModels for StoreJobModels {
     fn selected_model<'a>(&'a self, job_id: &'a str) -> JobModelFuture<'a> {
         Box::pin(async move {
-            let id = Uuid::parse_str(job_id.trim())
-                .map_err(|_| "is not a job id (a UUID)".to_string())?;
-            let job = self
-                .store
-                .get_job(id)
-                .await
-                .map_err(|e| format!("the store failed: {e}"))?
-                .ok_or_else(|| "no such job".to_string())?;
-            if job.status != JobStatus::Done {
-                return Err(format!("the job is {}, not done", job.status.as_str()));
-            }
-            let report = self
-                .store
-                .get_job_result(id)
-                .await
-                .map_err(|e| format!("the store failed: {e}"))?
-                .ok_or_else(|| "the job has no report".to_string())?;
+            let report = self.done_report(job_id).await?;
             model_from_report(&report)
         })
     }
+
+    fn drift_model<'a>(&'a self, job_id: &'a str) -> JobDriftFuture<'a> {
+        Box::pin(async move {
+            let report = self.done_report(job_id).await?;
+            drift_fit_from_report(&report)
+        })
+    }
+}
+
+impl StoreJobModels {
+    /// The report of the finished job `job_id`.
+    async fn done_report(&self, job_id: &str) -> Result<String, String> {
+        let id =
+            Uuid::parse_str(job_id.trim()).map_err(|_| "is not a job id (a UUID)".to_string())?;
+        let job = self
+            .store
+            .get_job(id)
+            .await
+            .map_err(|e| format!("the store failed: {e}"))?
+            .ok_or_else(|| "no such job".to_string())?;
+        if job.status != JobStatus::Done {
+            return Err(format!("the job is {}, not done", job.status.as_str()));
+        }
+        self.store
+            .get_job_result(id)
+            .await
+            .map_err(|e| format!("the store failed: {e}"))?
+            .ok_or_else(|| "the job has no report".to_string())
+    }
+}
+
+/// The part of a report a drift stream needs.
+#[derive(Deserialize)]
+struct ReportDrift {
+    #[serde(default)]
+    drift: Option<DriftSection>,
+}
+
+#[derive(Deserialize)]
+struct DriftSection {
+    fit: Fit,
+}
+
+/// The fitted structural drift model of a pipeline report (its JSON text): the `drift`
+/// section's fit. A report without one (a Kalman-method job) is refused with a sentence that
+/// says what to use instead.
+pub fn drift_fit_from_report(report: &str) -> Result<Fit, String> {
+    let report: ReportDrift = serde_json::from_str(report)
+        .map_err(|e| format!("the job's report cannot be read: {e}"))?;
+    report.drift.map(|d| d.fit).ok_or_else(|| {
+        "the job ran compensation method \"kalman\", so its report has no drift model; \
+         use \"method\": \"kalman\" with this job, or a job run with \
+         compensation.method \"drift\""
+            .to_string()
+    })
 }
 
 /// The part of a report a stream needs (the other sections are not read).

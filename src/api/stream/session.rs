@@ -7,9 +7,14 @@
 //! back-pressured by TCP; the only frames held are the `auto` warm-up frames. The identification
 //! runs off the async runtime and stops when the stream ends.
 //!
-//! Costs: per frame, a decode, the Kalman filter and the running Allan update over its
-//! samples, an encode; memory is the corrector, two frame-sized scratch buffers and the
-//! warm-up buffer while warming up.
+//! With `"channels": N` every frame must hold whole sample groups; each channel has its own
+//! corrector (one model for all when it is given or from a job, or each channel's own from
+//! the `auto` warm-up). `"kalman": {"method": "drift"}` runs the structural drift model's
+//! online filter, its model from a drift-method job or fitted on the warm-up.
+//!
+//! Costs: per frame, a decode, the filter and the running Allan update over its samples (per
+//! channel), an encode; memory is the correctors, two frame-sized scratch buffers (four with
+//! several channels) and the warm-up buffer while warming up.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,16 +26,19 @@ use tokio::time::Instant;
 use super::hub::StreamHub;
 use super::metrics::Tally;
 use crate::analysis::ArmaModel;
-use crate::analysis::pipeline::CompensatedOutput;
+use crate::analysis::drift::{Fit, StructuralStateSpace};
+use crate::analysis::pipeline::{CompensatedOutput, CompensationMethod};
 use crate::analysis::state_space::MeasurementNoise;
 use crate::stream::StreamError;
+use crate::stream::channels::{ChannelSet, channel, check_groups};
 use crate::stream::corrector::{Codec, Corrector, CorrectorSettings, state_space};
 use crate::stream::protocol::{
-    ClientMessage, DEFAULT_WARMUP_SAMPLES, ErrorCode, ErrorMessage, MAX_ALLAN_M, ModelSource,
-    ModelSpec, ReadyMessage, ServerMessage, StartLimits, StartMessage, StreamStats, SummaryMessage,
+    CandidateSummary, ChannelModel, ChannelStats, ClientMessage, DEFAULT_WARMUP_SAMPLES,
+    DriftModelInfo, ErrorCode, ErrorMessage, MAX_ALLAN_M, ModelSource, ModelSpec, ReadyMessage,
+    ServerMessage, StartLimits, StartMessage, StreamStats, SummaryMessage,
 };
 use crate::stream::running_allan::{DEFAULT_MAX_M, RunningAllan};
-use crate::stream::warmup::{Identified, Warmup, identify};
+use crate::stream::warmup::{DriftIdentified, Identified, Warmup, identify, identify_drift};
 
 /// How a stream ended.
 pub(super) enum End {
@@ -48,10 +56,146 @@ pub(super) fn error(code: ErrorCode, message: impl Into<String>) -> End {
     End::Error(ErrorMessage::new(code, message))
 }
 
-/// The filter of a stream once its model is known.
+/// The filters of a stream once its models are known: one per channel.
 pub(super) struct Running {
-    corrector: Corrector,
+    channels: ChannelSet,
+    /// Each channel's model, in channel order.
+    models: Vec<ChannelModel>,
+    /// Whether `start` named `channels` (then `ready`, `stats` and `summary` list them).
+    multi: bool,
+}
+
+impl Running {
+    fn new(
+        correctors: Vec<Corrector>,
+        models: Vec<ChannelModel>,
+        multi: bool,
+    ) -> Result<Running, StreamError> {
+        Ok(Running {
+            channels: ChannelSet::new(correctors)?,
+            models,
+            multi,
+        })
+    }
+
+    /// The `ready` message: channel 0's model at the top, every channel's with `channels`.
+    fn ready(
+        &self,
+        start: &StartMessage,
+        source: ModelSource,
+        job_id: Option<String>,
+        warmup_samples: usize,
+        warmup_frames: usize,
+    ) -> ReadyMessage {
+        let m = &self.models[0];
+        ReadyMessage {
+            model: m.model.clone(),
+            model_name: m.model_name.clone(),
+            model_source: source,
+            job_id,
+            form: start.kalman.form,
+            q_scale: start.kalman.q_scale,
+            measurement_variance_nm2: m.measurement_variance_nm2,
+            offset_nm: m.offset_nm,
+            restore_offset: start.restore_offset,
+            output: start.kalman.output,
+            warmup_stationary: m.warmup_stationary,
+            warmup_samples,
+            warmup_frames,
+            candidates: m.candidates.clone(),
+            method: start.kalman.method,
+            drift: m.drift.clone(),
+            channels: self.multi.then(|| self.models.clone()),
+        }
+    }
+
+    /// Every channel's running statistics.
+    fn channel_stats(&self) -> Vec<ChannelStats> {
+        self.channels
+            .correctors()
+            .iter()
+            .enumerate()
+            .map(|(c, k)| {
+                let drift = k.drift_nm();
+                ChannelStats {
+                    channel: c,
+                    variance_in_nm2: k.variance_in_nm2(),
+                    variance_out_nm2: k.variance_out_nm2(),
+                    allan: k.allan(),
+                    drift_nm: drift.map(|d| d.0),
+                    drift_sd_nm: drift.map(|d| d.1),
+                }
+            })
+            .collect()
+    }
+
+    /// The `summary` message with `stats`.
+    fn summary(&self, stats: StreamStats) -> SummaryMessage {
+        let correctors = self.channels.correctors();
+        SummaryMessage {
+            stats,
+            model: Some(self.models[0].model.clone()),
+            converged_at: correctors[0].converged_at(),
+            drift: self.models[0].drift.clone(),
+            channels: self.multi.then(|| {
+                self.models
+                    .iter()
+                    .zip(correctors)
+                    .map(|(m, k)| ChannelModel {
+                        converged_at: k.converged_at(),
+                        candidates: Vec::new(),
+                        ..m.clone()
+                    })
+                    .collect()
+            }),
+        }
+    }
+}
+
+/// What the warm-up found for one channel.
+enum Found {
+    Kalman(Identified),
+    Drift(DriftIdentified),
+}
+
+/// A channel's model entry for an ARMA model with measurement variance `r`; `warmup` the
+/// `auto` warm-up's stationarity verdict and candidates.
+fn kalman_channel(
     model: ArmaModel,
+    r: f64,
+    offset_nm: f64,
+    warmup: Option<(bool, Vec<CandidateSummary>)>,
+) -> ChannelModel {
+    let (stationary, candidates) = match warmup {
+        Some((s, c)) => (Some(s), c),
+        None => (None, Vec::new()),
+    };
+    ChannelModel {
+        channel: 0,
+        model_name: model.name(),
+        model,
+        measurement_variance_nm2: r,
+        offset_nm,
+        drift: None,
+        warmup_stationary: stationary,
+        candidates,
+        converged_at: None,
+    }
+}
+
+/// A channel's model entry for a structural drift model.
+fn drift_channel(info: DriftModelInfo, offset_nm: f64) -> ChannelModel {
+    ChannelModel {
+        channel: 0,
+        model: info.bead_model(),
+        model_name: info.name(),
+        measurement_variance_nm2: info.params.sigma2_irregular,
+        offset_nm,
+        drift: Some(info),
+        warmup_stationary: None,
+        candidates: Vec::new(),
+        converged_at: None,
+    }
 }
 
 /// Where a stream is in the protocol.
@@ -77,6 +221,8 @@ pub(super) struct Session {
     phase: Phase,
     /// The frame codec (set by `start`).
     codec: Option<Codec>,
+    /// Interleaved channels per frame (set by `start`; 1 before).
+    channels: usize,
     /// When `start` arrived.
     started: Option<Instant>,
     /// Scratch: the decoded frame, nm.
@@ -95,6 +241,7 @@ impl Session {
             opened: Instant::now(),
             phase: Phase::AwaitStart,
             codec: None,
+            channels: 1,
             started: None,
             decoded: Vec::new(),
             compensated: Vec::new(),
@@ -230,21 +377,26 @@ impl Session {
                 cfg.max_allan_m
             )));
         }
+        let channels = start.channel_count();
         let warmup_bytes = match start.model {
             ModelSpec::Auto => Warmup::held_bytes(
                 // A request beyond the cap is refused below, naming the cap.
                 start
                     .warmup_samples
                     .unwrap_or(DEFAULT_WARMUP_SAMPLES)
-                    .min(cfg.max_warmup_samples),
+                    .min(cfg.max_warmup_samples)
+                    .saturating_mul(channels),
                 cfg.max_frame_samples,
             ),
             _ => 0,
         };
-        // The raw and compensated curves' rings, the warm-up, the two frame buffers.
+        // Per channel the raw and compensated curves' rings; the warm-up; the two frame
+        // buffers, and with several channels two more for the split channels.
+        let frame_buffers = if channels > 1 { 4 } else { 2 };
         let bytes = (2 * RunningAllan::ring_bytes(allan_max_m))
+            .saturating_mul(channels)
             .saturating_add(warmup_bytes)
-            .saturating_add(2 * cfg.max_frame_samples * std::mem::size_of::<f64>());
+            .saturating_add(frame_buffers * cfg.max_frame_samples * std::mem::size_of::<f64>());
         self.memory = Some(self.hub.reserve_memory(bytes).ok_or_else(|| {
             error(
                 ErrorCode::ServerFull,
@@ -272,6 +424,7 @@ impl Session {
             )));
         }
         self.codec = Some(codec);
+        self.channels = channels;
         self.started = Some(Instant::now());
         let (model, source, job_id) = match &start.model {
             ModelSpec::Auto => {
@@ -290,59 +443,92 @@ impl Session {
                         "measurement_noise value must be >= 0, got {r}"
                     )));
                 }
-                let warmup = Warmup::new(n, cfg.max_frame_samples).map_err(|e| bad(&e))?;
+                let warmup = Warmup::for_channels(n, channels, cfg.max_frame_samples)
+                    .map_err(|e| bad(&e))?;
                 self.phase = Phase::Warmup {
                     warmup,
                     start: Box::new(start),
                 };
                 return Ok(());
             }
-            ModelSpec::Explicit(m) => (m.clone(), ModelSource::Explicit, None),
+            ModelSpec::Explicit(m) => (Some(m.clone()), ModelSource::Explicit, None),
+            ModelSpec::FromJob(id) if start.kalman.method == CompensationMethod::Drift => {
+                (None, ModelSource::FromJob, Some(id.clone()))
+            }
             ModelSpec::FromJob(id) => {
                 let model = self.job_model(id).await?;
-                (model, ModelSource::FromJob, Some(id.clone()))
+                (Some(model), ModelSource::FromJob, Some(id.clone()))
             }
         };
         if start.warmup_samples.is_some() {
             return Err(bad(&"warmup_samples applies only to \"model\": \"auto\""));
         }
-        let r = match start.kalman.measurement_noise {
-            MeasurementNoise::Estimated => {
-                return Err(bad(
-                    &"measurement_noise \"estimated\" needs the warm-up samples: \
-                     use \"model\": \"auto\" or give {\"value\": <nm^2>}",
-                ));
-            }
-            other => other.resolve(&[], &model).map_err(|e| bad(&e))?,
-        };
-        let ss = state_space(&model, &start.kalman, r).map_err(|e| bad(&e))?;
+        let offset_nm = start.offset_nm.unwrap_or(0.0);
         let settings = CorrectorSettings {
             rate_hz: start.rate_hz,
-            offset_nm: start.offset_nm.unwrap_or(0.0),
+            offset_nm,
             restore_offset: start.restore_offset,
             output: start.kalman.output,
             allan_max_m,
         };
-        let corrector =
-            Corrector::new(&ss, &start.kalman.kalman_options(), settings).map_err(|e| bad(&e))?;
-        let ready = ReadyMessage {
-            model_name: model.name(),
-            model: model.clone(),
-            model_source: source,
-            job_id,
-            form: start.kalman.form,
-            q_scale: start.kalman.q_scale,
-            measurement_variance_nm2: r,
-            offset_nm: settings.offset_nm,
-            restore_offset: settings.restore_offset,
-            output: settings.output,
-            warmup_stationary: None,
-            warmup_samples: 0,
-            warmup_frames: 0,
-            candidates: Vec::new(),
+        let (corrector, model) = match model {
+            Some(model) => {
+                let r = match start.kalman.measurement_noise {
+                    MeasurementNoise::Estimated => {
+                        return Err(bad(
+                            &"measurement_noise \"estimated\" needs the warm-up samples: \
+                             use \"model\": \"auto\" or give {\"value\": <nm^2>}",
+                        ));
+                    }
+                    other => other.resolve(&[], &model).map_err(|e| bad(&e))?,
+                };
+                let ss = state_space(&model, &start.kalman, r).map_err(|e| bad(&e))?;
+                let corrector = Corrector::new(&ss, &start.kalman.kalman_options(), settings)
+                    .map_err(|e| bad(&e))?;
+                (corrector, kalman_channel(model, r, offset_nm, None))
+            }
+            None => {
+                let id = job_id.as_deref().unwrap_or_default();
+                let fit = self.job_drift_model(id).await?;
+                let info = DriftModelInfo::from_fit(&fit, start.rate_hz);
+                let ss = StructuralStateSpace::new(&info.spec(), &info.params).map_err(|e| {
+                    error(
+                        ErrorCode::UnknownJob,
+                        format!("job {id}: its drift model cannot run: {e}"),
+                    )
+                })?;
+                let corrector = Corrector::drift(&ss, settings).map_err(|e| bad(&e))?;
+                (corrector, drift_channel(info, offset_nm))
+            }
         };
-        self.phase = Phase::Running(Box::new(Running { corrector, model }));
+        let models = (0..channels)
+            .map(|c| ChannelModel {
+                channel: c,
+                ..model.clone()
+            })
+            .collect();
+        let running = Running::new(vec![corrector; channels], models, start.channels.is_some())
+            .map_err(|e| bad(&e))?;
+        let ready = running.ready(&start, source, job_id, 0, 0);
+        self.phase = Phase::Running(Box::new(running));
         self.send_json(socket, &ServerMessage::Ready(ready)).await
+    }
+
+    async fn job_drift_model(&self, id: &str) -> Result<Fit, End> {
+        let Some(jobs) = self.hub.jobs.clone() else {
+            return Err(error(
+                ErrorCode::UnknownJob,
+                "this server has no job store; from_job is not available",
+            ));
+        };
+        match tokio::time::timeout(self.hub.config.lookup_timeout, jobs.drift_model(id)).await {
+            Ok(Ok(fit)) => Ok(fit),
+            Ok(Err(why)) => Err(error(ErrorCode::UnknownJob, format!("job {id}: {why}"))),
+            Err(_) => Err(error(
+                ErrorCode::Internal,
+                format!("looking up job {id} timed out"),
+            )),
+        }
     }
 
     async fn job_model(&self, id: &str) -> Result<ArmaModel, End> {
@@ -374,6 +560,7 @@ impl Session {
         codec
             .decode(frame, &mut self.decoded)
             .map_err(frame_error)?;
+        check_groups(self.decoded.len(), self.channels).map_err(frame_error)?;
         let n = self.decoded.len() as u64;
         self.tally.frame_in(&self.hub.metrics, n);
         match &mut self.phase {
@@ -388,7 +575,7 @@ impl Session {
                 Ok(())
             }
             Phase::Running(run) => {
-                run.corrector
+                run.channels
                     .process_into(&self.decoded, &mut self.compensated)
                     .map_err(|e| error(ErrorCode::Internal, e.to_string()))?;
                 let mut bytes = Vec::new();
@@ -403,8 +590,8 @@ impl Session {
         Tally::processing(&self.hub.metrics, t0.elapsed());
     }
 
-    /// Identifies the model on the warm-up samples (off the async runtime), sends `ready`,
-    /// then the replies to every held frame in order.
+    /// Identifies the model of every channel on the warm-up samples (off the async runtime),
+    /// sends `ready`, then the replies to every held frame in order.
     async fn finish_warmup(&mut self, socket: &mut WebSocket) -> Result<(), End> {
         let Phase::Warmup { warmup, start } = std::mem::replace(&mut self.phase, Phase::AwaitStart)
         else {
@@ -412,11 +599,28 @@ impl Session {
         };
         let rate = start.rate_hz;
         let settings = start.kalman;
+        let channels = self.channels;
         // Dropped (the stream ended) before the identification finished: the pipeline stops.
         let cancel = CancelOnDrop(Arc::new(AtomicBool::new(false)));
         let flag = cancel.0.clone();
         let job = tokio::task::spawn_blocking(move || {
-            let found = identify(warmup.identification_samples(), rate, &settings, &flag);
+            let one = |x: &[f64]| match settings.method {
+                CompensationMethod::Kalman => {
+                    identify(x, rate, &settings, &flag).map(Found::Kalman)
+                }
+                CompensationMethod::Drift => identify_drift(x, &settings, &flag).map(Found::Drift),
+            };
+            let samples = warmup.identification_samples();
+            let found: Result<Vec<Found>, (usize, StreamError)> = if channels == 1 {
+                one(samples).map(|f| vec![f]).map_err(|e| (0, e))
+            } else {
+                (0..channels)
+                    .map(|c| {
+                        let x: Vec<f64> = channel(samples, channels, c).collect();
+                        one(&x).map_err(|e| (c, e))
+                    })
+                    .collect()
+            };
             (warmup, found)
         });
         let mut shutdown = self.hub.shutdown.subscribe();
@@ -426,48 +630,74 @@ impl Session {
                 return Err(error(ErrorCode::ShuttingDown, "the server is shutting down"));
             }
         };
-        let Identified {
-            model,
-            state_space: ss,
-            measurement_variance_nm2: r,
-            mean_nm,
-            stationary,
-            candidates,
-        } = found.map_err(|e| {
+        let per_channel = warmup.identification_samples().len() / channels;
+        let what = match settings.method {
+            CompensationMethod::Kalman => "identify a model",
+            CompensationMethod::Drift => "fit the drift model",
+        };
+        let found = found.map_err(|(c, e)| {
+            let on = if start.channels.is_some() {
+                format!("for channel {c} on its {per_channel}")
+            } else {
+                format!("on the {per_channel}")
+            };
             error(
                 ErrorCode::IdentificationFailed,
-                format!(
-                    "could not identify a model on the {} warm-up samples: {e}",
-                    warmup.identification_samples().len()
-                ),
+                format!("could not {what} {on} warm-up samples: {e}"),
             )
         })?;
-        let settings = CorrectorSettings {
-            rate_hz: start.rate_hz,
-            offset_nm: start.offset_nm.unwrap_or(mean_nm),
-            restore_offset: start.restore_offset,
-            output: start.kalman.output,
-            allan_max_m: start.allan_max_m.unwrap_or(DEFAULT_MAX_M),
-        };
-        let corrector = Corrector::new(&ss, &start.kalman.kalman_options(), settings)
-            .map_err(|e| error(ErrorCode::IdentificationFailed, e.to_string()))?;
-        let ready = ReadyMessage {
-            model_name: model.name(),
-            model: model.clone(),
-            model_source: ModelSource::Auto,
-            job_id: None,
-            form: start.kalman.form,
-            q_scale: start.kalman.q_scale,
-            measurement_variance_nm2: r,
-            offset_nm: settings.offset_nm,
-            restore_offset: settings.restore_offset,
-            output: settings.output,
-            warmup_stationary: Some(stationary),
-            warmup_samples: warmup.identification_samples().len(),
-            warmup_frames: warmup.held_frames(),
-            candidates,
-        };
-        self.phase = Phase::Running(Box::new(Running { corrector, model }));
+        let mut correctors = Vec::with_capacity(channels);
+        let mut models = Vec::with_capacity(channels);
+        for (c, found) in found.into_iter().enumerate() {
+            let mut settings = CorrectorSettings {
+                rate_hz: start.rate_hz,
+                offset_nm: 0.0,
+                restore_offset: start.restore_offset,
+                output: start.kalman.output,
+                allan_max_m: start.allan_max_m.unwrap_or(DEFAULT_MAX_M),
+            };
+            let failed = |e: StreamError| error(ErrorCode::IdentificationFailed, e.to_string());
+            let model = match found {
+                Found::Kalman(Identified {
+                    model,
+                    state_space: ss,
+                    measurement_variance_nm2: r,
+                    mean_nm,
+                    stationary,
+                    candidates,
+                }) => {
+                    settings.offset_nm = start.offset_nm.unwrap_or(mean_nm);
+                    correctors.push(
+                        Corrector::new(&ss, &start.kalman.kalman_options(), settings)
+                            .map_err(failed)?,
+                    );
+                    kalman_channel(model, r, settings.offset_nm, Some((stationary, candidates)))
+                }
+                Found::Drift(DriftIdentified {
+                    fit,
+                    state_space,
+                    mean_nm,
+                }) => {
+                    settings.offset_nm = start.offset_nm.unwrap_or(mean_nm);
+                    correctors.push(Corrector::drift(&state_space, settings).map_err(failed)?);
+                    drift_channel(DriftModelInfo::from_fit(&fit, rate), settings.offset_nm)
+                }
+            };
+            models.push(ChannelModel {
+                channel: c,
+                ..model
+            });
+        }
+        let running = Running::new(correctors, models, start.channels.is_some())
+            .map_err(|e| error(ErrorCode::Internal, e.to_string()))?;
+        let ready = running.ready(
+            &start,
+            ModelSource::Auto,
+            None,
+            per_channel,
+            warmup.held_frames(),
+        );
+        self.phase = Phase::Running(Box::new(running));
         self.send_json(socket, &ServerMessage::Ready(ready)).await?;
         let Some(codec) = self.codec else {
             return Ok(());
@@ -477,7 +707,7 @@ impl Session {
                 break;
             };
             let t0 = Instant::now();
-            run.corrector
+            run.channels
                 .process_into(frame, &mut self.compensated)
                 .map_err(|e| error(ErrorCode::Internal, e.to_string()))?;
             let mut bytes = Vec::new();
@@ -497,14 +727,15 @@ impl Session {
             // Stopped early: identify on what arrived, so no frame goes unanswered.
             self.finish_warmup(socket).await?;
         }
-        let (model, converged_at) = match &self.phase {
-            Phase::Running(run) => (Some(run.model.clone()), run.corrector.converged_at()),
-            _ => (None, None),
-        };
-        let summary = SummaryMessage {
-            stats: self.stats(),
-            model,
-            converged_at,
+        let summary = match &self.phase {
+            Phase::Running(run) => run.summary(self.stats()),
+            _ => SummaryMessage {
+                stats: self.stats(),
+                model: None,
+                converged_at: None,
+                drift: None,
+                channels: None,
+            },
         };
         self.send_json(socket, &ServerMessage::Summary(summary))
             .await?;
@@ -513,25 +744,33 @@ impl Session {
 
     fn stats(&self) -> StreamStats {
         let c = &self.tally;
-        let (variance_in_nm2, variance_out_nm2, allan) = match &self.phase {
-            Phase::Running(run) => (
-                run.corrector.variance_in_nm2(),
-                run.corrector.variance_out_nm2(),
-                run.corrector.allan(),
-            ),
-            _ => (None, None, Vec::new()),
-        };
-        StreamStats {
+        let mut stats = StreamStats {
             samples_in: c.samples_in,
             samples_out: c.samples_out,
             frames_in: c.frames_in,
             frames_out: c.frames_out,
             samples_held: c.samples_held,
             elapsed_s: self.started.map_or(0.0, |t| t.elapsed().as_secs_f64()),
-            variance_in_nm2,
-            variance_out_nm2,
-            allan,
+            variance_in_nm2: None,
+            variance_out_nm2: None,
+            allan: Vec::new(),
+            drift_nm: None,
+            drift_sd_nm: None,
+            channels: None,
+        };
+        if let Phase::Running(run) = &self.phase {
+            let all = run.channel_stats();
+            let first = &all[0];
+            stats.variance_in_nm2 = first.variance_in_nm2;
+            stats.variance_out_nm2 = first.variance_out_nm2;
+            stats.allan = first.allan.clone();
+            stats.drift_nm = first.drift_nm;
+            stats.drift_sd_nm = first.drift_sd_nm;
+            if run.multi {
+                stats.channels = Some(all);
+            }
         }
+        stats
     }
 
     async fn send_json(&self, socket: &mut WebSocket, msg: &ServerMessage) -> Result<(), End> {
@@ -578,7 +817,9 @@ pub(super) async fn stopped(rx: &mut watch::Receiver<bool>) {
 
 fn frame_error(e: StreamError) -> End {
     let code = match e {
-        StreamError::BadFrameLength { .. } => ErrorCode::BadFrameLength,
+        StreamError::BadFrameLength { .. } | StreamError::RaggedGroups { .. } => {
+            ErrorCode::BadFrameLength
+        }
         StreamError::FrameTooLarge { .. } => ErrorCode::FrameTooLarge,
         StreamError::NonFinite { .. } => ErrorCode::NonFiniteSample,
         _ => ErrorCode::Internal,
