@@ -7,7 +7,8 @@
 // progress, cancelling during an upload and during a job, every plot of the results page
 // drawn with data, the summary cards and the candidate table equal to the report at the
 // precision shown, the downloads and figure exports, the jobs list with a delete, the demo
-// button, the live view (at least one `stats` update over /v1/stream), that no request left
+// button, the live view (at least one `stats` update over /v1/stream; the drift method's
+// filtered drift card and plotted drift), that no request left
 // localhost and that the console stayed clean. As a lab user meets the page: at 800 and
 // 1280 px nothing leaves the window horizontally; text and focus rings have their WCAG
 // contrast (from the computed styles, page_checks.mjs); every plot has a hover readout that
@@ -1374,6 +1375,48 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       // Every live plot zooms its x-range and a double click restores the full one.
       for (const id of ['fig-live-trace', 'fig-live-var', 'fig-live-allan']) await checkZoom(id);
       await page.mouse.move(0, 0);
+
+      // The drift method: the start message asks for it, the "Filtered drift" card shows the
+      // server's last drift_nm with its sd, and the trace plot draws the filtered drift.
+      let driftStart = null;
+      let driftReady = null;
+      let driftStats = null;
+      const onDrift = (ws) => {
+        ws.on('framesent', (f) => {
+          if (typeof f.payload !== 'string') return;
+          const m = JSON.parse(f.payload);
+          if (m.type === 'start') driftStart = m;
+        });
+        ws.on('framereceived', (f) => {
+          if (typeof f.payload !== 'string') return;
+          const m = JSON.parse(f.payload);
+          if (m.type === 'ready') driftReady = m;
+          if (m.type === 'stats') driftStats = m;
+          if (m.type === 'summary') driftStats = m.stats;
+        });
+      };
+      page.on('websocket', onDrift);
+      await page.fill('#live-samples', '600000');
+      await page.selectOption('#live-method', 'drift');
+      await page.click('#live-start');
+      await page.waitForFunction(() => {
+        const v = document.querySelector('#live-cards [data-field="stats.drift_nm"]');
+        return v && v.dataset.value !== '';
+      }, null, { timeout: 120000 });
+      assert.deepEqual(driftStart.kalman, { method: 'drift' });
+      assert.equal(driftReady.method, 'drift');
+      const driftTitles = await page.$$eval('#live-cards h3', (hs) => hs.map((x) => x.textContent));
+      assert.ok(driftTitles.includes('Filtered drift'), JSON.stringify(driftTitles));
+      await page.waitForSelector('#fig-live-trace path.series[data-series="filtered drift"]', { state: 'attached', timeout: 30000 });
+      if (await page.isEnabled('#live-stop')) await page.click('#live-stop');
+      await page.waitForFunction(() => /finished|closed/.test(document.querySelector('#live-status').textContent), null, { timeout: 30000 });
+      page.off('websocket', onDrift);
+      // The card holds the last message's value (the summary's at the end).
+      await page.waitForFunction((want) => Number(document.querySelector('#live-cards [data-field="stats.drift_nm"]').dataset.value) === want,
+        driftStats.drift_nm, { timeout: 10000 });
+      const sdText = await page.textContent('#live-cards [data-field="live-drift-sd"]');
+      assert.match(sdText, /^\u00b1 \S+ nm \(1 sd\)/);
+      await page.selectOption('#live-method', 'kalman');
     });
 
     await t.test('no request left localhost and the console stayed clean', async () => {
