@@ -539,7 +539,7 @@ impl CurveParts {
                 return Err(AnalysisError::Cancelled);
             }
             let sums = fused.finish(&store, interrupt);
-            (store, sums, lag.finish(x))
+            (store, sums, lag.finish(x, interrupt))
         } else if x.len() >= PARALLEL_MIN_SAMPLES {
             let (store, identified) = std::thread::scope(|scope| {
                 let handle = scope.spawn(lag1);

@@ -38,7 +38,7 @@ use statrs::function::factorial::ln_binomial;
 
 use super::AnalysisError;
 use super::correlation::worker_count;
-use super::interrupt::Interrupt;
+use super::interrupt::{Interrupt, POLL_STRIDE};
 use super::moments::{self, BLOCK, Moments, Neumaier, accurate_sum, check_finite, lane_sum};
 
 /// Number of segments of the paper's (and the reference's) runs test.
@@ -346,6 +346,9 @@ pub struct Prepared {
 /// [`runs_test`] forms them, while the chunk just written is still in cache.
 const CHUNK: usize = 32 * BLOCK;
 
+/// Chunks of the copy between two polls of the interrupt.
+const CHUNKS_PER_POLL: usize = POLL_STRIDE.div_ceil(CHUNK);
+
 /// Moments, the demeaned copy and both runs tests of a raw record, with exactly the numbers
 /// of `moments(raw)`, `accurate_sum(raw) / n`, `raw.iter().map(|v| v - mean)` and
 /// `runs_test(&demeaned, segments, Mean | MeanSquare, alpha)` called one after the other
@@ -356,6 +359,8 @@ const CHUNK: usize = 32 * BLOCK;
 /// the mean; pass 2 writes the demeaned copy and sums each segment's values and squares
 /// from the chunk just written, the segments split between two threads (records of
 /// 2^20 samples or more on a machine with two cores). Memory: the copy (N values).
+/// `interrupt` is polled before each pass and every [`POLL_STRIDE`] samples of the second
+/// (pass 1 is one read of the record and is not split).
 pub fn prepare(
     raw: &[f64],
     segments: usize,
@@ -393,7 +398,7 @@ pub fn prepare(
                 .zip(means.iter_mut())
                 .zip(squares.iter_mut())
             {
-                (*m, *q) = copy_segment(src, dst, mean_removed_nm);
+                (*m, *q) = copy_segment(src, dst, mean_removed_nm, interrupt);
             }
         };
         let used = segment_len * segments;
@@ -419,6 +424,7 @@ pub fn prepare(
             work(&raw[..used], head, &mut means, &mut squares);
         }
     }
+    interrupt.check()?;
     let runs_mean = runs_test_from_stats(&demeaned, means, SegmentStatistic::Mean, alpha)?;
     let runs_mean_square =
         runs_test_from_stats(&demeaned, squares, SegmentStatistic::MeanSquare, alpha)?;
@@ -432,13 +438,18 @@ pub fn prepare(
 }
 
 /// Writes `src - mean` into `dst` and returns the mean and the mean square of what it wrote,
-/// summed as `accurate_sum` and `mean_square` sum a whole segment.
-fn copy_segment(src: &[f64], dst: &mut [f64], mean: f64) -> (f64, f64) {
+/// summed as `accurate_sum` and `mean_square` sum a whole segment. Polls `interrupt` every
+/// [`POLL_STRIDE`] samples and stops once it is raised, leaving meaningless values (the
+/// caller checks it).
+fn copy_segment(src: &[f64], dst: &mut [f64], mean: f64, interrupt: Interrupt) -> (f64, f64) {
     let len = src.len();
     let mut total = Neumaier::default();
     let mut lanes = [0.0f64; 8];
     let mut tail = 0.0;
-    for (s, d) in src.chunks(CHUNK).zip(dst.chunks_mut(CHUNK)) {
+    for (c, (s, d)) in src.chunks(CHUNK).zip(dst.chunks_mut(CHUNK)).enumerate() {
+        if c % CHUNKS_PER_POLL == 0 && interrupt.is_raised() {
+            break;
+        }
         for (o, v) in d.iter_mut().zip(s) {
             *o = v - mean;
         }

@@ -206,14 +206,9 @@ fn every_long_stage_polls_for_cancellation_at_the_interrupt_stride() {
         let (outcome, per_stage, _) = polls_per_stage(&trace, &options, None);
         assert_eq!(outcome, Ok(()), "{label}");
         for (stage, polls) in per_stage {
-            let least = if stage == Stage::Preprocessing {
-                2
-            } else {
-                strides
-            };
             assert!(
-                polls >= least,
-                "{label}: {polls} polls in {}, want at least {least}",
+                polls >= strides,
+                "{label}: {polls} polls in {}, want at least {strides}",
                 stage.as_str()
             );
         }

@@ -156,7 +156,8 @@ fn family(
                 let mcurve = match &modified {
                     Some(c) => c.clone(),
                     None => {
-                        let c = shared.curve(Deviation::Mdev, ms, rate_hz, kind, opts)?;
+                        let c =
+                            shared.curve(Deviation::Mdev, ms, rate_hz, kind, opts, interrupt)?;
                         modified = Some(c.clone());
                         c
                     }
@@ -170,7 +171,7 @@ fn family(
                     mcurve
                 }
             }
-            _ => shared.curve(d, ms, rate_hz, kind, opts)?,
+            _ => shared.curve(d, ms, rate_hz, kind, opts, interrupt)?,
         };
         out.push(DeviationCurve {
             deviation: d,
@@ -304,6 +305,7 @@ impl Shared {
         rate_hz: f64,
         kind: DataKind,
         opts: &AllanOptions,
+        interrupt: Interrupt,
     ) -> Result<AllanCurve, AnalysisError> {
         let np = self.store.len();
         let mut points = Vec::with_capacity(ms.len());
@@ -324,7 +326,7 @@ impl Shared {
                 }
                 _ => {
                     let inner = self.allan[self.index(m)].sum_sq;
-                    let sum = inner + totdev::reflected_sum(&self.store, m);
+                    let sum = inner + totdev::reflected_sum(&self.store, m, interrupt)?;
                     let terms = np - 2;
                     ((sum / (2.0 * terms as f64)).sqrt() / mf, terms)
                 }

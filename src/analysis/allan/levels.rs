@@ -16,9 +16,13 @@
 //! octave and decade lists); memory one chunk per level.
 
 use super::DataKind;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// Samples per chunk at the root (so no level's chunk is longer).
 pub(crate) const CHUNK: usize = 8192;
+
+/// Root chunks between two polls of the interrupt in [`Cascade::run`].
+const CHUNKS_PER_POLL: usize = POLL_STRIDE / CHUNK;
 
 /// One series of the cascade.
 #[derive(Debug, Clone)]
@@ -103,6 +107,8 @@ impl Cascade {
 
     /// Streams `x` (as `x * scale - reference`) through the cascade, calling
     /// `visitor.visit(level, first_index, values)` for every chunk of every level, in order.
+    /// Polls `interrupt` every [`POLL_STRIDE`] samples and stops once it is raised; returns
+    /// whether the whole of `x` was streamed.
     #[inline(always)]
     pub(crate) fn run<V: Visitor>(
         &mut self,
@@ -110,11 +116,16 @@ impl Cascade {
         scale: f64,
         reference: f64,
         visitor: &mut V,
-    ) {
+        interrupt: Interrupt,
+    ) -> bool {
         self.reset();
         for (c, xs) in x.chunks(CHUNK).enumerate() {
+            if c % CHUNKS_PER_POLL == 0 && interrupt.is_raised() {
+                return false;
+            }
             self.feed(c, xs, scale, reference, visitor);
         }
+        true
     }
 
     /// Starts a new stream (every level empty).
@@ -237,7 +248,7 @@ mod tests {
         for kind in [DataKind::Frequency, DataKind::Phase] {
             let mut cascade = Cascade::new(&ms, n, kind);
             let mut got = Collect(vec![Vec::new(); ms.len()]);
-            cascade.run(&x, 1.0, 0.0, &mut got);
+            assert!(cascade.run(&x, 1.0, 0.0, &mut got, Interrupt::NEVER));
             for (i, &m) in ms.iter().enumerate() {
                 let want: Vec<f64> = match kind {
                     DataKind::Frequency => x.chunks_exact(m).map(|g| g.iter().sum()).collect(),

@@ -85,7 +85,7 @@ pub(crate) fn identify_lag1(
             return vec![None; ms.len()];
         }
     }
-    stream.finish(x)
+    stream.finish(x, interrupt)
 }
 
 /// [`identify_lag1`] with the samples fed as they become available (e.g. while a phase store
@@ -176,8 +176,8 @@ impl Lag1Stream {
     }
 
     /// The exponents (see [`identify_lag1`]); `x` is the whole record, fed completely for
-    /// frequency data.
-    pub(crate) fn finish(mut self, x: &[f64]) -> Vec<Option<i32>> {
+    /// frequency data. Meaningless once `interrupt` is raised (the caller checks it).
+    pub(crate) fn finish(mut self, x: &[f64], interrupt: Interrupt) -> Vec<Option<i32>> {
         self.feed(x, x.len());
         let (scale, centre, kind) = (self.scale, self.centre, self.kind);
         let exponents = match self.single.take() {
@@ -188,14 +188,15 @@ impl Lag1Stream {
                     .filter(|&i| single[i].is_none())
                     .map(|i| self.acf_ms[i])
                     .collect();
-                let mut redone = two_pass_exponents(x, scale, centre, kind, &redo).into_iter();
+                let mut redone =
+                    two_pass_exponents(x, scale, centre, kind, &redo, interrupt).into_iter();
                 single
                     .into_iter()
                     .map(|p| p.or_else(|| redone.next()).unwrap_or(0))
                     .collect()
             }
             None if self.acf_ms.is_empty() => Vec::new(),
-            None => two_pass_exponents(x, scale, centre, kind, &self.acf_ms),
+            None => two_pass_exponents(x, scale, centre, kind, &self.acf_ms, interrupt),
         };
         let mut out = vec![None; self.n_factors];
         for (&i, p) in self.acf.iter().zip(exponents) {
@@ -274,21 +275,30 @@ fn rn_alpha(ratio: f64, m: f64) -> i32 {
 }
 
 /// `p = -round(2 delta) - 2 d` of the lag-1 algorithm for each factor in `ms`, the samples
-/// entering as `x * scale - centre`, by [`two_pass`].
+/// entering as `x * scale - centre`, by [`two_pass`]; meaningless once `interrupt` is
+/// raised (the passes stop at its next poll).
 fn two_pass_exponents(
     x: &[f64],
     scale: f64,
     centre: f64,
     kind: DataKind,
     ms: &[usize],
+    interrupt: Interrupt,
 ) -> Vec<i32> {
-    kernels::vectorised(|| two_pass(x, scale, centre, kind, ms))
+    kernels::vectorised(|| two_pass(x, scale, centre, kind, ms, interrupt))
 }
 
 /// Trend fits in a first pass, lag-1 moments of the residuals and of their first two
 /// differences in a second.
 #[inline(always)]
-fn two_pass(x: &[f64], scale: f64, centre: f64, kind: DataKind, ms: &[usize]) -> Vec<i32> {
+fn two_pass(
+    x: &[f64],
+    scale: f64,
+    centre: f64,
+    kind: DataKind,
+    ms: &[usize],
+    interrupt: Interrupt,
+) -> Vec<i32> {
     if ms.is_empty() {
         return Vec::new();
     }
@@ -302,12 +312,16 @@ fn two_pass(x: &[f64], scale: f64, centre: f64, kind: DataKind, ms: &[usize]) ->
             .map(|i| TrendFit::new(cascade.len(i), degree))
             .collect(),
     );
-    cascade.run(x, scale, centre, &mut fits);
+    if !cascade.run(x, scale, centre, &mut fits, interrupt) {
+        return vec![0; ms.len()];
+    }
     let mut lags = LagPass {
         trends: fits.0.iter().map(TrendFit::trend).collect(),
         chains: vec![LagChain::default(); cascade.count()],
     };
-    cascade.run(x, scale, centre, &mut lags);
+    if !cascade.run(x, scale, centre, &mut lags, interrupt) {
+        return vec![0; ms.len()];
+    }
     debug_assert!((0..cascade.count()).all(|i| cascade.m(i) == ms[i]));
     lags.chains.iter().map(LagChain::exponent).collect()
 }
@@ -806,19 +820,19 @@ mod tests {
         let mut single = FreqPass {
             levels: vec![FreqMoments::default(); ms.len()],
         };
-        cascade.run(x, store.scale, store.mean, &mut single);
+        cascade.run(x, store.scale, store.mean, &mut single, Interrupt::NEVER);
         let mut fits = FitPass(
             ms.iter()
                 .enumerate()
                 .map(|(i, _)| TrendFit::new(cascade.len(i), 1))
                 .collect(),
         );
-        cascade.run(x, store.scale, store.mean, &mut fits);
+        cascade.run(x, store.scale, store.mean, &mut fits, Interrupt::NEVER);
         let mut lags = LagPass {
             trends: fits.0.iter().map(TrendFit::trend).collect(),
             chains: vec![LagChain::default(); ms.len()],
         };
-        cascade.run(x, store.scale, store.mean, &mut lags);
+        cascade.run(x, store.scale, store.mean, &mut lags, Interrupt::NEVER);
         lags.chains
             .iter()
             .zip(&single.levels)
@@ -887,7 +901,7 @@ mod tests {
         let mut single = FreqPass {
             levels: vec![FreqMoments::default(); ms.len()],
         };
-        cascade.run(&x, prep.scale, prep.mean, &mut single);
+        cascade.run(&x, prep.scale, prep.mean, &mut single, Interrupt::NEVER);
         assert!(
             single
                 .levels
@@ -902,7 +916,14 @@ mod tests {
             &wanted,
             Interrupt::NEVER,
         );
-        let exact = two_pass_exponents(&x, prep.scale, prep.mean, DataKind::Frequency, &ms);
+        let exact = two_pass_exponents(
+            &x,
+            prep.scale,
+            prep.mean,
+            DataKind::Frequency,
+            &ms,
+            Interrupt::NEVER,
+        );
         let want: Vec<Option<i32>> = exact.iter().map(|p| Some((*p).clamp(-2, 2))).collect();
         assert_eq!(got, want);
     }

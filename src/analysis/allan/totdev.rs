@@ -24,10 +24,18 @@
 
 use super::hdev::to_f64;
 use super::phase::PhaseStore;
+use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// The sum of the reflected terms (`1 <= i < m` and `N-m <= i <= N-2`) of the total
 /// variance at factor `m`, in the store's integer units (module doc); needs `2m < N`.
-pub(crate) fn reflected_sum(store: &PhaseStore, m: usize) -> f64 {
+/// Polls `interrupt` every [`POLL_STRIDE`] terms (the largest factors make this a pass of
+/// the order of the record).
+pub(crate) fn reflected_sum(
+    store: &PhaseStore,
+    m: usize,
+    interrupt: Interrupt,
+) -> Result<f64, AnalysisError> {
     let n = store.len();
     debug_assert!(m >= 1 && 2 * m < n);
     let p = store.points();
@@ -36,18 +44,24 @@ pub(crate) fn reflected_sum(store: &PhaseStore, m: usize) -> f64 {
     let last = n - 1;
     let mut sum = 0.0;
     for i in 1..m {
+        if i % POLL_STRIDE == 0 {
+            interrupt.check()?;
+        }
         // x*_{i-m} = 2 x_0 - x_{m-i}.
         let t = diff(m - i, 0) + diff(i, 0) + diff(i, i + m);
         let v = to_f64(t);
         sum += v * v;
     }
     for i in (n - m).max(1)..=n.saturating_sub(2) {
+        if i % POLL_STRIDE == 0 {
+            interrupt.check()?;
+        }
         // x*_{i+m} = 2 x_{N-1} - x_{2(N-1)-i-m}.
         let t = diff(i, i - m) + diff(i, last) + diff(2 * last - i - m, last);
         let v = to_f64(t);
         sum += v * v;
     }
-    sum
+    Ok(sum)
 }
 
 /// Equivalent degrees of freedom of the total variance at factor `m` with `n_phase` phase
@@ -65,5 +79,44 @@ pub fn totdev_edf(alpha: i32, m: usize, n_phase: usize) -> f64 {
         0 => 1.50 * n / mf,
         -1 => 1.17 * n / mf - 0.22,
         _ => 0.93 * n / mf - 0.36,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::allan::DataKind;
+    use crate::analysis::allan::phase::Prepared;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// The reflected terms of a large factor are a pass of the order of the record: it polls
+    /// at the interrupt stride, gives the same sum as when never interrupted, and stops with
+    /// `Cancelled` once raised.
+    #[test]
+    fn the_reflected_sum_polls_at_the_stride_and_stops_when_raised() {
+        let n = 4 * POLL_STRIDE + 3;
+        let x: Vec<f64> = (0..n).map(|k| ((k * 7919) % 1009) as f64 - 500.0).collect();
+        let prep = Prepared::new(&x, DataKind::Frequency).unwrap();
+        let store = PhaseStore::build(&x, DataKind::Frequency, &prep, None);
+        let m = 2 * POLL_STRIDE;
+        let polls = AtomicUsize::new(0);
+        let counting = || {
+            polls.fetch_add(1, Ordering::Relaxed);
+            false
+        };
+        let counted = reflected_sum(&store, m, Interrupt::new(&counting)).unwrap();
+        assert_eq!(
+            counted.to_bits(),
+            reflected_sum(&store, m, Interrupt::NEVER)
+                .unwrap()
+                .to_bits()
+        );
+        // `2 (m - 1)` terms: at least one poll per stride of them.
+        assert!(polls.load(Ordering::Relaxed) >= 2 * (m - 1) / POLL_STRIDE - 1);
+        let raised = || true;
+        assert_eq!(
+            reflected_sum(&store, m, Interrupt::new(&raised)),
+            Err(AnalysisError::Cancelled)
+        );
     }
 }
