@@ -5,6 +5,12 @@
 //! - `results/<id>.f64`: a finished job's compensated samples in nm;
 //! - `tmp/`: uploads being received and files being written (emptied at start).
 //!
+//! Several replicas may share one directory (a network file system, with PostgreSQL as the
+//! database): [`SampleFiles::open_shared`] then leaves other replicas' files in `tmp/` alone
+//! (only files untouched for [`SHARED_STALE_AFTER`] are removed), and the start-up sweep of
+//! orphans spares files as young as that, which another replica may be about to record.
+//! Temp names carry a random part of the process, so replicas never pick the same one.
+//!
 //! A file is written to `tmp/`, fsynced, renamed into place and its directory fsynced, so a
 //! crash leaves either the whole file or none. The SHA-256 (FIPS 180-4) of its bytes is
 //! computed while writing and checked on every read; `sha256sum traces/<id>.f64` shows the same
@@ -23,6 +29,10 @@ use uuid::Uuid;
 
 /// Bytes per stored sample.
 pub const SAMPLE_BYTES: u64 = 8;
+
+/// In a shared directory, a file in `tmp/` or an unrecorded sample file this old belongs to
+/// no upload or job still in progress (an upload that pauses this long has timed out).
+pub const SHARED_STALE_AFTER: std::time::Duration = std::time::Duration::from_secs(24 * 3600);
 
 /// Size of the staging buffer for conversions.
 const BUF_BYTES: usize = 1 << 20;
@@ -59,25 +69,43 @@ pub struct Written {
 #[derive(Debug)]
 pub struct SampleFiles {
     root: PathBuf,
-    /// Makes temp names unique within the process (the process holds the directory's lock).
+    /// Makes temp names unique within the process.
     next_tmp: AtomicU64,
+    /// Makes them unique among processes sharing the directory.
+    process_tag: String,
 }
 
 impl SampleFiles {
     /// Opens (creating if needed) the file layout under `root`, emptying `tmp/`.
     pub fn open(root: &Path) -> io::Result<SampleFiles> {
+        Self::open_keeping(root, std::time::Duration::ZERO)
+    }
+
+    /// Opens a directory other replicas use too: only files in `tmp/` untouched for
+    /// [`SHARED_STALE_AFTER`] are removed.
+    pub fn open_shared(root: &Path) -> io::Result<SampleFiles> {
+        Self::open_keeping(root, SHARED_STALE_AFTER)
+    }
+
+    fn open_keeping(root: &Path, younger_than: std::time::Duration) -> io::Result<SampleFiles> {
         for dir in ["traces", "results", "tmp"] {
             fs::create_dir_all(root.join(dir))?;
         }
         for entry in fs::read_dir(root.join("tmp"))? {
             let entry = entry?;
-            if entry.file_type()?.is_file() {
-                fs::remove_file(entry.path())?;
+            if entry.file_type()?.is_file() && !is_younger(&entry, younger_than) {
+                // Another replica may have just finished with it.
+                match fs::remove_file(entry.path()) {
+                    Err(e) if e.kind() != io::ErrorKind::NotFound => return Err(e),
+                    _ => {}
+                }
             }
         }
+        let random = Uuid::new_v4().simple().to_string();
         Ok(SampleFiles {
             root: root.to_path_buf(),
             next_tmp: AtomicU64::new(0),
+            process_tag: format!("{}-{}", std::process::id(), &random[..8]),
         })
     }
 
@@ -96,7 +124,7 @@ impl SampleFiles {
         let n = self.next_tmp.fetch_add(1, Ordering::Relaxed);
         self.root
             .join("tmp")
-            .join(format!("{what}-{}-{n}", std::process::id()))
+            .join(format!("{what}-{}-{n}", self.process_tag))
     }
 
     /// Writes `samples` to `dest` atomically and durably; returns the checksum and size.
@@ -196,10 +224,25 @@ impl SampleFiles {
         traces: &std::collections::HashSet<Uuid>,
         results: &std::collections::HashSet<Uuid>,
     ) -> io::Result<usize> {
+        self.sweep_orphans_older_than(traces, results, std::time::Duration::ZERO)
+    }
+
+    /// [`SampleFiles::sweep_orphans`] sparing files modified less than `age` ago (in a
+    /// shared directory another replica may be about to record them).
+    pub fn sweep_orphans_older_than(
+        &self,
+        traces: &std::collections::HashSet<Uuid>,
+        results: &std::collections::HashSet<Uuid>,
+        age: std::time::Duration,
+    ) -> io::Result<usize> {
         let mut removed = 0;
         for (dir, keep) in [("traces", traces), ("results", results)] {
             for entry in fs::read_dir(self.root.join(dir))? {
-                let path = entry?.path();
+                let entry = entry?;
+                if is_younger(&entry, age) {
+                    continue;
+                }
+                let path = entry.path();
                 let id = path
                     .file_stem()
                     .and_then(|s| s.to_str())
@@ -212,6 +255,15 @@ impl SampleFiles {
         }
         Ok(removed)
     }
+}
+
+/// Whether a directory entry was modified less than `age` ago (never, for a zero age).
+fn is_younger(entry: &fs::DirEntry, age: std::time::Duration) -> bool {
+    !age.is_zero()
+        && entry
+            .metadata()
+            .and_then(|m| m.modified())
+            .is_ok_and(|t| t.elapsed().is_ok_and(|e| e < age))
 }
 
 /// Creates `path` (which must not exist), writes the samples, fsyncs it.

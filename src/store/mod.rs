@@ -2,8 +2,11 @@
 //!
 //! Two halves with one job each:
 //! - [`Store`], a small object-safe trait over the metadata database (traces, jobs, their
-//!   status, options, timings and result JSON). [`sqlite::SqliteStore`] is the default; a
-//!   PostgreSQL implementation can be added behind the same trait without touching the routes.
+//!   status, options, timings and result JSON). [`sqlite::SqliteStore`] is the embedded
+//!   default; [`postgres::PgStore`] is the one several replicas share (`--database-url
+//!   postgres://...`). Both apply the same logical schema (`migrations/` and its dialect copy
+//!   `migrations/postgres/`, with the same versions) and pass the same tests
+//!   ([`conformance`]).
 //! - [`files::SampleFiles`], the samples themselves as raw little-endian f64 files in the data
 //!   directory, written atomically (temp file, fsync, rename, fsync of the directory) with their
 //!   SHA-256 (FIPS 180-4) recorded in the row, and verified on every read.
@@ -14,7 +17,10 @@
 //!
 //! Costs: every call is one indexed statement (or one short transaction); lists are paged.
 
+#[cfg(test)]
+mod conformance;
 pub mod files;
+pub mod postgres;
 pub mod sqlite;
 
 use std::future::Future;
@@ -177,6 +183,51 @@ pub enum JobOutcome {
     Cancelled { reason: String },
 }
 
+/// The columns [`JobOutcome`] sets on a job row, shared by the stores' finishing statements.
+pub(crate) struct OutcomeColumns<'a> {
+    pub status: JobStatus,
+    pub kind: Option<&'a str>,
+    pub reason: Option<&'a str>,
+    pub result: Option<&'a str>,
+    pub checksum: Option<&'a str>,
+    pub summary: Option<&'a JobSummary>,
+}
+
+impl JobOutcome {
+    pub(crate) fn columns(&self) -> OutcomeColumns<'_> {
+        let none = |status| OutcomeColumns {
+            status,
+            kind: None,
+            reason: None,
+            result: None,
+            checksum: None,
+            summary: None,
+        };
+        match self {
+            JobOutcome::Done {
+                result_json,
+                summary,
+                corrected_checksum_sha256,
+            } => OutcomeColumns {
+                result: Some(result_json),
+                checksum: Some(corrected_checksum_sha256),
+                summary: Some(summary),
+                ..none(JobStatus::Done)
+            },
+            JobOutcome::Failed { kind, reason } => OutcomeColumns {
+                kind: Some(kind),
+                reason: Some(reason),
+                ..none(JobStatus::Failed)
+            },
+            JobOutcome::Cancelled { reason } => OutcomeColumns {
+                kind: Some("cancelled"),
+                reason: Some(reason),
+                ..none(JobStatus::Cancelled)
+            },
+        }
+    }
+}
+
 /// A page of a list, newest first.
 #[derive(Debug, Clone, Copy)]
 pub struct Page {
@@ -206,6 +257,30 @@ pub struct Recovery {
     pub interrupted: u64,
     /// Jobs marked failed because they were interrupted too often.
     pub abandoned: Vec<Uuid>,
+}
+
+/// One attempt at a job, as logged in `job_runs` when a worker claims it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct JobRun {
+    /// 1 for the first claim, then one more per claim.
+    pub attempt: u32,
+    /// The claiming worker's name (`None` for a single-process server's claim).
+    pub worker: Option<String>,
+    pub started_ms: i64,
+    /// When the attempt's end was recorded; `None` while it runs or if its replica died.
+    pub finished_ms: Option<i64>,
+    /// The status it was recorded with (`done`, `failed`, `cancelled`, `queued` when put
+    /// back at a shutdown).
+    pub outcome: Option<String>,
+}
+
+/// What a heartbeat learnt about a leased job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lease {
+    /// Still held, until the new end; `cancel` when a client asked to stop it.
+    Held { cancel: bool },
+    /// No longer this worker's (its lease ran out and another claimed it, or it ended).
+    Lost,
 }
 
 /// The metadata store. Every method is one short statement or transaction.
@@ -251,6 +326,58 @@ pub trait Store: Send + Sync + 'static {
     fn recover(&self, max_attempts: u32, now_ms: i64) -> StoreFuture<'_, Recovery>;
     /// Number of jobs in each status.
     fn job_counts(&self) -> StoreFuture<'_, Vec<(JobStatus, u64)>>;
+
+    /// Claims the oldest claimable job for `worker` (shared queue of several replicas): a
+    /// queued one, or a running one whose lease ended before `now_ms` (its replica died) and
+    /// that has been started fewer than `max_attempts` times. Sets it running with a lease
+    /// until `now_ms + lease_ms`, counts the attempt and logs it in `job_runs`. Atomic across
+    /// processes: two workers never get the same job.
+    fn claim_next<'a>(
+        &'a self,
+        worker: &'a str,
+        now_ms: i64,
+        lease_ms: i64,
+        max_attempts: u32,
+    ) -> StoreFuture<'a, Option<JobRecord>>;
+    /// Extends the lease of the attempt `attempt` of job `id` held by `worker` to `until_ms`.
+    fn renew_lease<'a>(
+        &'a self,
+        id: Uuid,
+        worker: &'a str,
+        attempt: u32,
+        until_ms: i64,
+    ) -> StoreFuture<'a, Lease>;
+    /// Records in the row that a client asked to stop a running job (the heartbeat of the
+    /// replica running it reads it); `true` when the job was running.
+    fn request_cancel(&self, id: Uuid) -> StoreFuture<'_, bool>;
+    /// [`Store::finish_job`] for a leased attempt: recorded only while `worker` still holds
+    /// attempt `attempt`; `false` when it no longer does (another replica took the job over).
+    fn finish_claimed_job<'a>(
+        &'a self,
+        id: Uuid,
+        worker: &'a str,
+        attempt: u32,
+        outcome: &'a JobOutcome,
+        now_ms: i64,
+    ) -> StoreFuture<'a, bool>;
+    /// [`Store::requeue_job`] for a leased attempt (a replica shutting down hands it back).
+    fn release_job<'a>(
+        &'a self,
+        id: Uuid,
+        worker: &'a str,
+        attempt: u32,
+        now_ms: i64,
+    ) -> StoreFuture<'a, ()>;
+    /// Running jobs whose lease ended before `now_ms` after `max_attempts` starts are failed
+    /// (their replicas died each time); returns their ids.
+    fn fail_expired(&self, max_attempts: u32, now_ms: i64) -> StoreFuture<'_, Vec<Uuid>>;
+    /// The logged attempts of a job, first first.
+    fn job_runs(&self, id: Uuid) -> StoreFuture<'_, Vec<JobRun>>;
+    /// Fires when another process may have queued a job (PostgreSQL LISTEN/NOTIFY); `None`
+    /// when the store has no such signal and idle workers only poll.
+    fn job_signal(&self) -> Option<std::sync::Arc<tokio::sync::Notify>> {
+        None
+    }
 
     /// A cheap round trip, for `/readyz`.
     fn ping(&self) -> StoreFuture<'_, ()>;

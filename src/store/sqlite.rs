@@ -22,13 +22,13 @@ use sqlx::sqlite::{
 use uuid::Uuid;
 
 use super::{
-    DeleteOutcome, JobOutcome, JobRecord, JobStatus, JobSummary, Page, Recovery, Store, StoreError,
-    StoreFuture, StoreResult, TraceRecord,
+    DeleteOutcome, JobOutcome, JobRecord, JobRun, JobStatus, JobSummary, Lease, Page, Recovery,
+    Store, StoreError, StoreFuture, StoreResult, TraceRecord,
 };
 
 /// The embedded migrations (`migrations/*.sql`): version and description as the file name
 /// states them (`<version>_<description>.sql`).
-fn migrations() -> Vec<Migration> {
+pub(crate) fn migrations() -> Vec<Migration> {
     [
         (
             20260101000000,
@@ -39,6 +39,11 @@ fn migrations() -> Vec<Migration> {
             20260301000000,
             "job summary",
             include_str!("../../migrations/20260301000000_job_summary.sql"),
+        ),
+        (
+            20261201000000,
+            "job lease",
+            include_str!("../../migrations/20261201000000_job_lease.sql"),
         ),
     ]
     .into_iter()
@@ -196,6 +201,73 @@ fn to_i64(v: u64) -> i64 {
     i64::try_from(v).unwrap_or(i64::MAX)
 }
 
+type Tx<'c> = sqlx::Transaction<'c, sqlx::Sqlite>;
+
+/// Logs the attempt a claim just started.
+async fn log_run(tx: &mut Tx<'_>, job: &JobRecord, worker: Option<&str>) -> StoreResult<()> {
+    sqlx::query("INSERT INTO job_runs (job_id, attempt, worker, started_ms) VALUES (?, ?, ?, ?)")
+        .bind(job.id.to_string())
+        .bind(i64::from(job.attempts))
+        .bind(worker)
+        .bind(job.started_ms.unwrap_or_default())
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}
+
+/// Closes the job's current attempt in `job_runs` with `outcome`.
+async fn close_run(tx: &mut Tx<'_>, id: Uuid, outcome: &str, now_ms: i64) -> StoreResult<()> {
+    sqlx::query(
+        "UPDATE job_runs SET finished_ms = ?1, outcome = ?2 WHERE job_id = ?3 \
+         AND attempt = (SELECT attempts FROM jobs WHERE id = ?3) AND finished_ms IS NULL",
+    )
+    .bind(now_ms)
+    .bind(outcome)
+    .bind(id.to_string())
+    .execute(&mut **tx)
+    .await?;
+    Ok(())
+}
+
+/// Writes a job's end; with `held`, only while that worker holds that attempt. `true` when
+/// the row was updated.
+async fn record_outcome(
+    tx: &mut Tx<'_>,
+    id: Uuid,
+    held: Option<(&str, u32)>,
+    outcome: &JobOutcome,
+    now_ms: i64,
+) -> StoreResult<bool> {
+    let c = outcome.columns();
+    let done = sqlx::query(
+        "UPDATE jobs SET status = ?1, finished_ms = ?2, error_kind = ?3, error = ?4, \
+         result_json = ?5, corrected_checksum_sha256 = ?6, model = ?7, variance_ratio = ?8, \
+         allan_1s_before_nm = ?9, allan_1s_after_nm = ?10, lease_until_ms = NULL \
+         WHERE id = ?11 AND (?12 IS NULL OR (status = 'running' AND worker = ?12 \
+         AND attempts = ?13))",
+    )
+    .bind(c.status.as_str())
+    .bind(now_ms)
+    .bind(c.kind)
+    .bind(c.reason)
+    .bind(c.result)
+    .bind(c.checksum)
+    .bind(c.summary.map(|m| m.model.as_str()))
+    .bind(c.summary.and_then(|m| m.variance_ratio))
+    .bind(c.summary.and_then(|m| m.allan_1s_before_nm))
+    .bind(c.summary.and_then(|m| m.allan_1s_after_nm))
+    .bind(id.to_string())
+    .bind(held.map(|(w, _)| w))
+    .bind(held.map(|(_, a)| i64::from(a)))
+    .execute(&mut **tx)
+    .await?;
+    let updated = done.rows_affected() == 1;
+    if updated {
+        close_run(tx, id, c.status.as_str(), now_ms).await?;
+    }
+    Ok(updated)
+}
+
 impl Store for SqliteStore {
     fn insert_trace<'a>(&'a self, t: &'a TraceRecord) -> StoreFuture<'a, ()> {
         Box::pin(async move {
@@ -344,6 +416,10 @@ impl Store for SqliteStore {
                         .bind(&id)
                         .execute(&mut *tx)
                         .await?;
+                    sqlx::query("DELETE FROM job_runs WHERE job_id = ?")
+                        .bind(&id)
+                        .execute(&mut *tx)
+                        .await?;
                     DeleteOutcome::Deleted
                 }
             };
@@ -406,6 +482,7 @@ impl Store for SqliteStore {
 
     fn claim_job(&self, id: Uuid, now_ms: i64) -> StoreFuture<'_, Option<JobRecord>> {
         Box::pin(async move {
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
             let row = sqlx::query(concat!(
                 "UPDATE jobs SET status = 'running', started_ms = ?, attempts = attempts + 1 \
                  WHERE id = ? AND status = 'queued' RETURNING ",
@@ -413,9 +490,14 @@ impl Store for SqliteStore {
             ))
             .bind(now_ms)
             .bind(id.to_string())
-            .fetch_optional(&self.pool)
+            .fetch_optional(&mut *tx)
             .await?;
-            row.as_ref().map(job_from_row).transpose()
+            let job = row.as_ref().map(job_from_row).transpose()?;
+            if let Some(job) = &job {
+                log_run(&mut tx, job, None).await?;
+            }
+            tx.commit().await?;
+            Ok(job)
         })
     }
 
@@ -426,54 +508,9 @@ impl Store for SqliteStore {
         now_ms: i64,
     ) -> StoreFuture<'a, ()> {
         Box::pin(async move {
-            let (status, kind, reason, result, checksum, summary) = match outcome {
-                JobOutcome::Done {
-                    result_json,
-                    summary,
-                    corrected_checksum_sha256,
-                } => (
-                    JobStatus::Done,
-                    None,
-                    None,
-                    Some(result_json.as_str()),
-                    Some(corrected_checksum_sha256.as_str()),
-                    Some(summary),
-                ),
-                JobOutcome::Failed { kind, reason } => (
-                    JobStatus::Failed,
-                    Some(kind.as_str()),
-                    Some(reason.as_str()),
-                    None,
-                    None,
-                    None,
-                ),
-                JobOutcome::Cancelled { reason } => (
-                    JobStatus::Cancelled,
-                    Some("cancelled"),
-                    Some(reason.as_str()),
-                    None,
-                    None,
-                    None,
-                ),
-            };
-            sqlx::query(
-                "UPDATE jobs SET status = ?, finished_ms = ?, error_kind = ?, error = ?, \
-                 result_json = ?, corrected_checksum_sha256 = ?, model = ?, variance_ratio = ?, \
-                 allan_1s_before_nm = ?, allan_1s_after_nm = ? WHERE id = ?",
-            )
-            .bind(status.as_str())
-            .bind(now_ms)
-            .bind(kind)
-            .bind(reason)
-            .bind(result)
-            .bind(checksum)
-            .bind(summary.map(|m| m.model.as_str()))
-            .bind(summary.and_then(|m| m.variance_ratio))
-            .bind(summary.and_then(|m| m.allan_1s_before_nm))
-            .bind(summary.and_then(|m| m.allan_1s_after_nm))
-            .bind(id.to_string())
-            .execute(&self.pool)
-            .await?;
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+            record_outcome(&mut tx, id, None, outcome, now_ms).await?;
+            tx.commit().await?;
             Ok(())
         })
     }
@@ -495,13 +532,16 @@ impl Store for SqliteStore {
 
     fn requeue_job(&self, id: Uuid) -> StoreFuture<'_, ()> {
         Box::pin(async move {
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+            close_run(&mut tx, id, "queued", super::now_ms()).await?;
             sqlx::query(
-                "UPDATE jobs SET status = 'queued', started_ms = NULL \
-                 WHERE id = ? AND status = 'running'",
+                "UPDATE jobs SET status = 'queued', started_ms = NULL, worker = NULL, \
+                 lease_until_ms = NULL WHERE id = ? AND status = 'running'",
             )
             .bind(id.to_string())
-            .execute(&self.pool)
+            .execute(&mut *tx)
             .await?;
+            tx.commit().await?;
             Ok(())
         })
     }
@@ -558,6 +598,162 @@ impl Store for SqliteStore {
                 }
             }
             Ok(counts)
+        })
+    }
+
+    fn claim_next<'a>(
+        &'a self,
+        worker: &'a str,
+        now_ms: i64,
+        lease_ms: i64,
+        max_attempts: u32,
+    ) -> StoreFuture<'a, Option<JobRecord>> {
+        Box::pin(async move {
+            // One writer at a time (IMMEDIATE): the pick and the update cannot interleave
+            // with another claim.
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+            let row = sqlx::query(concat!(
+                "UPDATE jobs SET status = 'running', started_ms = ?1, attempts = attempts + 1, \
+                 worker = ?2, lease_until_ms = ?1 + ?3 \
+                 WHERE id = (SELECT id FROM jobs WHERE status = 'queued' \
+                   OR (status = 'running' AND lease_until_ms < ?1 AND attempts < ?4) \
+                   ORDER BY id LIMIT 1) RETURNING ",
+                job_columns!()
+            ))
+            .bind(now_ms)
+            .bind(worker)
+            .bind(lease_ms)
+            .bind(i64::from(max_attempts))
+            .fetch_optional(&mut *tx)
+            .await?;
+            let job = row.as_ref().map(job_from_row).transpose()?;
+            if let Some(job) = &job {
+                log_run(&mut tx, job, Some(worker)).await?;
+            }
+            tx.commit().await?;
+            Ok(job)
+        })
+    }
+
+    fn renew_lease<'a>(
+        &'a self,
+        id: Uuid,
+        worker: &'a str,
+        attempt: u32,
+        until_ms: i64,
+    ) -> StoreFuture<'a, Lease> {
+        Box::pin(async move {
+            let cancel: Option<bool> = sqlx::query_scalar(
+                "UPDATE jobs SET lease_until_ms = ? WHERE id = ? AND status = 'running' \
+                 AND worker = ? AND attempts = ? RETURNING cancel_requested",
+            )
+            .bind(until_ms)
+            .bind(id.to_string())
+            .bind(worker)
+            .bind(i64::from(attempt))
+            .fetch_optional(&self.pool)
+            .await?;
+            Ok(match cancel {
+                Some(cancel) => Lease::Held { cancel },
+                None => Lease::Lost,
+            })
+        })
+    }
+
+    fn request_cancel(&self, id: Uuid) -> StoreFuture<'_, bool> {
+        Box::pin(async move {
+            let done = sqlx::query(
+                "UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status = 'running'",
+            )
+            .bind(id.to_string())
+            .execute(&self.pool)
+            .await?;
+            Ok(done.rows_affected() == 1)
+        })
+    }
+
+    fn finish_claimed_job<'a>(
+        &'a self,
+        id: Uuid,
+        worker: &'a str,
+        attempt: u32,
+        outcome: &'a JobOutcome,
+        now_ms: i64,
+    ) -> StoreFuture<'a, bool> {
+        Box::pin(async move {
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+            let held =
+                record_outcome(&mut tx, id, Some((worker, attempt)), outcome, now_ms).await?;
+            tx.commit().await?;
+            Ok(held)
+        })
+    }
+
+    fn release_job<'a>(
+        &'a self,
+        id: Uuid,
+        worker: &'a str,
+        attempt: u32,
+        now_ms: i64,
+    ) -> StoreFuture<'a, ()> {
+        Box::pin(async move {
+            let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+            let released = sqlx::query(
+                "UPDATE jobs SET status = 'queued', started_ms = NULL, worker = NULL, \
+                 lease_until_ms = NULL WHERE id = ? AND status = 'running' AND worker = ? \
+                 AND attempts = ?",
+            )
+            .bind(id.to_string())
+            .bind(worker)
+            .bind(i64::from(attempt))
+            .execute(&mut *tx)
+            .await?;
+            if released.rows_affected() == 1 {
+                close_run(&mut tx, id, "queued", now_ms).await?;
+            }
+            tx.commit().await?;
+            Ok(())
+        })
+    }
+
+    fn fail_expired(&self, max_attempts: u32, now_ms: i64) -> StoreFuture<'_, Vec<Uuid>> {
+        Box::pin(async move {
+            let rows = sqlx::query(
+                "UPDATE jobs SET status = 'failed', finished_ms = ?1, error_kind = 'interrupted', \
+                 error = 'the replica running this job stopped answering, ' || attempts || \
+                 ' times; not retried again', lease_until_ms = NULL \
+                 WHERE status = 'running' AND lease_until_ms < ?1 AND attempts >= ?2 RETURNING id",
+            )
+            .bind(now_ms)
+            .bind(i64::from(max_attempts))
+            .fetch_all(&self.pool)
+            .await?;
+            rows.iter().map(|r| uuid_col(r, "id")).collect()
+        })
+    }
+
+    fn job_runs(&self, id: Uuid) -> StoreFuture<'_, Vec<JobRun>> {
+        Box::pin(async move {
+            let rows = sqlx::query(
+                "SELECT attempt, worker, started_ms, finished_ms, outcome FROM job_runs \
+                 WHERE job_id = ? ORDER BY attempt",
+            )
+            .bind(id.to_string())
+            .fetch_all(&self.pool)
+            .await?;
+            rows.iter()
+                .map(|r| {
+                    let attempt: i64 = r.try_get("attempt")?;
+                    Ok(JobRun {
+                        attempt: u32::try_from(attempt)
+                            .map_err(|_| StoreError::Corrupt(format!("attempt {attempt}")))?,
+                        worker: r.try_get("worker")?,
+                        started_ms: r.try_get("started_ms")?,
+                        finished_ms: r.try_get("finished_ms")?,
+                        outcome: r.try_get("outcome")?,
+                    })
+                })
+                .collect()
         })
     }
 
