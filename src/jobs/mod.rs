@@ -13,6 +13,17 @@
 //! `max_attempts` times is failed with that reason instead of looping forever. On a graceful
 //! shutdown running jobs get a grace period, then are cancelled and put back to `queued`.
 //!
+//! Several replicas ([`JobManager::new_shared`], over PostgreSQL): there is no in-memory
+//! queue; the database is the queue. Idle workers claim the oldest claimable row
+//! ([`Store::claim_next`], `FOR UPDATE SKIP LOCKED`) under a lease, woken by a local
+//! submission, by the store's notification (LISTEN/NOTIFY) or by their poll interval. While a
+//! job runs, a heartbeat renews its lease every third of it and reads the row's cancel
+//! request, so a cancel sent to any replica reaches the one running it. A replica that dies
+//! stops renewing; once the lease has run out another replica claims the job (a new attempt),
+//! and the dead attempt could no longer record anything ([`Store::finish_claimed_job`] is
+//! fenced by worker and attempt). There is no start-up recovery in this mode: other replicas'
+//! running jobs are alive, and dead ones are found by their leases.
+//!
 //! Costs: one blocking thread per running job (at most `workers`), the trace and its
 //! compensated copy in memory while it runs (16 bytes per sample) plus what the pipeline needs.
 
@@ -26,7 +37,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use tokio::sync::{oneshot, watch};
+use tokio::sync::{Notify, oneshot, watch};
 use tokio::task::JoinHandle;
 use utoipa::ToSchema;
 use uuid::Uuid;
@@ -35,7 +46,8 @@ use crate::analysis::AnalysisError;
 use crate::analysis::pipeline::{self, Control, Options, Stage};
 use crate::store::files::{FileError, SampleFiles};
 use crate::store::{
-    JobOutcome, JobRecord, JobStatus, JobSummary, Recovery, Store, StoreError, TraceRecord, now_ms,
+    JobOutcome, JobRecord, JobStatus, JobSummary, Lease, Recovery, Store, StoreError, TraceRecord,
+    now_ms,
 };
 use crate::trace::{Source, Trace};
 
@@ -52,6 +64,34 @@ pub struct JobConfig {
     pub job_timeout: Duration,
     /// A job interrupted by this many crashes is failed instead of retried.
     pub max_attempts: u32,
+}
+
+/// How replicas share their jobs through the database ([`JobManager::new_shared`]).
+#[derive(Debug, Clone)]
+pub struct SharedQueue {
+    /// This process's name in the rows it claims (unique among the replicas).
+    pub worker: String,
+    /// How long a claim holds without a heartbeat; a dead replica's job is taken over after
+    /// it.
+    pub lease: Duration,
+    /// How often an idle worker looks for jobs when nothing woke it.
+    pub poll: Duration,
+}
+
+impl SharedQueue {
+    /// A worker name that names the host and the process: `host/pid/random`.
+    pub fn worker_name() -> String {
+        let mut buf = [0u8; 256];
+        // SAFETY: gethostname writes at most buf.len() bytes into buf.
+        let host = if unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0 {
+            let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+            String::from_utf8_lossy(&buf[..end]).into_owned()
+        } else {
+            "unknown-host".into()
+        };
+        let random = Uuid::new_v4().simple().to_string();
+        format!("{host}/{}/{}", std::process::id(), &random[..8])
+    }
 }
 
 /// Why a submission was refused.
@@ -107,6 +147,8 @@ pub struct JobStats {
 const CANCEL_NONE: u8 = 0;
 const CANCEL_USER: u8 = 1;
 const CANCEL_SHUTDOWN: u8 = 2;
+/// The lease was lost to another replica: stop, record nothing.
+const CANCEL_LEASE_LOST: u8 = 3;
 
 const NO_STAGE: u8 = u8::MAX;
 const STAGES: [Stage; 4] = [
@@ -158,6 +200,8 @@ enum RunEnd {
     Record(JobOutcome),
     /// Stopped by the shutdown: back to queued.
     Requeue,
+    /// Another replica took the job over (shared queue): nothing to record.
+    Abandon,
 }
 
 /// The job system: queue, workers, and the bookkeeping of running jobs.
@@ -175,6 +219,10 @@ pub struct JobManager {
     /// `true` once the shutdown started: workers take no new job.
     stopping: watch::Sender<bool>,
     workers: Mutex<Vec<JoinHandle<()>>>,
+    /// Set when the database is the queue (several replicas).
+    shared: Option<SharedQueue>,
+    /// Wakes an idle shared-queue worker after a submission to this replica.
+    submitted: Notify,
     /// Counters for `/metrics`.
     pub stats: JobStats,
 }
@@ -188,6 +236,26 @@ impl JobManager {
     /// A job system over `store` and `files`; call [`recover`](Self::recover) and
     /// [`start`](Self::start) next.
     pub fn new(store: Arc<dyn Store>, files: Arc<SampleFiles>, config: JobConfig) -> Arc<Self> {
+        Self::build(store, files, config, None)
+    }
+
+    /// A job system whose queue is the database shared with other replicas; call
+    /// [`start`](Self::start) next (no recovery: see the module doc).
+    pub fn new_shared(
+        store: Arc<dyn Store>,
+        files: Arc<SampleFiles>,
+        config: JobConfig,
+        shared: SharedQueue,
+    ) -> Arc<Self> {
+        Self::build(store, files, config, Some(shared))
+    }
+
+    fn build(
+        store: Arc<dyn Store>,
+        files: Arc<SampleFiles>,
+        config: JobConfig,
+        shared: Option<SharedQueue>,
+    ) -> Arc<Self> {
         Arc::new(JobManager {
             store,
             files,
@@ -198,6 +266,8 @@ impl JobManager {
             submit_lock: tokio::sync::Mutex::new(()),
             stopping: watch::channel(false).0,
             workers: Mutex::new(Vec::new()),
+            shared,
+            submitted: Notify::new(),
             stats: JobStats::default(),
         })
     }
@@ -220,7 +290,10 @@ impl JobManager {
         for _ in 0..self.config.workers.max(1) {
             let this = self.clone();
             let stopping = self.stopping.subscribe();
-            workers.push(tokio::spawn(this.worker_loop(stopping)));
+            workers.push(match self.shared.clone() {
+                Some(shared) => tokio::spawn(this.shared_worker_loop(shared, stopping)),
+                None => tokio::spawn(this.worker_loop(stopping)),
+            });
         }
     }
 
@@ -254,10 +327,19 @@ impl JobManager {
         lock(&self.active).get(&id).and_then(|a| a.progress())
     }
 
+    /// The shared queue's settings, when the database is the queue.
+    pub fn shared(&self) -> Option<&SharedQueue> {
+        self.shared.as_ref()
+    }
+
     /// A hint for `Retry-After` when the queue is full: the queue's expected drain time.
     pub fn retry_after_s(&self) -> u64 {
+        self.retry_after_for(self.queue.len() as u64)
+    }
+
+    fn retry_after_for(&self, queued: u64) -> u64 {
         let mean_ms = self.stats.mean_run_ms.load(Ordering::Relaxed).max(100);
-        let waiting = self.queue.len() as u64 + 1;
+        let waiting = queued + 1;
         let s = (mean_ms * waiting).div_ceil(1000 * self.config.workers.max(1) as u64);
         s.clamp(1, 300)
     }
@@ -272,7 +354,21 @@ impl JobManager {
             return Err(SubmitError::ShuttingDown);
         }
         let _guard = self.submit_lock.lock().await;
-        if self.queue.len() >= self.queue.capacity() {
+        if self.shared.is_some() {
+            // The bound is on the jobs queued in the database, by every replica together
+            // (checked, not reserved: replicas submitting at once may pass it by a few).
+            let counts = self.store.job_counts().await.map_err(SubmitError::Store)?;
+            let queued = counts
+                .iter()
+                .find(|(s, _)| *s == JobStatus::Queued)
+                .map_or(0, |&(_, n)| n);
+            if queued >= self.queue.capacity() as u64 {
+                return Err(SubmitError::QueueFull {
+                    capacity: self.queue.capacity(),
+                    retry_after_s: self.retry_after_for(queued),
+                });
+            }
+        } else if self.queue.len() >= self.queue.capacity() {
             return Err(SubmitError::QueueFull {
                 capacity: self.queue.capacity(),
                 retry_after_s: self.retry_after_s(),
@@ -303,6 +399,10 @@ impl JobManager {
             .map_err(SubmitError::Store)?
         {
             return Err(SubmitError::TraceNotFound);
+        }
+        if self.shared.is_some() {
+            self.submitted.notify_one();
+            return Ok(job);
         }
         // Only submitters push, under this lock, after the length check: this cannot fail.
         // Should it ever, the committed row is picked up at the next start.
@@ -342,6 +442,10 @@ impl JobManager {
             let job = self.store.get_job(id).await?.unwrap_or(job);
             return Ok(CancelOutcome::Cancelled(job));
         }
+        if self.shared.is_some() {
+            // Another replica may run it: its heartbeat reads this.
+            self.store.request_cancel(id).await?;
+        }
         let job = self.store.get_job(id).await?.unwrap_or(job);
         Ok(if job.status.is_active() {
             CancelOutcome::Requested(job)
@@ -362,9 +466,12 @@ impl JobManager {
                 Some(_) => {}
             }
             let mut stopping = self.stopping.subscribe();
+            // Another replica's worker does not notify this one: look again every poll.
+            let poll = self.shared.as_ref().map_or(Duration::MAX, |s| s.poll);
             tokio::select! {
                 r = rx => if r.is_err() { return Ok(None) },
                 _ = stopping.wait_for(|s| *s) => return Ok(None),
+                _ = tokio::time::sleep(poll) => {}
             }
         }
     }
@@ -414,6 +521,95 @@ impl JobManager {
         }
     }
 
+    /// Claims jobs from the database until the shutdown; sleeps until woken or the poll
+    /// interval has passed when there is none.
+    async fn shared_worker_loop(
+        self: Arc<Self>,
+        shared: SharedQueue,
+        mut stopping: watch::Receiver<bool>,
+    ) {
+        // A store without notifications gets a signal nobody fires: workers then poll.
+        let remote = self.store.job_signal().unwrap_or_default();
+        let lease_ms = i64::try_from(shared.lease.as_millis()).unwrap_or(i64::MAX);
+        loop {
+            if *stopping.borrow() {
+                break;
+            }
+            // Interest first, then the look: a wake-up in between is not lost.
+            let woken_remote = remote.notified();
+            let woken_local = self.submitted.notified();
+            tokio::pin!(woken_remote, woken_local);
+            woken_remote.as_mut().enable();
+            woken_local.as_mut().enable();
+            let claimed = self
+                .store
+                .claim_next(&shared.worker, now_ms(), lease_ms, self.config.max_attempts)
+                .await;
+            match claimed {
+                Ok(Some(job)) => {
+                    let active = Arc::new(ActiveJob::new());
+                    lock(&self.active).insert(job.id, active.clone());
+                    self.run_claimed(job, active).await;
+                    continue;
+                }
+                Ok(None) => match self
+                    .store
+                    .fail_expired(self.config.max_attempts, now_ms())
+                    .await
+                {
+                    Ok(failed) => {
+                        for id in failed {
+                            tracing::warn!(job = %id, "job failed: its replicas died too often");
+                            self.stats.finished_failed.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    Err(e) => tracing::warn!(error = %e, "cannot fail expired jobs"),
+                },
+                Err(e) => tracing::error!(error = %e, "cannot claim a job; retrying"),
+            }
+            tokio::select! {
+                biased;
+                _ = stopping.wait_for(|s| *s) => break,
+                () = &mut woken_local => {}
+                () = &mut woken_remote => {}
+                () = tokio::time::sleep(shared.poll) => {}
+            }
+        }
+    }
+
+    /// Renews the lease of a shared-queue job until the run ends, and passes a cancel
+    /// request or the loss of the lease on to the run.
+    async fn heartbeat(&self, shared: &SharedQueue, job: &JobRecord, active: &ActiveJob) {
+        let every = shared.lease / 3;
+        let lease_ms = i64::try_from(shared.lease.as_millis()).unwrap_or(i64::MAX);
+        loop {
+            tokio::time::sleep(every).await;
+            match self
+                .store
+                .renew_lease(job.id, &shared.worker, job.attempts, now_ms() + lease_ms)
+                .await
+            {
+                Ok(Lease::Held { cancel: false }) => {}
+                Ok(Lease::Held { cancel: true }) => {
+                    let _ = active.cancel.compare_exchange(
+                        CANCEL_NONE,
+                        CANCEL_USER,
+                        Ordering::Relaxed,
+                        Ordering::Relaxed,
+                    );
+                }
+                Ok(Lease::Lost) => {
+                    tracing::warn!(job = %job.id, "lease lost to another replica; stopping");
+                    active.cancel.store(CANCEL_LEASE_LOST, Ordering::Relaxed);
+                    return;
+                }
+                // A database hiccup: keep running; if the lease runs out meanwhile, the next
+                // renewal says so (or the fenced finish refuses).
+                Err(e) => tracing::warn!(job = %job.id, error = %e, "cannot renew the lease"),
+            }
+        }
+    }
+
     async fn run_job(&self, id: Uuid) {
         let active = Arc::new(ActiveJob::new());
         lock(&self.active).insert(id, active.clone());
@@ -432,9 +628,27 @@ impl JobManager {
                 return;
             }
         };
+        self.run_claimed(job, active).await;
+    }
+
+    /// Runs a claimed job and records how it ended.
+    async fn run_claimed(&self, job: JobRecord, active: Arc<ActiveJob>) {
+        let id = job.id;
         let started = Instant::now();
         tracing::info!(job = %id, trace = %job.trace_id, attempt = job.attempts, "job started");
-        let end = self.execute(&job, active).await;
+        let end = match &self.shared {
+            Some(shared) => {
+                let run = self.execute(&job, active.clone());
+                tokio::pin!(run);
+                tokio::select! {
+                    end = &mut run => end,
+                    // The heartbeat only returns once the lease is lost; the run then stops
+                    // at its next poll.
+                    () = self.heartbeat(shared, &job, &active) => run.await,
+                }
+            }
+            None => self.execute(&job, active).await,
+        };
         let elapsed_ms = started.elapsed().as_millis() as u64;
         // Counters first: a client that sees the row say `done` must also see them in
         // /metrics.
@@ -457,10 +671,26 @@ impl JobManager {
                 tracing::info!(job = %id, ms = elapsed_ms, "job cancelled");
             }
             RunEnd::Requeue => tracing::info!(job = %id, "job interrupted by shutdown, requeued"),
+            RunEnd::Abandon => tracing::info!(job = %id, "job left to the replica that took it"),
         }
-        let recorded = match &end {
-            RunEnd::Record(outcome) => self.store.finish_job(id, outcome, now_ms()).await,
-            RunEnd::Requeue => self.store.requeue_job(id).await,
+        let recorded = match (&end, &self.shared) {
+            (RunEnd::Record(outcome), None) => self.store.finish_job(id, outcome, now_ms()).await,
+            (RunEnd::Requeue, None) => self.store.requeue_job(id).await,
+            (RunEnd::Record(outcome), Some(shared)) => self
+                .store
+                .finish_claimed_job(id, &shared.worker, job.attempts, outcome, now_ms())
+                .await
+                .map(|held| {
+                    if !held {
+                        tracing::warn!(job = %id, "finished after another replica took the job over; its result stands");
+                    }
+                }),
+            (RunEnd::Requeue, Some(shared)) => {
+                self.store
+                    .release_job(id, &shared.worker, job.attempts, now_ms())
+                    .await
+            }
+            (RunEnd::Abandon, _) => Ok(()),
         };
         lock(&self.active).remove(&id);
         if let Err(e) = recorded {
@@ -523,6 +753,7 @@ impl JobManager {
                         reason: "cancelled on request while running".into(),
                     }),
                     CANCEL_SHUTDOWN => RunEnd::Requeue,
+                    CANCEL_LEASE_LOST => RunEnd::Abandon,
                     _ => failed(
                         "time-limit",
                         format!(
