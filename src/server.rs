@@ -6,6 +6,12 @@
 //! database (migrations); remove orphan sample files; queue again the jobs a previous process
 //! left queued or running; start the workers; bind.
 //!
+//! With a PostgreSQL [`Config::database_url`] the process is one of several replicas: the data
+//! directory's lock is taken shared (replicas together, never beside a single-process server,
+//! which takes it exclusively), `tmp/` and the orphan sweep spare young files (other replicas'
+//! work in progress), there is no start-up recovery, and the database is the job queue
+//! ([`JobManager::new_shared`]: leases, heartbeats, LISTEN/NOTIFY).
+//!
 //! Connections (hyper's HTTP/1.1 server, driven here): a client has [`Config::header_timeout`]
 //! to send a request's header, on a new connection and between the requests of a kept-alive
 //! one, so half-sent headers and idle connections are closed; at most
@@ -36,8 +42,9 @@ use tokio::task::JoinHandle;
 
 use crate::api::stream::{StoreJobModels, StreamConfig, StreamHub};
 use crate::api::{self, Access, AppState, Auth, Limits, Shutdown};
-use crate::jobs::{JobConfig, JobManager};
-use crate::store::files::SampleFiles;
+use crate::jobs::{JobConfig, JobManager, SharedQueue};
+use crate::store::files::{SHARED_STALE_AFTER, SampleFiles};
+use crate::store::postgres::PgStore;
 use crate::store::sqlite::SqliteStore;
 use crate::store::{Store, StoreError};
 
@@ -73,6 +80,13 @@ pub struct Config {
     pub header_timeout: Duration,
     /// Connections open at once, at most.
     pub max_connections: usize,
+    /// A PostgreSQL URL (`postgres://...`): the database several replicas share, instead of
+    /// `driftlab.sqlite` in the data directory.
+    pub database_url: Option<String>,
+    /// With a database URL: how long a job's claim holds without a heartbeat.
+    pub job_lease: Duration,
+    /// With a database URL: how often idle workers look for jobs.
+    pub job_poll: Duration,
 }
 
 impl Default for Config {
@@ -96,6 +110,9 @@ impl Default for Config {
             stream: StreamConfig::default(),
             header_timeout: Duration::from_secs(10),
             max_connections: default_max_connections(),
+            database_url: None,
+            job_lease: Duration::from_secs(30),
+            job_poll: Duration::from_secs(1),
         }
     }
 }
@@ -145,6 +162,12 @@ pub enum ServerError {
     },
     #[error("data directory {0} is in use by another driftlab server (its driftlab.lock is held)")]
     Locked(PathBuf),
+    #[error(
+        "data directory {0} is in use by a driftlab server without --database-url (its \
+         driftlab.lock is held exclusively); replicas need PostgreSQL and a directory of their \
+         own"
+    )]
+    LockedBySingle(PathBuf),
     #[error("store: {0}")]
     Store(#[from] StoreError),
     #[error("cannot listen on {addr}: {source}")]
@@ -213,7 +236,42 @@ pub fn check(config: &Config) -> Result<(), ServerError> {
     if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
         return Err(ServerError::Config(format!("{name} must be positive")));
     }
+    if let Some(url) = &config.database_url
+        && !is_postgres_url(url)
+    {
+        return Err(ServerError::Config(format!(
+            "--database-url must be a postgres:// or postgresql:// URL, got '{}' (without it \
+             the embedded SQLite database in the data directory is used)",
+            redact_url(url)
+        )));
+    }
+    if config.job_lease < Duration::from_millis(300) || config.job_poll.is_zero() {
+        return Err(ServerError::Config(
+            "--job-lease-s must be at least 0.3 and --job-poll-s positive".into(),
+        ));
+    }
     Ok(())
+}
+
+/// Whether `url` names a PostgreSQL database.
+pub fn is_postgres_url(url: &str) -> bool {
+    let lower = url.trim().to_ascii_lowercase();
+    lower.starts_with("postgres://") || lower.starts_with("postgresql://")
+}
+
+/// `url` with any password replaced by `***` (for logs and messages).
+pub fn redact_url(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_string();
+    };
+    let (authority, tail) = rest.split_at(rest.find('/').unwrap_or(rest.len()));
+    match authority.rsplit_once('@') {
+        Some((userinfo, host)) => match userinfo.split_once(':') {
+            Some((user, _)) => format!("{scheme}://{user}:***@{host}{tail}"),
+            None => url.to_string(),
+        },
+        None => url.to_string(),
+    }
 }
 
 /// A started server.
@@ -254,38 +312,77 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
     };
     std::fs::create_dir_all(&dir).map_err(dir_err)?;
     let lock = File::create(dir.join("driftlab.lock")).map_err(dir_err)?;
-    if lock.try_lock().is_err() {
+    let replica = config.database_url.is_some();
+    if replica {
+        if lock.try_lock_shared().is_err() {
+            return Err(ServerError::LockedBySingle(dir));
+        }
+    } else if lock.try_lock().is_err() {
         return Err(ServerError::Locked(dir));
     }
-    let files = Arc::new(SampleFiles::open(&dir).map_err(dir_err)?);
-    let store: Arc<dyn Store> = Arc::new(SqliteStore::open(&dir.join("driftlab.sqlite")).await?);
+    let files = Arc::new(
+        if replica {
+            SampleFiles::open_shared(&dir)
+        } else {
+            SampleFiles::open(&dir)
+        }
+        .map_err(dir_err)?,
+    );
+    let store: Arc<dyn Store> = match &config.database_url {
+        Some(url) => {
+            // Workers, heartbeats and requests share the pool; a few more than the workers
+            // keep the API answering while every worker is busy.
+            let connections = u32::try_from(config.workers)
+                .unwrap_or(u32::MAX)
+                .saturating_add(8);
+            let store = PgStore::connect(url, connections).await?;
+            tracing::info!(database = %redact_url(url), "PostgreSQL store");
+            Arc::new(store)
+        }
+        None => Arc::new(SqliteStore::open(&dir.join("driftlab.sqlite")).await?),
+    };
 
     let traces: HashSet<_> = store.trace_ids().await?.into_iter().collect();
     let results: HashSet<_> = store.result_ids().await?.into_iter().collect();
-    let swept = files.sweep_orphans(&traces, &results).map_err(dir_err)?;
+    let spare = if replica {
+        SHARED_STALE_AFTER
+    } else {
+        Duration::ZERO
+    };
+    let swept = files
+        .sweep_orphans_older_than(&traces, &results, spare)
+        .map_err(dir_err)?;
     if swept > 0 {
         tracing::info!(files = swept, "removed sample files never acknowledged");
     }
 
-    let jobs = JobManager::new(
-        store.clone(),
-        files.clone(),
-        JobConfig {
-            workers: config.workers,
-            queue_capacity: config.queue_capacity,
-            job_timeout: config.job_timeout,
-            max_attempts: config.max_job_attempts,
-        },
-    );
-    let recovery = jobs.recover().await?;
-    if !recovery.requeued.is_empty() || !recovery.abandoned.is_empty() {
-        tracing::info!(
-            queued = recovery.requeued.len(),
-            interrupted = recovery.interrupted,
-            abandoned = recovery.abandoned.len(),
-            "recovered jobs from the previous run"
-        );
-    }
+    let job_config = JobConfig {
+        workers: config.workers,
+        queue_capacity: config.queue_capacity,
+        job_timeout: config.job_timeout,
+        max_attempts: config.max_job_attempts,
+    };
+    let jobs = if replica {
+        let shared = SharedQueue {
+            worker: SharedQueue::worker_name(),
+            lease: config.job_lease,
+            poll: config.job_poll,
+        };
+        tracing::info!(worker = %shared.worker, lease_s = shared.lease.as_secs_f64(), "shared job queue");
+        JobManager::new_shared(store.clone(), files.clone(), job_config, shared)
+    } else {
+        let jobs = JobManager::new(store.clone(), files.clone(), job_config);
+        let recovery = jobs.recover().await?;
+        if !recovery.requeued.is_empty() || !recovery.abandoned.is_empty() {
+            tracing::info!(
+                queued = recovery.requeued.len(),
+                interrupted = recovery.interrupted,
+                abandoned = recovery.abandoned.len(),
+                "recovered jobs from the previous run"
+            );
+        }
+        jobs
+    };
     jobs.start();
 
     let shutdown = Shutdown::new();
@@ -495,6 +592,24 @@ mod tests {
         assert!(!is_loopback("0.0.0.0"));
         assert!(!is_loopback("::"));
         assert!(!is_loopback("192.168.1.10"));
+    }
+
+    #[test]
+    fn database_urls_are_checked_and_redacted() {
+        assert!(is_postgres_url("postgres://u@h/db"));
+        assert!(is_postgres_url("PostgreSQL://u@h/db"));
+        assert!(!is_postgres_url("sqlite://x.db"));
+        assert_eq!(
+            redact_url("postgres://u:secret@h:5432/db?sslmode=require"),
+            "postgres://u:***@h:5432/db?sslmode=require"
+        );
+        assert_eq!(redact_url("postgres://u@h/db"), "postgres://u@h/db");
+        let c = Config {
+            database_url: Some("mysql://u:pw@h/db".into()),
+            ..Config::default()
+        };
+        let err = check(&c).expect_err("refused").to_string();
+        assert!(err.contains("postgres://") && !err.contains("pw"), "{err}");
     }
 
     #[test]

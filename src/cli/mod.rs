@@ -24,7 +24,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Serve the HTTP API, the live stream and the dashboard (the default with no arguments).
-    Serve(serve::ServeArgs),
+    Serve(Box<serve::ServeArgs>),
     /// Analyse one trace file: preprocessing, identification, Kalman compensation, Allan
     /// deviation; prints the JSON report on stdout.
     Analyze(Box<analyze::AnalyzeArgs>),
@@ -55,7 +55,7 @@ pub fn main() -> i32 {
         }
     };
     match cli.command {
-        Some(Command::Serve(args)) => serve::run(args),
+        Some(Command::Serve(args)) => serve::run(*args),
         Some(Command::Analyze(args)) => analyze::run(*args),
         Some(Command::Simulate(args)) => simulate::run(*args),
         Some(Command::Replicate(args)) => replicate::run(args),

@@ -26,9 +26,25 @@ pub struct ServeArgs {
     #[arg(long, env = "DRIFTLAB_PORT", default_value_t = 8080)]
     pub port: u16,
 
-    /// Directory of the database (driftlab.sqlite) and the sample files.
+    /// Directory of the database (driftlab.sqlite) and the sample files. With
+    /// --database-url only the sample files, and several replicas may share it.
     #[arg(long, env = "DRIFTLAB_DATA_DIR", default_value = "driftlab-data")]
     pub data_dir: PathBuf,
+
+    /// PostgreSQL database shared by several replicas (postgres://user:password@host/db);
+    /// without it the embedded SQLite database in the data directory is used.
+    #[arg(long, env = "DRIFTLAB_DATABASE_URL", hide_env_values = true)]
+    pub database_url: Option<String>,
+
+    /// With --database-url: seconds a job's claim holds without a heartbeat (renewed every
+    /// third of it); a dead replica's job is taken over after it.
+    #[arg(long, env = "DRIFTLAB_JOB_LEASE_S", default_value_t = 30.0)]
+    pub job_lease_s: f64,
+
+    /// With --database-url: seconds between an idle worker's looks for jobs when no
+    /// notification woke it.
+    #[arg(long, env = "DRIFTLAB_JOB_POLL_S", default_value_t = 1.0)]
+    pub job_poll_s: f64,
 
     /// Bearer token required on every route except /healthz, /readyz and the docs
     /// (at least 8 characters).
@@ -127,6 +143,9 @@ impl Default for ServeArgs {
                     host: "127.0.0.1".into(),
                     port: 8080,
                     data_dir: PathBuf::from("driftlab-data"),
+                    database_url: None,
+                    job_lease_s: 30.0,
+                    job_poll_s: 1.0,
                     api_token: None,
                     allow_unauthenticated: false,
                     workers: None,
@@ -195,6 +214,13 @@ impl ServeArgs {
             max_connections: self
                 .max_connections
                 .unwrap_or_else(server::default_max_connections),
+            database_url: self
+                .database_url
+                .clone()
+                .map(|u| u.trim().to_string())
+                .filter(|u| !u.is_empty()),
+            job_lease: seconds("--job-lease-s", self.job_lease_s)?,
+            job_poll: seconds("--job-poll-s", self.job_poll_s)?,
         })
     }
 }
@@ -206,6 +232,15 @@ pub fn describe(c: &Config) -> String {
     } else {
         "(none)"
     };
+    let database = match &c.database_url {
+        Some(url) => format!(
+            "{} job_lease_s={} job_poll_s={}",
+            server::redact_url(url),
+            c.job_lease.as_secs_f64(),
+            c.job_poll.as_secs_f64()
+        ),
+        None => "sqlite".to_string(),
+    };
     let cors = if c.cors_origins.is_empty() {
         "(off)".to_string()
     } else {
@@ -215,7 +250,8 @@ pub fn describe(c: &Config) -> String {
         "driftlab {} serve: host={} port={} data_dir={} api_token={token} \
          allow_unauthenticated={} workers={} queue_capacity={} job_timeout_s={} \
          max_body_bytes={} max_samples={} request_timeout_s={} max_concurrent_requests={} \
-         header_timeout_s={} max_connections={} cors_origin={cors} shutdown_grace_s={}",
+         header_timeout_s={} max_connections={} cors_origin={cors} shutdown_grace_s={} \
+         database={database}",
         env!("CARGO_PKG_VERSION"),
         c.host,
         c.port,
