@@ -18,5 +18,6 @@ mod service_docs;
 mod service_durability;
 mod service_errors;
 mod service_openapi;
+mod service_replicas;
 mod service_shutdown;
 mod service_support;

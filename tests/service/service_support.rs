@@ -45,6 +45,96 @@ pub fn test_config(tag: &str) -> Config {
     }
 }
 
+/// Set: the PostgreSQL tests must run, and every [`TestServer`] runs on PostgreSQL.
+pub const URL_VAR: &str = "DRIFTLAB_TEST_POSTGRES_URL";
+/// Where the PostgreSQL tests look when [`URL_VAR`] is not set.
+pub const DEFAULT_URL: &str = "postgres://postgres@127.0.0.1:5432/test";
+
+/// A schema of its own in the test database; dropped when this is dropped.
+pub struct TestSchema {
+    base_url: String,
+    name: String,
+    /// A pool on the schema, to read the rows the replicas wrote.
+    pub pool: sqlx::PgPool,
+}
+
+impl TestSchema {
+    /// A fresh schema, or `None` (after the "not run" line) when no server answers and the
+    /// variable is not set.
+    pub async fn create() -> Option<TestSchema> {
+        let (base_url, required) = match std::env::var(URL_VAR) {
+            Ok(u) if !u.trim().is_empty() => (u.trim().to_string(), true),
+            _ => (DEFAULT_URL.to_string(), false),
+        };
+        let admin = match sqlx::postgres::PgPoolOptions::new()
+            .max_connections(1)
+            .acquire_timeout(Duration::from_secs(5))
+            .connect(&base_url)
+            .await
+        {
+            Ok(p) => p,
+            Err(e) if required => {
+                panic!("{URL_VAR}={base_url} is set but no PostgreSQL answers there: {e}")
+            }
+            Err(_) => {
+                eprintln!("not run: no PostgreSQL at {base_url} (set {URL_VAR} to require it)");
+                return None;
+            }
+        };
+        let name = format!("driftlab_replicas_{}", uuid::Uuid::now_v7().simple());
+        sqlx::query(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {name}")))
+            .execute(&admin)
+            .await
+            .expect("create schema");
+        admin.close().await;
+        let pool = sqlx::postgres::PgPoolOptions::new()
+            .max_connections(2)
+            .connect(&schema_url(&base_url, &name))
+            .await
+            .expect("pool on the test schema");
+        Some(TestSchema {
+            base_url,
+            name,
+            pool,
+        })
+    }
+
+    /// The URL the replicas get: the test database with this schema as the search path.
+    pub fn url(&self) -> String {
+        schema_url(&self.base_url, &self.name)
+    }
+}
+
+/// `base` with `schema` as the search path of every connection.
+fn schema_url(base: &str, schema: &str) -> String {
+    let sep = if base.contains('?') { '&' } else { '?' };
+    format!("{base}{sep}options[search_path]={schema}")
+}
+
+impl Drop for TestSchema {
+    fn drop(&mut self) {
+        let (url, name) = (self.base_url.clone(), self.name.clone());
+        // Drop runs outside any runtime's async context: a thread of its own with a small one.
+        let dropped = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("runtime");
+            rt.block_on(async move {
+                let admin = sqlx::PgPool::connect(&url).await.ok()?;
+                sqlx::query(sqlx::AssertSqlSafe(format!("DROP SCHEMA {name} CASCADE")))
+                    .execute(&admin)
+                    .await
+                    .ok()
+            })
+        })
+        .join();
+        if !matches!(dropped, Ok(Some(_))) {
+            eprintln!("could not drop test schema {}", self.name);
+        }
+    }
+}
+
 /// An HTTP client (no TLS, no proxies).
 pub fn client() -> reqwest::Client {
     reqwest::Client::builder()
@@ -63,6 +153,8 @@ pub struct TestServer {
     /// For servers assembled by [`TestServer::paused`]: the job system, to start by hand.
     pub jobs: Option<Arc<JobManager>>,
     shutdown: Option<Shutdown>,
+    /// The PostgreSQL schema of a server started with [`URL_VAR`] set.
+    schema: Option<TestSchema>,
 }
 
 impl TestServer {
@@ -71,9 +163,19 @@ impl TestServer {
         TestServer::with(|_| {}).await
     }
 
-    /// A server with a modified test configuration.
+    /// A server with a modified test configuration; on PostgreSQL (a fresh schema) when
+    /// [`URL_VAR`] is set.
     pub async fn with(edit: impl FnOnce(&mut Config)) -> TestServer {
         let mut config = test_config("srv");
+        let schema = if std::env::var(URL_VAR).is_ok_and(|u| !u.trim().is_empty()) {
+            TestSchema::create().await
+        } else {
+            None
+        };
+        if let Some(s) = &schema {
+            config.database_url = Some(s.url());
+            config.job_poll = Duration::from_millis(100);
+        }
         edit(&mut config);
         let dir = config.data_dir.clone();
         let running = server::start(config).await.expect("server starts");
@@ -84,6 +186,7 @@ impl TestServer {
             running: Some(running),
             jobs: None,
             shutdown: None,
+            schema,
         }
     }
 
@@ -141,6 +244,7 @@ impl TestServer {
             running: None,
             jobs: Some(jobs),
             shutdown: Some(shutdown),
+            schema: None,
         }
     }
 
