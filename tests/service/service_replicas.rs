@@ -192,7 +192,8 @@ async fn two_replicas_share_everything_and_survive_a_sigkill() {
     check_traces(&c, &b, &traces).await;
 
     // A cancel sent to one replica stops the job the other runs (its heartbeat reads it).
-    let long = upload(&c, &a, &ar1(2_000_000, 7), "long.f64").await;
+    // Long enough that its run spans several heartbeats (a third of the lease) on any host.
+    let long = upload(&c, &a, &ar1(20_000_000, 7), "long.f64").await;
     let cancelled = submit(&c, &a, &long.id).await;
     if let Some(pid) = running_on(&schema.pool, &cancelled).await {
         let other = replicas
