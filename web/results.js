@@ -12,6 +12,7 @@
 
 import { api } from './api.js';
 import { badge, beforeAfter, card, num } from './cards.js';
+import { renderCalibration } from './calibration.js';
 import { $, $$, h, toast } from './dom.js';
 import { fig, setExportTag } from './figures.js';
 import { arr, fmtDuration, fmtFixed, fmtInt, fmtNum, fmtSeconds, fmtTime, get, isNum, shortId, subscript } from './format.js';
@@ -475,7 +476,7 @@ export async function loadResults(jobId) {
   setLink('dl-csv', `/v1/jobs/${jobId}/corrected?format=csv`, `corrected-${jobId}.csv`);
   setLink('dl-f64', `/v1/jobs/${jobId}/corrected?format=f64`, `corrected-${jobId}.f64`);
   setLink('dl-npy', `/v1/jobs/${jobId}/corrected?format=npy`, `corrected-${jobId}.npy`);
-  const render = [renderCards, renderAllan, renderCorrelogram, renderPsd, renderCandidates];
+  const render = [renderCards, renderCalibration, renderAllan, renderCorrelogram, renderPsd, renderCandidates];
   for (const r of render) {
     try {
       r(report, job);

@@ -29,7 +29,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind};
+use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind, TauSpec};
 use crate::analysis::calibration::{Calibration, CalibrationOptions};
 use crate::analysis::drift::{self, DriftKind, DriftReport};
 use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
@@ -430,6 +430,14 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     let started = Instant::now();
     let mut timings = Timings::default();
     options.validate(trace.samples.len(), trace.rate_hz)?;
+    if trace.unit == Unit::V && trace.scale_nm_per_v.is_none() && options.calibration.is_none() {
+        return Err(AnalysisError::InvalidOption {
+            name: "calibration",
+            reason: "the trace is in volts without scale_nm_per_v: give the scale, or \
+                     calibration options so that the calibration gives it one"
+                .into(),
+        });
+    }
     // Calibration first: a volt trace without a scale is analysed in nm from here on.
     let rescaled;
     let (calibration, trace) = match &options.calibration {
@@ -576,6 +584,19 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
     let (compensation, drift) = compensation;
 
     let allan = allan_report(before, after, family);
+    let mut calibration = calibration;
+    if let (Some(c), Some(o)) = (calibration.as_mut(), &options.calibration) {
+        let octave_before = (!preprocessing.differenced && options.allan.taus == TauSpec::Octave)
+            .then_some(&allan.before);
+        calibrate::add_allan_fit(
+            c,
+            octave_before,
+            trace,
+            o,
+            &options.allan,
+            control.interrupt(),
+        )?;
+    }
     timings.total_s = started.elapsed().as_secs_f64();
     control.checkpoint(Stage::Allan, 1.0)?;
 

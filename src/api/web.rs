@@ -43,7 +43,7 @@ struct Asset {
 }
 
 /// The page's assets, served under `/assets/<version>/<name>`; the favicon is the last.
-const ASSETS: [Asset; 14] = [
+const ASSETS: [Asset; 15] = [
     js("app.js", include_bytes!("../../web/app.js")),
     js("api.js", include_bytes!("../../web/api.js")),
     js("format.js", include_bytes!("../../web/format.js")),
@@ -53,6 +53,7 @@ const ASSETS: [Asset; 14] = [
     js("report.js", include_bytes!("../../web/report.js")),
     js("upload.js", include_bytes!("../../web/upload.js")),
     js("results.js", include_bytes!("../../web/results.js")),
+    js("calibration.js", include_bytes!("../../web/calibration.js")),
     js("jobs.js", include_bytes!("../../web/jobs.js")),
     js("live.js", include_bytes!("../../web/live.js")),
     js("plot.js", include_bytes!("../../web/plot.js")),

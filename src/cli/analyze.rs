@@ -332,7 +332,8 @@ pub fn run(args: AnalyzeArgs) -> i32 {
 
 fn analyze(args: &AnalyzeArgs) -> Result<(), String> {
     let options = args.options()?;
-    let trace = args.input.read()?;
+    // With calibration options a volt trace needs no scale: the calibration gives it one.
+    let trace = args.input.read_calibrating(options.calibration.is_some())?;
     // Checked against the trace before any work, naming the flag that set the option.
     options
         .validate(trace.samples.len(), trace.rate_hz)
@@ -352,9 +353,10 @@ fn analyze(args: &AnalyzeArgs) -> Result<(), String> {
             .unwrap_or(Format::Csv);
         // The analysed channel's name and a time column, so the file says what it holds and
         // reads back at the same rate.
+        // The analysed trace's scale: the recorded one, or the calibration's.
         let write_options = WriteOptions {
             unit: trace.unit,
-            scale_nm_per_v: trace.scale_nm_per_v,
+            scale_nm_per_v: output.report.trace.scale_nm_per_v,
             with_time_column: true,
             channel: trace.source.column.clone(),
         };

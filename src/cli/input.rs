@@ -49,7 +49,8 @@ pub enum UnitArg {
     Nm,
     /// Micrometres.
     Um,
-    /// Volts from the detector; needs --scale-nm-per-v.
+    /// Volts from the detector; needs --scale-nm-per-v, or --calibrate to get it from the
+    /// calibration.
     #[value(name = "V", alias = "v")]
     V,
 }
@@ -118,6 +119,12 @@ impl InputArgs {
 
     /// Reads the trace the arguments describe.
     pub fn read(&self) -> Result<Trace, String> {
+        self.read_calibrating(false)
+    }
+
+    /// Reads the trace; with `calibrating`, a volt trace without a scale is read in volts
+    /// (the analysis calibrates it) instead of being refused.
+    pub fn read_calibrating(&self, calibrating: bool) -> Result<Trace, String> {
         let options = ReadOptions {
             format: self.format(),
             column: self.column.clone(),
@@ -126,6 +133,7 @@ impl InputArgs {
             rate_hz: self.rate_hz,
             unit: self.unit.map(Unit::from),
             scale_nm_per_v: self.scale_nm_per_v,
+            volts_unscaled: calibrating,
             ..ReadOptions::default()
         };
         trace::read_path(&self.file, &options)

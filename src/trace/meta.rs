@@ -208,6 +208,7 @@ pub(crate) fn resolve(meta: &FileMeta, opts: &ReadOptions) -> Result<Resolved, T
         Unit::Um => (1000.0, None),
         Unit::V => match scale {
             Some(s) => (s, Some(s)),
+            None if opts.volts_unscaled => (1.0, None),
             None => {
                 return Err(TraceError::MissingScale {
                     place: format!("unit from {}", unit.place),

@@ -42,6 +42,11 @@ pub struct ReadOptions {
     pub unit: Option<Unit>,
     /// Calibration for volt traces in nm per V (finite, > 0). Required when the unit is V.
     pub scale_nm_per_v: Option<f64>,
+    /// Accept a volt trace without a scale: its samples stay in volts (unit V,
+    /// `scale_nm_per_v` none) for a caller that calibrates them before any analysis
+    /// (`analysis::pipeline` with calibration options). Default false: such a trace is a
+    /// `missing-scale` error.
+    pub volts_unscaled: bool,
     /// Fewer samples than this is an error ([`DEFAULT_MIN_SAMPLES`] = 20 by default).
     pub min_samples: usize,
     /// Total input size in bytes if known; only used to reserve the samples vector up front
@@ -59,6 +64,7 @@ impl Default for ReadOptions {
             rate_hz: None,
             unit: None,
             scale_nm_per_v: None,
+            volts_unscaled: false,
             min_samples: DEFAULT_MIN_SAMPLES,
             size_hint_bytes: None,
         }

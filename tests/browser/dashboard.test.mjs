@@ -1154,6 +1154,78 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${tr.json.id}`)).status, 204);
     });
 
+    await t.test('a calibration job: the calibration card, the three stiffnesses, the blocked spectrum with its model and residuals', async () => {
+      // A point-sampled trapped bead (an AR(1) series, fc 950 Hz at 100 kHz) in volts,
+      // from a seeded generator, uploaded with its scale.
+      const n = 1 << 17;
+      const rate = 100000;
+      const c = Math.exp(-2 * Math.PI * 950 / rate);
+      let state = 20261221;
+      const uniform = () => {
+        state = (state * 1103515245 + 12345) % 2147483648;
+        return (state + 0.5) / 2147483648;
+      };
+      const volts = new Float64Array(n);
+      let x = 0;
+      for (let i = 0; i < n; i++) {
+        const g = Math.sqrt(-2 * Math.log(uniform())) * Math.cos(2 * Math.PI * uniform());
+        x = c * x + Math.sqrt(1 - c * c) * 0.0115 * g;
+        volts[i] = x;
+      }
+      const up = await fetch(`${base}/v1/traces?rate_hz=${rate}&unit=V&scale_nm_per_v=800`, {
+        method: 'POST', headers: { 'Content-Type': 'application/octet-stream' }, body: Buffer.from(volts.buffer),
+      });
+      const tr = JSON.parse(await up.text());
+      assert.equal(up.status, 201, JSON.stringify(tr));
+      const calibration = { bead_diameter_um: 1, diode: 'none', aliasing: true, fit_range_hz: [100, 45000] };
+      const sub = await apiJson(base, 'POST', '/v1/jobs', { trace_id: tr.id, options: { calibration } });
+      assert.equal(sub.status, 202, sub.text);
+      assert.equal(await jobEnd(base, sub.json.id), 'done');
+      const report = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}/result`)).json;
+      assert.ok(report.calibration && report.calibration.allan_fit && report.calibration.consistency, 'the report has the calibration');
+      await page.goto(`${base}/#/results/${sub.json.id}`);
+      await page.waitForFunction((id) => document.body.dataset.resultsReady === id, sub.json.id, { timeout: 60000 });
+      assert.equal(await page.isVisible('#calibration'), true);
+      for (const f of ['physics.kappa_pn_per_nm', 'physics.kappa_std_error', 'fc_hz', 'fc_std_error', 'diffusion',
+        'diffusion_std_error', 'sensitivity.rd_um_per_v', 'sensitivity.rd_std_error', 'sensitivity.rf_pn_per_v',
+        'sensitivity.rf_std_error', 'chi2_per_dof']) {
+        const shown = await page.textContent(`#calibration [data-field="calibration.${f}"]`);
+        assertShown(shown, get(report.calibration, f), f);
+      }
+      const v = report.calibration.consistency;
+      for (let i = 0; i < 3; i++) {
+        assertShown(await page.textContent(`[data-field="calibration.consistency.kappa.${i}.value"]`), v.kappa[i].value, `kappa ${v.kappa[i].method}`);
+        assertShown(await page.textContent(`[data-field="calibration.consistency.kappa.${i}.std_error"]`), v.kappa[i].std_error, `kappa error ${v.kappa[i].method}`);
+      }
+      assert.deepEqual(await page.$$eval('#calibration [data-method]', (es) => es.map((e) => e.dataset.method)), ['spectrum', 'allan', 'equipartition']);
+      assert.equal(await page.getAttribute('#calibration [data-consistent]', 'data-consistent'), String(v.consistent));
+      assertShown(await page.textContent('[data-field="calibration.consistency.max_z"]'), v.max_z, 'largest z');
+      // The spectrum on log axes: one marker per block, the model as a line; the residuals
+      // one marker per block around the +-2 band.
+      const blocks = report.calibration.spectrum.frequency_hz.length;
+      const plots = await page.evaluate(() => ['#fig-calibration', '#fig-calibration-residual'].map((id) => {
+        const svg = document.querySelector(`${id} svg`);
+        return {
+          x: svg.dataset.xScale, y: svg.dataset.yScale, text: svg.textContent,
+          series: [...svg.querySelectorAll('path.series')].map((p) => ({ name: p.dataset.series, d: p.getAttribute('d') })),
+        };
+      }));
+      assert.equal(plots[0].x, 'log');
+      assert.equal(plots[0].y, 'log');
+      const spectrum = plots[0].series.find((p) => (p.name || '').startsWith('blocked spectrum'));
+      assert.ok(spectrum, `the blocked spectrum is drawn: ${JSON.stringify(plots[0].series.map((p) => p.name))}`);
+      assert.equal(commands(spectrum.d, 'a'), 2 * blocks, 'one marker per block');
+      const model = plots[0].series.find((p) => p.name === 'fitted model');
+      assert.ok(model, 'the model is drawn');
+      assert.equal(commands(model.d, 'L'), blocks - 1, 'the model is a line through every block');
+      assert.equal(plots[1].x, 'log');
+      const residual = plots[1].series.find((p) => p.name === 'residual');
+      assert.ok(residual, 'the residuals are drawn');
+      assert.equal(commands(residual.d, 'a'), 2 * blocks, 'one residual per block');
+      assert.equal((await apiJson(base, 'DELETE', `/v1/jobs/${sub.json.id}?purge=true`)).status, 204);
+      assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${tr.id}`)).status, 204);
+    });
+
     await t.test('a partial report does not break the page', async () => {
       await page.route(`**/v1/jobs/${jobId}/result`, (route) => route.fulfill({
         status: 200, contentType: 'application/json',

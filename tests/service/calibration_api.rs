@@ -2,7 +2,10 @@
 //! on a simulated volt trace (the report's `calibration` section against the simulation's
 //! truth), a fit range beyond Nyquist refused at submit (422 naming the option), a spectrum
 //! with no corner below Nyquist failing the job (422 with the reason), and
-//! `driftlab analyze --calibrate` without a bead diameter (one-line error, non-zero exit).
+//! `driftlab analyze --calibrate` without a bead diameter (one-line error, non-zero exit);
+//! the Allan-variance fit and the verdict in the report; too few Allan points refused (422,
+//! CLI exit 1); a volt trace without a scale analysed by the CLI in nm through the
+//! calibration's Rd (`scale_source: "calibration"`), and refused without calibration.
 
 use crate::service_support as support;
 
@@ -86,6 +89,28 @@ async fn a_job_with_calibration_reports_the_trap() {
         &k["kappa_std_error"],
         p.kappa_pn_per_nm,
     );
+    let a = &c["allan_fit"];
+    near(
+        &a["kappa_pn_per_nm"],
+        &a["kappa_std_error"],
+        p.kappa_pn_per_nm,
+    );
+    near(
+        &a["diffusion_nm2_per_s"],
+        &a["diffusion_std_error"],
+        p.diffusion_v2_per_s() * NM_PER_V * NM_PER_V,
+    );
+    let v = &c["consistency"];
+    assert_eq!(v["kappa"].as_array().unwrap().len(), 3, "{v}");
+    assert_eq!(v["comparisons"].as_array().unwrap().len(), 4, "{v}");
+    assert!(v["max_z"].as_f64().unwrap() >= 0.0);
+    assert!(v["consistent"].is_boolean());
+    assert!(
+        v["rule"]
+            .as_str()
+            .unwrap()
+            .contains("3 combined standard errors")
+    );
     let n = c["spectrum"]["frequency_hz"].as_array().unwrap().len();
     assert!(n > 100);
     assert_eq!(c["spectrum"]["model"].as_array().unwrap().len(), n);
@@ -132,4 +157,103 @@ fn calibrate_without_a_bead_diameter_is_a_cli_error() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--bead-diameter-um"), "{stderr}");
+}
+
+#[tokio::test]
+async fn too_few_allan_points_is_a_422() {
+    let srv = TestServer::start().await;
+    let volts = simulate_calibration_trace(&truth(), 1 << 14, 1);
+    // 2^14 samples at 100 kHz: octave taus to 0.04 s, so from 0.02 s on there are two.
+    let options = json!({"calibration": {"bead_diameter_um": 1.0, "allan_min_tau_s": 0.02}});
+    let resp = analyze(&srv, &volts, &options).await;
+    assert_problem(resp, 422, &["calibration.allan_min_tau_s", "at least 3"]).await;
+    srv.stop().await;
+}
+
+fn cli_volts(name: &str) -> std::path::PathBuf {
+    let dir = temp_dir(name);
+    let path = dir.join("volts.f64");
+    std::fs::write(
+        &path,
+        f64_bytes(&simulate_calibration_trace(&truth(), 1 << 17, 11)),
+    )
+    .expect("write");
+    path
+}
+
+fn cli(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_driftlab"))
+        .args(args)
+        .output()
+        .expect("run driftlab")
+}
+
+#[test]
+fn the_cli_calibrates_a_volt_trace_without_a_scale() {
+    let path = cli_volts("cli-volts");
+    let file = path.to_str().unwrap();
+    let rate = RATE.to_string();
+    let out = cli(&[
+        "analyze",
+        file,
+        "--rate-hz",
+        &rate,
+        "--unit",
+        "v",
+        "--calibrate",
+        "--bead-diameter-um",
+        "1",
+        "--temperature-c",
+        "20",
+        "--diode",
+        "none",
+        "--aliasing",
+        "--fit-range-hz",
+        "100,45000",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let report: Value = serde_json::from_slice(&out.stdout).expect("report");
+    let c = &report["calibration"];
+    assert_eq!(c["scale_source"], "calibration", "{c}");
+    let rd = c["sensitivity"]["rd_um_per_v"].as_f64().unwrap() * 1e3;
+    let se = c["sensitivity"]["rd_std_error"].as_f64().unwrap() * 1e3;
+    assert!((rd - NM_PER_V).abs() <= 5.0 * se, "{rd} +- {se}");
+    // The analysis ran in nm through Rd.
+    assert_eq!(report["trace"]["recorded_unit"], "V");
+    assert!((report["trace"]["scale_nm_per_v"].as_f64().unwrap() - rd).abs() <= 1e-9 * rd);
+    assert!(c["allan_fit"]["kappa_pn_per_nm"].as_f64().unwrap() > 0.0);
+
+    // Without calibration options the same file still needs a scale.
+    let out = cli(&["analyze", file, "--rate-hz", &rate, "--unit", "v"]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("scale_nm_per_v"), "{stderr}");
+}
+
+#[test]
+fn too_few_allan_points_is_a_cli_error() {
+    let path = cli_volts("cli-allan");
+    let options = path.with_file_name("options.json");
+    std::fs::write(
+        &options,
+        json!({"calibration": {"bead_diameter_um": 1.0, "allan_min_tau_s": 1.0}}).to_string(),
+    )
+    .expect("write");
+    let rate = RATE.to_string();
+    let out = cli(&[
+        "analyze",
+        path.to_str().unwrap(),
+        "--rate-hz",
+        &rate,
+        "--unit",
+        "v",
+        "--scale-nm-per-v",
+        "800",
+        "--options",
+        options.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("calibration.allan_min_tau_s"), "{stderr}");
 }

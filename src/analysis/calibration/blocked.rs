@@ -14,9 +14,19 @@
 //!   gaps left by exclusions); a trailing run shorter than `n_b` is dropped; each block's
 //!   frequency and power are the means of its points.
 //!
-//! Complexity: one real FFT of length N (O(N log N)), memory O(N) for its buffers.
+//! Computation: one decimation-in-time step splits the record into its even and odd
+//! samples, whose real FFTs of length N/2 run on two threads; then
+//! `X_k = E_k + exp(-2 pi i k / N) O_k` for the kept `k` only, in the same pass as the
+//! blocking (the twiddle by a recurrence re-anchored on `sin_cos` every
+//! [`TWIDDLE_ANCHOR`] steps, so its error stays at rounding level). The result equals one
+//! real FFT of the whole record to rounding (a unit test holds it to 1e-12 of the block's
+//! power). Odd N, or N below [`SPLIT_MIN_SAMPLES`], takes the single FFT.
+//!
+//! Complexity: two real FFTs of length N/2 (O(N log N), on two threads), memory 8N bytes for
+//! the two demeaned halves plus 8N for their spectra; no per-point arrays.
 
 use realfft::RealFftPlanner;
+use realfft::num_complex::Complex;
 
 use crate::analysis::AnalysisError;
 
@@ -49,6 +59,44 @@ pub fn periodogram(samples: &[f64], rate_hz: f64) -> (Vec<f64>, Vec<f64>) {
     (freq, power)
 }
 
+/// Below this many samples one FFT is cheaper than a second thread.
+pub const SPLIT_MIN_SAMPLES: usize = 1 << 16;
+
+/// Steps of the twiddle recurrence between exact `sin_cos` anchors.
+const TWIDDLE_ANCHOR: usize = 256;
+
+/// Consecutive runs of `n_b` kept points, averaged: the blocking of the module doc, fed one
+/// `(f_k, P_k)` at a time.
+struct Blocker<'a> {
+    lo: f64,
+    hi: f64,
+    excluded: &'a [(f64, f64)],
+    points_per_block: usize,
+    sum_f: f64,
+    sum_p: f64,
+    count: usize,
+    frequency_hz: Vec<f64>,
+    power: Vec<f64>,
+}
+
+impl Blocker<'_> {
+    fn keeps(&self, f: f64) -> bool {
+        f >= self.lo && f < self.hi && !self.excluded.iter().any(|&(a, b)| f >= a && f < b)
+    }
+
+    fn push(&mut self, f: f64, p: f64) {
+        self.sum_f += f;
+        self.sum_p += p;
+        self.count += 1;
+        if self.count == self.points_per_block {
+            let n = self.count as f64;
+            self.frequency_hz.push(self.sum_f / n);
+            self.power.push(self.sum_p / n);
+            (self.sum_f, self.sum_p, self.count) = (0.0, 0.0, 0);
+        }
+    }
+}
+
 /// Blocks the periodogram of `samples` over `fit_range` minus `excluded` (module doc).
 ///
 /// Errors: `InvalidOption` when the range is not inside `(0, fs/2]`, `n_b` is 0, or an
@@ -61,29 +109,94 @@ pub fn blocked_spectrum(
     points_per_block: usize,
 ) -> Result<BlockedSpectrum, AnalysisError> {
     check_range(rate_hz, fit_range_hz, excluded_hz, points_per_block)?;
-    let (freq, power) = periodogram(samples, rate_hz);
-    let (lo, hi) = fit_range_hz;
-    let keep = |f: f64| f >= lo && f < hi && !excluded_hz.iter().any(|&(a, b)| f >= a && f < b);
-    let mut out_f = Vec::new();
-    let mut out_p = Vec::new();
-    let (mut sum_f, mut sum_p, mut count) = (0.0, 0.0, 0usize);
-    for (&f, &p) in freq.iter().zip(&power) {
-        if !keep(f) {
-            continue;
+    let n = samples.len();
+    let mut blocker = Blocker {
+        lo: fit_range_hz.0,
+        hi: fit_range_hz.1,
+        excluded: excluded_hz,
+        points_per_block,
+        sum_f: 0.0,
+        sum_p: 0.0,
+        count: 0,
+        frequency_hz: Vec::new(),
+        power: Vec::new(),
+    };
+    let scale = 2.0 / (rate_hz * n as f64);
+    let df = rate_hz / n as f64;
+    // The kept bins lie in [lo, hi): only those are formed.
+    let k_lo = ((fit_range_hz.0 / df).floor() as usize).min(n / 2 + 1);
+    let k_hi = ((fit_range_hz.1 / df).ceil() as usize + 1).min(n / 2 + 1);
+    if n % 2 == 1 || n < SPLIT_MIN_SAMPLES {
+        let (_, power) = periodogram(samples, rate_hz);
+        for (k, p) in power.iter().enumerate().take(k_hi).skip(k_lo) {
+            let f = k as f64 * df;
+            if blocker.keeps(f) {
+                blocker.push(f, *p);
+            }
         }
-        sum_f += f;
-        sum_p += p;
-        count += 1;
-        if count == points_per_block {
-            out_f.push(sum_f / count as f64);
-            out_p.push(sum_p / count as f64);
-            (sum_f, sum_p, count) = (0.0, 0.0, 0);
+    } else {
+        let (even, odd) = half_spectra(samples);
+        let half = n / 2;
+        // E and O have period N/2; beyond N/4 they are the conjugates of the mirrored bins.
+        let at = |s: &[Complex<f64>], k: usize| {
+            let k = k % half;
+            if k < s.len() {
+                s[k]
+            } else {
+                s[half - k].conj()
+            }
+        };
+        let step = -std::f64::consts::TAU / n as f64;
+        let mut w = Complex::new(1.0, 0.0);
+        let mut w1 = Complex::new(1.0, 0.0);
+        for k in k_lo..k_hi {
+            if (k - k_lo) % TWIDDLE_ANCHOR == 0 {
+                let (sin, cos) = (step * k as f64).sin_cos();
+                w = Complex::new(cos, sin);
+                let (sin1, cos1) = step.sin_cos();
+                w1 = Complex::new(cos1, sin1);
+            }
+            let f = k as f64 * df;
+            if blocker.keeps(f) {
+                let x = at(&even, k) + w * at(&odd, k);
+                blocker.push(f, x.norm_sqr() * scale);
+            }
+            w *= w1;
         }
     }
     Ok(BlockedSpectrum {
-        frequency_hz: out_f,
-        power: out_p,
+        frequency_hz: blocker.frequency_hz,
+        power: blocker.power,
         points_per_block,
+    })
+}
+
+/// The real FFTs of the demeaned even and odd samples (`k = 0..=N/4`), on two threads.
+fn half_spectra(samples: &[f64]) -> (Vec<Complex<f64>>, Vec<Complex<f64>>) {
+    let n = samples.len();
+    let mean = samples.iter().sum::<f64>() / n as f64;
+    let mut planner = RealFftPlanner::<f64>::new();
+    let fft = planner.plan_fft_forward(n / 2);
+    let transform = |offset: usize| {
+        let mut input: Vec<f64> = samples[offset..]
+            .iter()
+            .step_by(2)
+            .map(|x| x - mean)
+            .collect();
+        let mut output = fft.make_output_vec();
+        // Lengths always match the plan, so the FFT cannot fail.
+        fft.process(&mut input, &mut output)
+            .expect("buffers made by the plan");
+        output
+    };
+    std::thread::scope(|scope| {
+        let odd = scope.spawn(|| transform(1));
+        let even = transform(0);
+        // The worker only runs the FFT; a panic there is a bug, so re-raise it.
+        (
+            even,
+            odd.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
+        )
     })
 }
 
@@ -119,4 +232,69 @@ pub fn check_range(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blocking of the single FFT's periodogram, as the module doc states it.
+    fn blocked_by_one_fft(
+        samples: &[f64],
+        rate_hz: f64,
+        range: (f64, f64),
+        excluded: &[(f64, f64)],
+        nb: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let (freq, power) = periodogram(samples, rate_hz);
+        let (mut bf, mut bp) = (Vec::new(), Vec::new());
+        let (mut sf, mut sp, mut c) = (0.0, 0.0, 0);
+        for (&f, &p) in freq.iter().zip(&power) {
+            if f < range.0 || f >= range.1 || excluded.iter().any(|&(a, b)| f >= a && f < b) {
+                continue;
+            }
+            sf += f;
+            sp += p;
+            c += 1;
+            if c == nb {
+                bf.push(sf / nb as f64);
+                bp.push(sp / nb as f64);
+                (sf, sp, c) = (0.0, 0.0, 0);
+            }
+        }
+        (bf, bp)
+    }
+
+    #[test]
+    fn the_split_transform_is_the_single_fft() {
+        // A correlated series with an offset, long enough for the split.
+        let n = SPLIT_MIN_SAMPLES * 3 + 2;
+        let mut x = 0.0;
+        let mut state = 12345u64;
+        let samples: Vec<f64> = (0..n)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let u = (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                x = 0.95 * x + u;
+                x + 3.0
+            })
+            .collect();
+        let rate = 50_000.0;
+        let excluded = [(1000.0, 1200.0)];
+        for (range, nb) in [
+            ((10.0, 25_000.0), 7),
+            ((300.0, 9000.0), 50),
+            ((0.5, 40.0), 1),
+        ] {
+            let got = blocked_spectrum(&samples, rate, range, &excluded, nb).unwrap();
+            let (f, p) = blocked_by_one_fft(&samples, rate, range, &excluded, nb);
+            assert_eq!(got.frequency_hz, f);
+            assert_eq!(got.power.len(), p.len());
+            for (a, b) in got.power.iter().zip(&p) {
+                assert!((a - b).abs() <= 1e-12 * b, "{a} vs {b}");
+            }
+        }
+    }
 }

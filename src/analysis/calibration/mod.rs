@@ -1,18 +1,24 @@
 //! Trap calibration from the trace itself: the blocked power spectrum fitted with an
 //! (aliased) Lorentzian times the photodiode filter, the physics that turns `fc` and `D` into
-//! a stiffness and sensitivities, and the equipartition stiffness.
+//! a stiffness and sensitivities, the equipartition stiffness, and the Allan-variance fit of
+//! the calibrated position with the three stiffnesses' consistency verdict.
 //!
 //! One estimator per file: [`blocked`] (the blocked periodogram), [`model`] (Lorentzian,
 //! aliasing, diode filter), [`fit`] (weighted least squares, errors, support), [`physics`]
-//! (viscosity, drag, kappa, Rd, Rf), [`equipartition`]. References are in each file; the
-//! method and conventions in `docs/calibration.md`. [`calibrate`] runs them in order.
+//! (viscosity, drag, kappa, Rd, Rf), [`equipartition`], [`allan_fit`] (Lansdorp & Saleh's
+//! maximum-likelihood fit of the Allan variance), [`consistency`] (the verdict). References
+//! are in each file; the method and conventions in `docs/calibration.md`. [`calibrate`] runs
+//! the spectrum's estimators in order; [`add_allan_fit`] adds the Allan fit and the verdict
+//! once the Allan curve of the calibrated trace exists (the pipeline's Allan step).
 //!
 //! Contract: `samples` are the recorded signal in one unit (volts, or nm for a trace already
 //! scaled), `rate_hz` the sampling rate. Errors: options out of range (`InvalidOption`),
 //! a fit that cannot be made or trusted (`Calibration`). Complexity: one real FFT of the
 //! whole record, O(N log N) time and O(N) memory, then O(blocks) per fit iteration.
 
+pub mod allan_fit;
 pub mod blocked;
+pub mod consistency;
 pub mod equipartition;
 pub mod fit;
 pub mod model;
@@ -20,7 +26,9 @@ pub mod physics;
 
 use serde::{Deserialize, Serialize};
 
+pub use allan_fit::{AllanDetector, AllanFit, AllanSample, fit_allan};
 pub use blocked::{BlockedSpectrum, blocked_spectrum};
+pub use consistency::{Consistency, consistency};
 pub use equipartition::Equipartition;
 pub use fit::{SpectrumFit, fit_spectrum};
 pub use model::{Diode, SpectrumModel};
@@ -82,7 +90,19 @@ pub struct CalibrationOptions {
     pub aliasing: bool,
     /// Multiply D by n_b / (n_b + 1) (default false).
     pub bias_correction: bool,
+    /// The detector's sampling for the Allan-variance fit: "point" (default, a photodiode
+    /// read by a DAQ) or "integrating" (a camera exposing for the whole frame).
+    pub allan_detector: AllanDetector,
+    /// Shortest averaging time of the Allan-variance fit, s (> 0). Default: none without a
+    /// diode filter, else `ALLAN_DIODE_TAUS / f_diode` (where the filter no longer matters).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub allan_min_tau_s: Option<f64>,
 }
+
+/// With a photodiode filter the Allan fit starts at `ALLAN_DIODE_TAUS / f_diode` seconds: the
+/// filter changes the Allan variance at `tau` by a fraction of order
+/// `(1 - alpha^2) fs fc^2 / (2 pi^2 m f_diode^3)` beyond that (`docs/calibration.md`).
+pub const ALLAN_DIODE_TAUS: f64 = 3.0;
 
 impl Default for CalibrationOptions {
     fn default() -> Self {
@@ -98,6 +118,8 @@ impl Default for CalibrationOptions {
             fixed_diode: None,
             aliasing: false,
             bias_correction: false,
+            allan_detector: AllanDetector::Point,
+            allan_min_tau_s: None,
         }
     }
 }
@@ -203,6 +225,15 @@ impl CalibrationOptions {
             }
             _ => {}
         }
+        if let Some(t) = self.allan_min_tau_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(bad(
+                "calibration.allan_min_tau_s",
+                t.to_string(),
+                "a time > 0 s".into(),
+            ));
+        }
         if self.excluded_ranges_hz.len() > MAX_EXCLUDED_RANGES {
             return Err(bad(
                 "calibration.excluded_ranges_hz",
@@ -249,8 +280,62 @@ impl CalibrationOptions {
                 ),
             ));
         }
+        self.validate_allan_points(samples, rate_hz, bad)
+    }
+
+    /// Enough octave Allan points at or above the fit's shortest averaging time. With a fitted
+    /// diode the shortest time is known only after the spectrum fit; its value then is
+    /// checked by [`add_allan_fit`].
+    fn validate_allan_points(
+        &self,
+        samples: usize,
+        rate_hz: f64,
+        bad: impl Fn(&'static str, String, String) -> OptionError,
+    ) -> Result<(), OptionError> {
+        let min_tau = self.allan_min_tau(None);
+        let points = octave_factors(samples)
+            .filter(|&m| m as f64 / rate_hz >= min_tau * (1.0 - 1e-12))
+            .count();
+        if points < allan_fit::MIN_POINTS {
+            return Err(bad(
+                "calibration.allan_min_tau_s",
+                format!(
+                    "{min_tau:e} s ({points} octave Allan points from there to the record's \
+                     quarter, {samples} samples at {rate_hz} Hz)"
+                ),
+                format!(
+                    "a shortest averaging time that leaves at least {} octave points (m = 1, \
+                     2, 4, ... <= N/4, tau = m / fs); record longer or lower it",
+                    allan_fit::MIN_POINTS
+                ),
+            ));
+        }
         Ok(())
     }
+
+    /// Shortest averaging time of the Allan fit: the given one, else
+    /// `ALLAN_DIODE_TAUS / f_diode` with a diode filter (`f_diode` the fitted or fixed one;
+    /// `None` before the fit, when only a fixed filter is known), else 0.
+    pub fn allan_min_tau(&self, fitted_f_diode: Option<f64>) -> f64 {
+        if let Some(t) = self.allan_min_tau_s {
+            return t;
+        }
+        let f_diode = match self.diode {
+            Diode::None => None,
+            Diode::Fixed => self.fixed_diode.map(|d| d.f_diode_hz),
+            Diode::Fitted => fitted_f_diode,
+        };
+        f_diode.map_or(0.0, |f| ALLAN_DIODE_TAUS / f)
+    }
+}
+
+/// The octave averaging factors of a record of `samples` frequency values (`m = 1, 2, 4, ...
+/// <= samples / 4`, the Allan curve's own limit).
+fn octave_factors(samples: usize) -> impl Iterator<Item = usize> {
+    let max = samples / 4;
+    (0..usize::BITS)
+        .map(|k| 1usize << k)
+        .take_while(move |&m| m <= max)
 }
 
 /// The power-spectrum calibration (report section `calibration`).
@@ -291,6 +376,13 @@ pub struct Calibration {
     pub sensitivity: Option<Sensitivity>,
     /// Stiffness by equipartition.
     pub equipartition: Equipartition,
+    /// The Allan-variance fit of the calibrated position (Lansdorp & Saleh 2012); filled by
+    /// the pipeline's Allan step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub allan_fit: Option<AllanFit>,
+    /// The three stiffnesses side by side and their verdict; with `allan_fit`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub consistency: Option<Consistency>,
     /// The blocked spectrum, the fitted model at its frequencies, and the residuals
     /// `sqrt(n_b) (P_data/P_model - 1)`.
     pub spectrum: CalibrationSpectrum,
@@ -412,6 +504,8 @@ pub fn calibrate(
         physics,
         sensitivity,
         equipartition,
+        allan_fit: None,
+        consistency: None,
         spectrum: CalibrationSpectrum {
             frequency_hz: spectrum.frequency_hz,
             power: spectrum.power,
@@ -420,4 +514,58 @@ pub fn calibrate(
             points_per_block: spectrum.points_per_block,
         },
     })
+}
+
+/// Adds the Allan-variance fit of `points` (the octave Allan curve of the calibrated trace in
+/// nm, at `rate_hz`) and the consistency verdict to `calibration`. `nm_per_unit` converts the
+/// spectrum's D from the signal's unit to nm^2/s (the scale of the analysed trace).
+///
+/// Errors (`Calibration`): too few points from the shortest averaging time on, a fit that
+/// does not converge or leaves the parameters undetermined.
+pub fn add_allan_fit(
+    calibration: &mut Calibration,
+    points: &[AllanSample],
+    rate_hz: f64,
+    nm_per_unit: f64,
+    options: &CalibrationOptions,
+) -> Result<(), AnalysisError> {
+    let min_tau = options.allan_min_tau(calibration.f_diode_hz);
+    let used: Vec<AllanSample> = points
+        .iter()
+        .copied()
+        .filter(|p| p.m as f64 / rate_hz >= min_tau * (1.0 - 1e-12))
+        .collect();
+    let fit = fit_allan(
+        &used,
+        rate_hz,
+        options.allan_detector,
+        calibration.physics.kt_j,
+    )
+    .map_err(|e| match e {
+        AnalysisError::Calibration { reason } if used.len() < allan_fit::MIN_POINTS => {
+            AnalysisError::Calibration {
+                reason: format!("{reason}; the fit starts at tau = {min_tau:e} s"),
+            }
+        }
+        e => e,
+    })?;
+    let scale2 = nm_per_unit * nm_per_unit;
+    calibration.consistency = Some(consistency(
+        (
+            calibration.physics.kappa_pn_per_nm,
+            calibration.physics.kappa_std_error,
+        ),
+        (fit.kappa_pn_per_nm, fit.kappa_std_error),
+        (
+            calibration.equipartition.kappa_pn_per_nm,
+            calibration.equipartition.kappa_std_error,
+        ),
+        (
+            calibration.diffusion * scale2,
+            calibration.diffusion_std_error * scale2,
+        ),
+        (fit.diffusion_nm2_per_s, fit.diffusion_std_error),
+    ));
+    calibration.allan_fit = Some(fit);
+    Ok(())
 }

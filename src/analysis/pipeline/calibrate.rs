@@ -9,10 +9,62 @@
 //! `scale_source: "calibration"`. A trace recorded in nm or um is calibrated in nm (D in
 //! nm^2/s, no Rd). O(N log N) (the calibration's FFT), one N-sized copy when the samples must
 //! be rescaled.
+//!
+//! [`add_allan_fit`] fits the octave Allan variance of the analysed trace (in nm): the
+//! report's "before" curve when it is that curve (octave taus, no differencing), else an
+//! octave curve of the trace computed for the fit (O(N) more, one phase store).
 
 use crate::analysis::AnalysisError;
-use crate::analysis::calibration::{self, Calibration, CalibrationOptions};
+use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind, Deviation, TauSpec};
+use crate::analysis::calibration::{self, AllanSample, Calibration, CalibrationOptions};
+use crate::analysis::interrupt::Interrupt;
 use crate::trace::{Trace, Unit};
+
+/// Adds the Allan-variance fit and the verdict to `calibration` (module doc); `octave_curve`
+/// is the report's curve of `trace` when it has octave taus of the undifferenced samples.
+pub fn add_allan_fit(
+    calibration: &mut Calibration,
+    octave_curve: Option<&AllanCurve>,
+    trace: &Trace,
+    options: &CalibrationOptions,
+    allan_options: &AllanOptions,
+    interrupt: Interrupt,
+) -> Result<(), AnalysisError> {
+    let computed;
+    let curve = match octave_curve {
+        Some(c) => c,
+        None => {
+            let octave = AllanOptions {
+                taus: TauSpec::Octave,
+                deviations: vec![Deviation::Adev],
+                ..allan_options.clone()
+            };
+            computed = allan::overlapping_adev_reusing(
+                &trace.samples,
+                trace.rate_hz,
+                DataKind::Frequency,
+                &octave,
+                &mut allan::AllanBuffers::default(),
+                interrupt,
+            )?;
+            &computed
+        }
+    };
+    let points: Vec<AllanSample> = curve
+        .points
+        .iter()
+        .map(|p| AllanSample {
+            m: p.m,
+            variance_nm2: p.deviation * p.deviation,
+            edf: p.edf,
+        })
+        .collect();
+    let nm_per_unit = match trace.unit {
+        Unit::V => trace.scale_nm_per_v.unwrap_or(1.0),
+        Unit::Nm | Unit::Um => 1.0,
+    };
+    calibration::add_allan_fit(calibration, &points, trace.rate_hz, nm_per_unit, options)
+}
 
 /// The calibration of `trace`, and the trace rescaled to nm when it had no scale.
 pub fn calibrate_trace(
