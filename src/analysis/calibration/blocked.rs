@@ -150,7 +150,7 @@ pub fn blocked_spectrum(
         let mut w = Complex::new(1.0, 0.0);
         let mut w1 = Complex::new(1.0, 0.0);
         for k in k_lo..k_hi {
-            if (k - k_lo) % TWIDDLE_ANCHOR == 0 {
+            if (k - k_lo).is_multiple_of(TWIDDLE_ANCHOR) {
                 let (sin, cos) = (step * k as f64).sin_cos();
                 w = Complex::new(cos, sin);
                 let (sin1, cos1) = step.sin_cos();
