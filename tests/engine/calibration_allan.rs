@@ -43,10 +43,10 @@ fn direct_point_allan(m: usize, c: f64) -> f64 {
 
 #[test]
 fn the_point_sampled_model_is_the_ar1_double_sum() {
-    for &u in &[0.003, 0.05, 0.4, 2.0] {
+    for &u in &[0.003f64, 0.05, 0.4, 2.0] {
         for m in [1usize, 2, 3, 8, 33, 100] {
             let closed = normalised_allan_variance(AllanDetector::Point, m, u);
-            let direct = direct_point_allan(m, (-u as f64).exp());
+            let direct = direct_point_allan(m, (-u).exp());
             assert!(
                 (closed - direct).abs() <= 1e-10 * direct,
                 "u {u}, m {m}: {closed} vs {direct}"
