@@ -17,12 +17,11 @@
 use driftlab::analysis::allan::{AllanOptions, DataKind, overlapping_adev};
 use driftlab::analysis::calibration::allan_fit::normalised_allan_variance;
 use driftlab::analysis::calibration::{
-    AllanDetector, AllanSample, CalibrationOptions, Diode, add_allan_fit, calibrate, fit_allan,
-    physics,
+    AllanDetector, AllanSample, add_allan_fit, calibrate, fit_allan,
 };
-use driftlab::analysis::simulate::{
-    BOLTZMANN_J_PER_K, CalibrationTrace, simulate_calibration_trace,
-};
+use driftlab::analysis::simulate::{BOLTZMANN_J_PER_K, simulate_calibration_trace};
+
+use crate::calibration_support::trap;
 
 const Z95: f64 = 1.959_964;
 
@@ -100,35 +99,6 @@ fn a_noise_free_model_curve_returns_its_parameters() {
         assert!(fit.deviance < 1e-6, "deviance {}", fit.deviance);
         assert!(fit.kappa_std_error > 0.0 && fit.diffusion_std_error > 0.0);
     }
-}
-
-fn trap(diode: Option<(f64, f64)>) -> (CalibrationTrace, CalibrationOptions) {
-    let temperature_c = 25.0;
-    let bead_diameter_um = 1.0;
-    let eta = physics::water_viscosity_pa_s(temperature_c);
-    let p = CalibrationTrace {
-        rate_hz: 100_000.0,
-        kappa_pn_per_nm: 0.05,
-        gamma_kg_per_s: 3.0 * std::f64::consts::PI * eta * bead_diameter_um * 1e-6,
-        temperature_k: temperature_c + physics::ZERO_CELSIUS_K,
-        nm_per_v: 800.0,
-        diode,
-    };
-    let o = CalibrationOptions {
-        bead_diameter_um,
-        temperature_c,
-        fit_range_hz: Some([100.0, 45_000.0]),
-        points_per_block: 200,
-        diode: if diode.is_some() {
-            Diode::Fitted
-        } else {
-            Diode::None
-        },
-        aliasing: true,
-        bias_correction: true,
-        ..CalibrationOptions::default()
-    };
-    (p, o)
 }
 
 fn coverage(diode: Option<(f64, f64)>) -> (usize, usize, usize) {

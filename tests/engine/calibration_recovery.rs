@@ -5,41 +5,14 @@
 //! probability 1.6 %), and so does the equipartition stiffness's interval around the true
 //! stiffness; the fitted diode parameters' intervals too when the filter is fitted.
 
-use driftlab::analysis::calibration::{CalibrationOptions, Diode, calibrate, physics};
-use driftlab::analysis::simulate::{CalibrationTrace, simulate_calibration_trace};
+use driftlab::analysis::calibration::calibrate;
+use driftlab::analysis::simulate::simulate_calibration_trace;
+
+use crate::calibration_support::trap;
 
 const SEEDS: u64 = 20;
 const SAMPLES: usize = 1 << 18;
 const Z95: f64 = 1.959_964;
-
-fn trap(diode: Option<(f64, f64)>) -> (CalibrationTrace, CalibrationOptions) {
-    let temperature_c = 25.0;
-    let bead_diameter_um = 1.0;
-    let eta = physics::water_viscosity_pa_s(temperature_c);
-    let p = CalibrationTrace {
-        rate_hz: 100_000.0,
-        kappa_pn_per_nm: 0.05,
-        gamma_kg_per_s: 3.0 * std::f64::consts::PI * eta * bead_diameter_um * 1e-6,
-        temperature_k: temperature_c + physics::ZERO_CELSIUS_K,
-        nm_per_v: 800.0,
-        diode,
-    };
-    let o = CalibrationOptions {
-        bead_diameter_um,
-        temperature_c,
-        fit_range_hz: Some([100.0, 45_000.0]),
-        points_per_block: 200,
-        diode: if diode.is_some() {
-            Diode::Fitted
-        } else {
-            Diode::None
-        },
-        aliasing: true,
-        bias_correction: true,
-        ..CalibrationOptions::default()
-    };
-    (p, o)
-}
 
 fn covers(estimate: f64, se: f64, truth: f64) -> bool {
     (estimate - truth).abs() <= Z95 * se

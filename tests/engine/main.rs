@@ -17,6 +17,7 @@ mod calibration_allan;
 mod calibration_errors;
 mod calibration_pylake;
 mod calibration_recovery;
+mod calibration_support;
 mod calibration_tweezepy;
 mod drift_recovery;
 mod drift_statsmodels;
