@@ -233,6 +233,10 @@ async fn life_cycle(store: Arc<dyn Store>) {
     assert_eq!(got.summary, Some(summary));
     assert_eq!(got.corrected_checksum_sha256.as_deref(), Some("ab"));
     assert_eq!(
+        (got.trace_name.as_deref(), got.channel.as_deref()),
+        (Some("a.csv"), Some("z_nm"))
+    );
+    assert_eq!(
         store.get_job_result(a).await.expect("r").as_deref(),
         Some("{\"x\":1}")
     );
@@ -265,6 +269,18 @@ async fn life_cycle(store: Arc<dyn Store>) {
     assert_eq!(done_only.iter().map(|j| j.id).collect::<Vec<_>>(), vec![a]);
     let all = store.list_jobs(page, None).await.expect("list");
     assert_eq!(all.iter().map(|j| j.id).collect::<Vec<_>>(), vec![b, a]);
+    let newest = Page {
+        limit: 1,
+        before: None,
+    };
+    let listed = store.list_jobs(newest, None).await.expect("list");
+    assert_eq!(listed.iter().map(|j| j.id).collect::<Vec<_>>(), vec![b]);
+    let older = Page {
+        limit: 10,
+        before: Some(b),
+    };
+    let listed = store.list_jobs(older, None).await.expect("list");
+    assert_eq!(listed.iter().map(|j| j.id).collect::<Vec<_>>(), vec![a]);
     let counts = store.job_counts().await.expect("counts");
     assert!(counts.contains(&(JobStatus::Done, 1)), "{counts:?}");
     assert!(counts.contains(&(JobStatus::Cancelled, 1)), "{counts:?}");
