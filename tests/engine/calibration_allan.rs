@@ -7,17 +7,17 @@
 //! - on simulated point-sampled OU traces with known truth (`simulate_calibration_trace`, 2^18
 //!   samples at 100 kHz, without and with a photodiode filter) the 95 % intervals of kappa
 //!   and D cover the truth in at least 17 of 20 seeds (a binomial(20, 0.95) count is below 17
-//!   with probability 1.6 %). These two do not hold yet and are ignored with the reason: the
-//!   intervals of kappa are too narrow (without a filter the z-scores of kappa have a
-//!   standard deviation near 2, those of D near 1: the octave points are treated as
-//!   independent and they are not), and with a fitted diode filter kappa and D are biased
-//!   (mean z about +1.5 and -1.3). `cargo test --release --test engine calibration_allan --
-//!   --ignored --nocapture` prints the counts and z-scores.
+//!   with probability 1.6 %). These hold with the correlated errors (the points' joint
+//!   covariance, `allan_covariance`) and the diode filter's factor on the model
+//!   (`allan_diode`); with independent points the z-scores of kappa had a standard deviation
+//!   near 2, and without the factor the diode case was biased by about one standard error.
+//!   `cargo test --release --test engine calibration_allan -- --nocapture` prints the counts
+//!   and z-scores.
 
 use driftlab::analysis::allan::{AllanOptions, DataKind, overlapping_adev};
 use driftlab::analysis::calibration::allan_fit::normalised_allan_variance;
 use driftlab::analysis::calibration::{
-    AllanDetector, AllanSample, add_allan_fit, calibrate, fit_allan,
+    AllanDetector, AllanErrors, AllanSample, add_allan_fit, calibrate, fit_allan,
 };
 use driftlab::analysis::simulate::{BOLTZMANN_J_PER_K, simulate_calibration_trace};
 
@@ -86,7 +86,7 @@ fn a_noise_free_model_curve_returns_its_parameters() {
                 }
             })
             .collect();
-        let fit = fit_allan(&points, rate_hz, detector, kt).expect("fit");
+        let fit = fit_allan(&points, rate_hz, detector, kt, None, None).expect("fit");
         let rel = |a: f64, b: f64| (a - b).abs() / b;
         assert!(
             rel(fit.kappa_pn_per_nm, kappa) < 1e-8,
@@ -127,8 +127,9 @@ fn coverage(diode: Option<(f64, f64)>) -> (usize, usize, usize) {
                 edf: q.edf,
             })
             .collect();
-        add_allan_fit(&mut c, &points, p.rate_hz, p.nm_per_v, &o).expect("Allan fit");
+        add_allan_fit(&mut c, &points, volts.len(), p.rate_hz, p.nm_per_v, &o).expect("Allan fit");
         let fit = c.allan_fit.as_ref().unwrap();
+        assert_eq!(fit.errors, AllanErrors::Correlated);
         zk.push((fit.kappa_pn_per_nm - kappa_true) / fit.kappa_std_error);
         zd.push((fit.diffusion_nm2_per_s - d_true) / fit.diffusion_std_error);
         kappa += usize::from((fit.kappa_pn_per_nm - kappa_true).abs() <= Z95 * fit.kappa_std_error);
@@ -153,7 +154,6 @@ fn coverage(diode: Option<(f64, f64)>) -> (usize, usize, usize) {
 }
 
 #[test]
-#[ignore = "known defect: kappa covered in 11 of 20 (intervals too narrow), see the module doc"]
 fn allan_fit_intervals_cover_the_truth_without_a_diode_filter() {
     let (kappa, d, _) = coverage(None);
     assert!(kappa >= 17, "kappa covered in {kappa} of 20");
@@ -161,7 +161,6 @@ fn allan_fit_intervals_cover_the_truth_without_a_diode_filter() {
 }
 
 #[test]
-#[ignore = "known defect: kappa 14 and D 13 of 20 (biased by the diode filter), see the module doc"]
 fn allan_fit_intervals_cover_the_truth_with_a_fitted_diode_filter() {
     let (kappa, d, _) = coverage(Some((10_000.0, 0.4)));
     assert!(kappa >= 17, "kappa covered in {kappa} of 20");

@@ -82,7 +82,7 @@ fn the_fit_of_tweezepys_points_is_tweezepys() {
             edf,
         })
         .collect();
-    let fit = fit_allan(&points, rate, AllanDetector::Integrating, kt_j).expect("fit");
+    let fit = fit_allan(&points, rate, AllanDetector::Integrating, kt_j, None, None).expect("fit");
     let f = &r["fit"];
     assert!(f["converged"].as_bool().unwrap());
     let k = f["k_pn_per_nm"].as_f64().unwrap();

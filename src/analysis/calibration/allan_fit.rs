@@ -23,24 +23,34 @@
 //! independent. The negative log-likelihood `sum (eta_i/2) (y_i / sigma^2_i + ln sigma^2_i)`
 //! is minimised in `(ln s2, ln tc)`: for a given `tc` the best `s2` is closed-form
 //! (`sum eta_i y_i / h_i / sum eta_i`, `h_i = sigma^2_i / s2`), so the profile over `ln tc`
-//! is scanned on a grid and its minimum refined by Brent's method (argmin). Standard errors
-//! are from the inverse of the observed information (the Hessian of the negative
-//! log-likelihood, as tweezepy), with the per-point derivatives of `ln h` by central
-//! differences; then `kappa = k_B T / s2`, `D = s2 / tc`, `fc = 1 / (2 pi tc)` with their
-//! log-space covariance carried over exactly. The deviance `2 sum (eta_i/2) (r - 1 - ln r)`,
+//! is scanned on a grid and its minimum refined by Brent's method (argmin).
+//!
+//! Errors: the octave points of one record are not independent (neighbouring octaves share
+//! most of their data), so the inverse of the observed information `H` (tweezepy's errors,
+//! [`AllanErrors::Independent`]) is too narrow. When the record's length is known the
+//! covariance of the estimates is the sandwich `H^-1 V H^-1` of M-estimation (e.g. D. D.
+//! Boos, L. A. Stefanski, *Essential Statistical Inference*, Springer 2013, sec. 7.2), `V` the
+//! covariance of the likelihood's gradient, linear in the points, under the points' exact
+//! joint covariance at the fitted parameters ([`super::allan_covariance`];
+//! [`AllanErrors::Correlated`]). The per-point derivatives of `ln h` are central differences;
+//! then `kappa = k_B T / s2`, `D = s2 / tc`, `fc = 1 / (2 pi tc)` with their log-space
+//! covariance carried over exactly. The deviance `2 sum (eta_i/2) (r - 1 - ln r)`,
 //! `r = y_i / sigma^2_i`, is reported with its `n - 2` degrees of freedom.
 //!
 //! Contract: the curve is in nm (`variance_nm2 = deviation^2`), `k_B T` in J. Errors
 //! (`Calibration`): fewer than [`MIN_POINTS`] usable points, a profile whose minimum lies at
 //! the edge of the scanned `tc` range (the curve shows no roll-off: the fit does not
 //! converge), a singular information matrix. Complexity: O(points x grid) model
-//! evaluations, independent of the record's length.
+//! evaluations and the covariance's O(points^2 x tc / dt), independent of the record's
+//! length.
 
 use argmin::core::{CostFunction, Executor, State};
 use argmin::solver::brent::BrentOpt;
-use nalgebra::Matrix2;
+use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
 
+use super::allan_covariance::{Autocovariance, allan_covariance};
+use super::allan_diode::{DiodeSeen, diode_factors};
 use crate::analysis::AnalysisError;
 
 /// Fewest Allan points the fit accepts (two parameters and at least one degree of freedom).
@@ -75,10 +85,24 @@ pub struct AllanSample {
     pub edf: f64,
 }
 
+/// What the standard errors of an [`AllanFit`] assume about its points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum AllanErrors {
+    /// The points' joint covariance under the fitted model (the sandwich; module doc).
+    Correlated,
+    /// Independent points (the inverse information, as tweezepy): too narrow, used only when
+    /// the record's length is unknown or the bead's relaxation spans too many samples for the
+    /// covariance's budget.
+    Independent,
+}
+
 /// The Allan-variance fit (report field `calibration.allan_fit`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AllanFit {
     pub detector: AllanDetector,
+    /// What the standard errors below assume.
+    pub errors: AllanErrors,
     /// Trap stiffness `k_B T / s2`, pN/nm.
     pub kappa_pn_per_nm: f64,
     pub kappa_std_error: f64,
@@ -129,20 +153,30 @@ fn integrated(a: f64) -> f64 {
     }
 }
 
+/// A point as the likelihood sees it: the sample and the photodiode filter's factor on its
+/// model ([`super::allan_diode`]; 1 without a filter).
+#[derive(Debug, Clone, Copy)]
+struct FitPoint {
+    m: usize,
+    variance_nm2: f64,
+    edf: f64,
+    filter: f64,
+}
+
 /// The points, their weights and the detector: everything the likelihood needs.
 struct Problem<'a> {
     detector: AllanDetector,
     dt: f64,
-    points: &'a [AllanSample],
+    points: &'a [FitPoint],
 }
 
 impl Problem<'_> {
-    fn shape(&self, p: &AllanSample) -> f64 {
+    fn shape(&self, p: &FitPoint) -> f64 {
         p.edf / 2.0
     }
 
-    fn h(&self, p: &AllanSample, ln_tc: f64) -> f64 {
-        normalised_allan_variance(self.detector, p.m, self.dt / ln_tc.exp())
+    fn h(&self, p: &FitPoint, ln_tc: f64) -> f64 {
+        p.filter * normalised_allan_variance(self.detector, p.m, self.dt / ln_tc.exp())
     }
 
     /// The best `ln s2` at `ln tc` and the profile negative log-likelihood there.
@@ -187,6 +221,42 @@ impl Problem<'_> {
         info[(1, 0)] = info[(0, 1)];
         info
     }
+
+    /// The sandwich covariance of `(ln s2, ln tc)` given the inverse information, or `None`
+    /// when the points' covariance is over budget.
+    fn sandwich(
+        &self,
+        ln_s2: f64,
+        ln_tc: f64,
+        inverse_information: &Matrix2<f64>,
+        samples: usize,
+    ) -> Option<Matrix2<f64>> {
+        let acv =
+            Autocovariance::ornstein_uhlenbeck(self.detector, ln_s2.exp(), self.dt / ln_tc.exp());
+        let factors: Vec<usize> = self.points.iter().map(|p| p.m).collect();
+        let cov = allan_covariance(&acv, samples, &factors)?;
+        // The gradient of the negative log-likelihood is
+        // sum_i k_i (1 - y_i / mu_i) (d ln mu_i / d theta): linear in y with these weights.
+        let weights: Vec<Vector2<f64>> = self
+            .points
+            .iter()
+            .map(|p| {
+                let l0 = self.h(p, ln_tc);
+                let lp = self.h(p, ln_tc + LN_STEP).ln();
+                let lm = self.h(p, ln_tc - LN_STEP).ln();
+                let d1 = (lp - lm) / (2.0 * LN_STEP);
+                let mu = ln_s2.exp() * l0;
+                Vector2::new(1.0, d1) * (self.shape(p) / mu)
+            })
+            .collect();
+        let mut gradient_cov = Matrix2::zeros();
+        for (i, wi) in weights.iter().enumerate() {
+            for (j, wj) in weights.iter().enumerate() {
+                gradient_cov += wi * wj.transpose() * cov[(i, j)];
+            }
+        }
+        Some(inverse_information * gradient_cov * inverse_information)
+    }
 }
 
 impl CostFunction for Problem<'_> {
@@ -202,17 +272,46 @@ fn failed(reason: String) -> AnalysisError {
     AnalysisError::Calibration { reason }
 }
 
-/// Fits the model of `detector` to `points` of a curve sampled at `rate_hz` (module doc).
+/// Fits the model of `detector` to `points` of a curve sampled at `rate_hz` (module doc);
+/// `record_samples`, the length of the record the curve came from, gives the correlated
+/// errors; `diode`, the photodiode filter the spectrum fit found, its factors on the model
+/// (point-sampled detector only).
 pub fn fit_allan(
     points: &[AllanSample],
     rate_hz: f64,
     detector: AllanDetector,
     kt_j: f64,
+    record_samples: Option<usize>,
+    diode: Option<&DiodeSeen>,
 ) -> Result<AllanFit, AnalysisError> {
-    let usable: Vec<AllanSample> = points
+    let kept: Vec<AllanSample> = points
         .iter()
         .copied()
         .filter(|p| p.m > 0 && p.variance_nm2 > 0.0 && p.variance_nm2.is_finite() && p.edf > 0.0)
+        .collect();
+    let factors: Vec<usize> = kept.iter().map(|p| p.m).collect();
+    let filters = match (detector, diode) {
+        (AllanDetector::Point, Some(d)) => {
+            diode_factors(&factors, rate_hz, d).ok_or_else(|| {
+                failed(
+                    "the photodiode filter's effect on the Allan variance cannot be computed for \
+                 a bead this slow at this rate (set calibration.allan_min_tau_s far above \
+                 1 / f_diode and the diode to none for the Allan fit)"
+                        .into(),
+                )
+            })?
+        }
+        _ => vec![1.0; kept.len()],
+    };
+    let usable: Vec<FitPoint> = kept
+        .iter()
+        .zip(filters)
+        .map(|(p, filter)| FitPoint {
+            m: p.m,
+            variance_nm2: p.variance_nm2,
+            edf: p.edf,
+            filter,
+        })
         .collect();
     if usable.len() < MIN_POINTS {
         return Err(failed(format!(
@@ -267,13 +366,22 @@ pub fn fit_allan(
         .get_best_param()
         .ok_or_else(|| failed("the Allan-variance fit found no minimum".into()))?;
     let (ln_s2, _) = problem.profile(ln_tc);
-    let cov = problem
+    let usable_cov =
+        |c: &Matrix2<f64>| c[(0, 0)] > 0.0 && c[(1, 1)] > 0.0 && c.iter().all(|x| x.is_finite());
+    let inverse_information = problem
         .information(ln_s2, ln_tc)
         .try_inverse()
-        .filter(|c| c[(0, 0)] > 0.0 && c[(1, 1)] > 0.0 && c.iter().all(|x| x.is_finite()))
+        .filter(usable_cov)
         .ok_or_else(|| {
             failed("the Allan-variance fit's information matrix is singular (kappa and D not determined)".into())
         })?;
+    let correlated = record_samples
+        .and_then(|n| problem.sandwich(ln_s2, ln_tc, &inverse_information, n))
+        .filter(usable_cov);
+    let (errors, cov) = match correlated {
+        Some(c) => (AllanErrors::Correlated, c),
+        None => (AllanErrors::Independent, inverse_information),
+    };
     let (s2, tc) = (ln_s2.exp(), ln_tc.exp());
     // ln kappa = ln kT - ln s2, ln D = ln s2 - ln tc, ln fc = -ln(2 pi) - ln tc.
     let var_ln_kappa = cov[(0, 0)];
@@ -293,6 +401,7 @@ pub fn fit_allan(
         .sum();
     Ok(AllanFit {
         detector,
+        errors,
         kappa_pn_per_nm: kappa,
         kappa_std_error: kappa * var_ln_kappa.sqrt(),
         diffusion_nm2_per_s: d,

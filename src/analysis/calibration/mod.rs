@@ -6,7 +6,9 @@
 //! One estimator per file: [`blocked`] (the blocked periodogram), [`model`] (Lorentzian,
 //! aliasing, diode filter), [`fit`] (weighted least squares, errors, support), [`physics`]
 //! (viscosity, drag, kappa, Rd, Rf), [`equipartition`], [`allan_fit`] (Lansdorp & Saleh's
-//! maximum-likelihood fit of the Allan variance), [`consistency`] (the verdict). References
+//! maximum-likelihood fit of the Allan variance), [`allan_covariance`] (the Allan points'
+//! joint covariance, for that fit's errors), [`allan_diode`] (the photodiode filter's factor
+//! on that fit's model), [`consistency`] (the verdict). References
 //! are in each file; the method and conventions in `docs/calibration.md`. [`calibrate`] runs
 //! the spectrum's estimators in order; [`add_allan_fit`] adds the Allan fit and the verdict
 //! once the Allan curve of the calibrated trace exists (the pipeline's Allan step).
@@ -16,6 +18,8 @@
 //! a fit that cannot be made or trusted (`Calibration`). Complexity: one real FFT of the
 //! whole record, O(N log N) time and O(N) memory, then O(blocks) per fit iteration.
 
+pub mod allan_covariance;
+pub mod allan_diode;
 pub mod allan_fit;
 pub mod blocked;
 pub mod consistency;
@@ -26,7 +30,8 @@ pub mod physics;
 
 use serde::{Deserialize, Serialize};
 
-pub use allan_fit::{AllanDetector, AllanFit, AllanSample, fit_allan};
+pub use allan_diode::DiodeSeen;
+pub use allan_fit::{AllanDetector, AllanErrors, AllanFit, AllanSample, fit_allan};
 pub use blocked::{BlockedSpectrum, blocked_spectrum};
 pub use consistency::{Consistency, consistency};
 pub use equipartition::Equipartition;
@@ -525,11 +530,20 @@ pub fn calibrate(
 pub fn add_allan_fit(
     calibration: &mut Calibration,
     points: &[AllanSample],
+    record_samples: usize,
     rate_hz: f64,
     nm_per_unit: f64,
     options: &CalibrationOptions,
 ) -> Result<(), AnalysisError> {
     let min_tau = options.allan_min_tau(calibration.f_diode_hz);
+    let diode = calibration
+        .f_diode_hz
+        .zip(calibration.alpha)
+        .map(|(f_diode_hz, alpha)| DiodeSeen {
+            f_diode_hz,
+            alpha,
+            fc_hz: calibration.fc_hz,
+        });
     let used: Vec<AllanSample> = points
         .iter()
         .copied()
@@ -540,6 +554,8 @@ pub fn add_allan_fit(
         rate_hz,
         options.allan_detector,
         calibration.physics.kt_j,
+        Some(record_samples),
+        diode.as_ref(),
     )
     .map_err(|e| match e {
         AnalysisError::Calibration { reason } if used.len() < allan_fit::MIN_POINTS => {

@@ -63,7 +63,14 @@ pub fn add_allan_fit(
         Unit::V => trace.scale_nm_per_v.unwrap_or(1.0),
         Unit::Nm | Unit::Um => 1.0,
     };
-    calibration::add_allan_fit(calibration, &points, trace.rate_hz, nm_per_unit, options)
+    calibration::add_allan_fit(
+        calibration,
+        &points,
+        trace.samples.len(),
+        trace.rate_hz,
+        nm_per_unit,
+        options,
+    )
 }
 
 /// The calibration of `trace`, and the trace rescaled to nm when it had no scale.
