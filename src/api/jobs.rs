@@ -20,7 +20,7 @@ use super::traces::{
 use crate::analysis::pipeline::{Options, Report};
 use crate::jobs::{CancelOutcome, Progress, SubmitError};
 use crate::store::{DeleteOutcome, JobRecord, JobStatus, JobSummary, TraceRecord, rfc3339};
-use crate::trace::Format;
+use crate::trace::{Format, Unit};
 
 /// The routes of this module.
 pub fn router() -> OpenApiRouter<AppState> {
@@ -167,6 +167,14 @@ pub fn options_json(options: Option<Value>) -> Result<SubmittedOptions, ApiError
 /// `pipeline::limits`, so a job that could not run, or would run unbounded, is refused at
 /// submit with the option's path instead of failing later.
 pub fn check_against_trace(options: &Options, trace: &TraceRecord) -> Result<(), ApiError> {
+    if trace.unit == "V" && trace.scale_nm_per_v.is_none() && options.calibration.is_none() {
+        return Err(ApiError::unprocessable(
+            "missing-scale",
+            "the trace is in volts without a scale_nm_per_v: give calibration options              (at least calibration.bead_diameter_um), so that the job calibrates it and              analyses it in nm, or upload it again with scale_nm_per_v"
+                .to_string(),
+        )
+        .with("option", "calibration"));
+    }
     let samples = usize::try_from(trace.samples).unwrap_or(usize::MAX);
     options.validate(samples, trace.rate_hz).map_err(|e| {
         ApiError::unprocessable(
@@ -395,6 +403,7 @@ pub async fn get_corrected(
         state.files.result_path(job.id),
         checksum,
         job.rate_hz,
+        Unit::Nm,
         job.channel.as_deref(),
         format,
         &format!("corrected-{}", job.id),

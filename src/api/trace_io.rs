@@ -52,6 +52,9 @@ pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, R
         rate_hz: p.rate_hz,
         unit: p.unit,
         scale_nm_per_v: p.scale_nm_per_v,
+        // A volt trace without a scale is stored in volts, for a job that calibrates it
+        // first (`api::jobs::check_against_trace` refuses any other job on it).
+        volts_unscaled: true,
         size_hint_bytes: Some(size),
         ..ReadOptions::default()
     };
@@ -66,18 +69,21 @@ pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, R
     Ok(t)
 }
 
-/// Encodes samples (nm) in a download format (CSV and JSON carry the rate and the unit; CSV
-/// also a `t_s` column and the channel's name, `channel` being the column the trace was read
-/// from, so that the file reads back as the same trace).
+/// Encodes samples (in `unit`: nm, or V for a volt trace stored without a scale) in a
+/// download format (CSV and JSON carry the rate and the unit; CSV also a `t_s` column and
+/// the channel's name, `channel` being the column the trace was read from, so that the file
+/// reads back as the same trace).
 pub fn encode(
     samples: &[f64],
     rate_hz: f64,
+    unit: Unit,
     format: Format,
     channel: Option<&str>,
 ) -> Result<Vec<u8>, String> {
     let mut out = Vec::with_capacity(samples.len() * 8 + 128);
     let opts = WriteOptions {
-        unit: Unit::Nm,
+        unit,
+        volts_unscaled: unit == Unit::V,
         scale_nm_per_v: None,
         with_time_column: true,
         channel: channel.map(str::to_string),

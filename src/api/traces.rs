@@ -16,7 +16,7 @@ use super::error::{ApiError, ApiQuery};
 use super::trace_io;
 use super::upload::{self, UnitParam, UploadForm, UploadQuery};
 use crate::store::{DeleteOutcome, Page, TraceRecord, rfc3339};
-use crate::trace::Format;
+use crate::trace::{Format, Unit};
 
 /// The routes of this module that answer within the request timeout.
 pub fn router() -> OpenApiRouter<AppState> {
@@ -393,11 +393,18 @@ pub async fn download_samples(
         .ok_or_else(|| ApiError::not_found("trace", &id))?;
     let format = query.format.map(Format::from).unwrap_or(Format::F64);
     let path = state.files.trace_path(uuid);
+    // Stored samples are nm, except a volt trace uploaded without a scale.
+    let unit = if record.unit == "V" && record.scale_nm_per_v.is_none() {
+        Unit::V
+    } else {
+        Unit::Nm
+    };
     samples_response(
         &state,
         path,
         record.checksum_sha256,
         record.rate_hz,
+        unit,
         record.column.as_deref(),
         format,
         &format!("trace-{uuid}"),
@@ -417,13 +424,15 @@ fn ext_of(format: Format) -> &'static str {
     }
 }
 
-/// Reads a checksummed sample file and answers it in `format`; `channel` names the column
-/// the samples came from (the CSV header).
+/// Reads a checksummed sample file of samples in `unit` and answers it in `format`;
+/// `channel` names the column the samples came from (the CSV header).
+#[allow(clippy::too_many_arguments)]
 pub async fn samples_response(
     state: &AppState,
     path: std::path::PathBuf,
     checksum: String,
     rate_hz: f64,
+    unit: Unit,
     channel: Option<&str>,
     format: Format,
     stem: &str,
@@ -443,7 +452,7 @@ pub async fn samples_response(
         let samples = files
             .read(&path, &checksum)
             .map_err(|e| ApiError::internal("reading the sample file", e))?;
-        trace_io::encode(&samples, rate_hz, format, channel.as_deref()).map_err(|e| {
+        trace_io::encode(&samples, rate_hz, unit, format, channel.as_deref()).map_err(|e| {
             // Values the format cannot hold (f32 overflow): the trace's data conflicts with the
             // representation asked for.
             ApiError::conflict(

@@ -357,6 +357,7 @@ fn analyze(args: &AnalyzeArgs) -> Result<(), String> {
         let write_options = WriteOptions {
             unit: trace.unit,
             scale_nm_per_v: output.report.trace.scale_nm_per_v,
+            volts_unscaled: false,
             with_time_column: true,
             channel: trace.source.column.clone(),
         };

@@ -160,6 +160,7 @@ fn simulate_to_file(args: &SimulateArgs) -> Result<(), String> {
     let write_options = WriteOptions {
         unit: Unit::from(args.unit),
         scale_nm_per_v: args.scale_nm_per_v,
+        volts_unscaled: false,
         with_time_column: args.time_column,
         channel: None,
     };

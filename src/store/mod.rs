@@ -107,7 +107,8 @@ pub struct TraceRecord {
     pub format: String,
     /// The column chosen in a multi-column file.
     pub column: Option<String>,
-    /// The unit it was recorded in (`nm`, `um`, `v`); the stored samples are nm.
+    /// The unit it was recorded in (`nm`, `um`, `V`); the stored samples are nm, except for a
+    /// `V` trace without `scale_nm_per_v`, stored in volts until a calibrating job scales it.
     pub unit: String,
     /// The nm/V calibration of a volt trace.
     pub scale_nm_per_v: Option<f64>,

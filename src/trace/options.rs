@@ -113,8 +113,12 @@ impl fmt::Display for ColumnSelector {
 pub struct WriteOptions {
     /// The unit to write in; samples (always nm in memory) are converted to it.
     pub unit: Unit,
-    /// Calibration in nm per V, required when `unit` is V.
+    /// Calibration in nm per V, required when `unit` is V unless `volts_unscaled`.
     pub scale_nm_per_v: Option<f64>,
+    /// V only: the samples are volts already (a volt trace read with
+    /// [`ReadOptions::volts_unscaled`] and no scale); they are written as they are, with no
+    /// scale stated.
+    pub volts_unscaled: bool,
     /// CSV only: write a `t_s` column before the samples.
     pub with_time_column: bool,
     /// CSV only: the name of the channel the samples are (the analysed column, e.g.

@@ -41,6 +41,7 @@ fn divisor(opts: &WriteOptions) -> Result<f64, TraceError> {
     match opts.unit {
         Unit::Nm => Ok(1.0),
         Unit::Um => Ok(1000.0),
+        Unit::V if opts.volts_unscaled && opts.scale_nm_per_v.is_none() => Ok(1.0),
         Unit::V => {
             let s = opts
                 .scale_nm_per_v

@@ -5,7 +5,10 @@
 //! `driftlab analyze --calibrate` without a bead diameter (one-line error, non-zero exit);
 //! the Allan-variance fit and the verdict in the report; too few Allan points refused (422,
 //! CLI exit 1); a volt trace without a scale analysed by the CLI in nm through the
-//! calibration's Rd (`scale_source: "calibration"`), and refused without calibration.
+//! calibration's Rd (`scale_source: "calibration"`), and refused without calibration; the
+//! same through REST: the volt upload without a scale stored in volts, a job without
+//! calibration refused at submit (422 `missing-scale`), one with calibration analysed in nm
+//! through Rd.
 
 use crate::service_support as support;
 
@@ -256,4 +259,85 @@ fn too_few_allan_points_is_a_cli_error() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("calibration.allan_min_tau_s"), "{stderr}");
+}
+
+#[tokio::test]
+async fn a_volt_upload_without_a_scale_is_calibrated_by_its_job() {
+    let srv = TestServer::start().await;
+    let volts = simulate_calibration_trace(&truth(), 1 << 17, 11);
+    let resp = srv
+        .client
+        .post(srv.url(&format!("/v1/traces?rate_hz={RATE}&unit=V")))
+        .header("content-type", "application/octet-stream")
+        .body(f64_bytes(&volts))
+        .send()
+        .await
+        .expect("upload");
+    assert_eq!(resp.status(), 201, "{:?}", resp.text().await);
+    let trace: Value = resp.json().await.expect("json");
+    assert_eq!(trace["unit"], "V", "{trace}");
+    assert!(trace["scale_nm_per_v"].is_null(), "{trace}");
+    let id = trace["id"].as_str().unwrap();
+
+    // Stored as recorded: the download is the volts, and says so.
+    let raw = srv
+        .get(&format!("/v1/traces/{id}/samples?format=f64"))
+        .await
+        .bytes()
+        .await
+        .expect("samples");
+    assert_eq!(parse_f64(&raw), volts);
+    let csv = srv
+        .get(&format!("/v1/traces/{id}/samples?format=csv"))
+        .await
+        .text()
+        .await
+        .expect("csv");
+    assert!(csv.contains("# unit: V"), "{}", &csv[..200.min(csv.len())]);
+    assert!(!csv.contains("scale_nm_per_v"));
+
+    // A job that would analyse volts as nm is refused before it is queued.
+    let resp = srv
+        .client
+        .post(srv.url("/v1/jobs"))
+        .json(&json!({ "trace_id": id }))
+        .send()
+        .await
+        .expect("submit");
+    let problem = assert_problem(resp, 422, &["volts", "calibration", "scale_nm_per_v"]).await;
+    assert_eq!(
+        problem["type"], "urn:driftlab:problem:missing-scale",
+        "{problem}"
+    );
+
+    let options = json!({"calibration": {
+        "bead_diameter_um": 1.0, "temperature_c": 20.0, "diode": "none", "aliasing": true,
+        "fit_range_hz": [100.0, 45000.0], "bias_correction": true
+    }});
+    let resp = srv
+        .client
+        .post(srv.url("/v1/jobs"))
+        .json(&json!({ "trace_id": id, "options": options }))
+        .send()
+        .await
+        .expect("submit");
+    assert_eq!(resp.status(), 202, "{:?}", resp.text().await);
+    let job: Value = resp.json().await.expect("json");
+    let job_id = job["id"].as_str().unwrap();
+    let done = srv.wait_job(job_id).await;
+    assert_eq!(done["status"], "done", "{done}");
+    let report: Value = srv
+        .get(&format!("/v1/jobs/{job_id}/result"))
+        .await
+        .json()
+        .await
+        .expect("report");
+    let c = &report["calibration"];
+    assert_eq!(c["scale_source"], "calibration", "{c}");
+    let rd = c["sensitivity"]["rd_um_per_v"].as_f64().unwrap() * 1e3;
+    let se = c["sensitivity"]["rd_std_error"].as_f64().unwrap() * 1e3;
+    assert!((rd - NM_PER_V).abs() <= 5.0 * se, "{rd} +- {se}");
+    assert_eq!(report["trace"]["recorded_unit"], "V");
+    assert!((report["trace"]["scale_nm_per_v"].as_f64().unwrap() - rd).abs() <= 1e-9 * rd);
+    srv.stop().await;
 }

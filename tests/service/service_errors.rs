@@ -298,14 +298,6 @@ async fn every_bad_trace_input_is_a_422_naming_the_problem() {
             vec!["rate"],
         ),
         (
-            "volts without scale",
-            "?rate_hz=10&unit=V",
-            "text/csv",
-            column(&ok).into_bytes(),
-            "missing-scale",
-            vec!["scale_nm_per_v"],
-        ),
-        (
             "bad JSON trace",
             "",
             "application/json",
