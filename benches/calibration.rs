@@ -24,6 +24,7 @@ use common::{HostWatch, best_wall_and_mean_cpu as time};
 use driftlab::analysis::calibration::{
     BlockedSpectrum, CalibrationOptions, blocked, calibrate, physics,
 };
+use driftlab::analysis::interrupt::Interrupt;
 use driftlab::analysis::simulate::{CalibrationTrace, simulate_calibration_trace};
 
 fn report(label: &str, (wall, cpu): (f64, Option<f64>)) {
@@ -105,7 +106,8 @@ fn main() {
     );
     let range = (100.0, 23_000.0);
     let old = blocked_by_one_fft(&volts, p.rate_hz, range, 100);
-    let new = blocked::blocked_spectrum(&volts, p.rate_hz, range, &[], 100).expect("blocked");
+    let new = blocked::blocked_spectrum(&volts, p.rate_hz, range, &[], 100, Interrupt::NEVER)
+        .expect("blocked");
     let worst = old
         .power
         .iter()
@@ -122,7 +124,7 @@ fn main() {
         walls_old.push(time(1, || blocked_by_one_fft(&volts, p.rate_hz, range, 100)).0);
         walls_new.push(
             time(1, || {
-                blocked::blocked_spectrum(&volts, p.rate_hz, range, &[], 100)
+                blocked::blocked_spectrum(&volts, p.rate_hz, range, &[], 100, Interrupt::NEVER)
             })
             .0,
         );

@@ -444,7 +444,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         None => (None, trace),
         Some(o) => {
             control.checkpoint(Stage::Preprocessing, 0.0)?;
-            let (c, scaled) = calibrate::calibrate_trace(trace, o)?;
+            let (c, scaled) = calibrate::calibrate_trace(trace, o, control.interrupt())?;
             rescaled = scaled;
             (Some(c), rescaled.as_ref().unwrap_or(trace))
         }

@@ -9,6 +9,7 @@ use std::io::Read;
 use driftlab::analysis::calibration::{
     CalibrationOptions, Diode, blocked_spectrum, calibrate, water_viscosity_pa_s,
 };
+use driftlab::analysis::interrupt::Interrupt;
 use serde_json::Value;
 
 /// The volts of `arr_0.npy` inside the committed .npz (a zip archive).
@@ -63,7 +64,15 @@ fn blocked_spectrum_matches_pylake_point_by_point() {
     assert_eq!(volts.len() as u64, r["samples"].as_u64().unwrap());
     let o = options(&r);
     let fs = r["settings"]["sample_rate_hz"].as_f64().unwrap();
-    let got = blocked_spectrum(&volts, fs, o.fit_range(fs), &[], o.points_per_block).unwrap();
+    let got = blocked_spectrum(
+        &volts,
+        fs,
+        o.fit_range(fs),
+        &[],
+        o.points_per_block,
+        Interrupt::NEVER,
+    )
+    .unwrap();
     let want = &r["blocked_spectrum"];
     let wf: Vec<f64> = serde_json::from_value(want["frequency_hz"].clone()).unwrap();
     let wp: Vec<f64> = serde_json::from_value(want["power_v2_per_hz"].clone()).unwrap();

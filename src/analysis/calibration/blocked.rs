@@ -14,21 +14,27 @@
 //!   gaps left by exclusions); a trailing run shorter than `n_b` is dropped; each block's
 //!   frequency and power are the means of its points.
 //!
-//! Computation: one decimation-in-time step splits the record into its even and odd
-//! samples, whose real FFTs of length N/2 run on two threads; then
-//! `X_k = E_k + exp(-2 pi i k / N) O_k` for the kept `k` only, in the same pass as the
-//! blocking (the twiddle by a recurrence re-anchored on `sin_cos` every
-//! [`TWIDDLE_ANCHOR`] steps, so its error stays at rounding level). The result equals one
-//! real FFT of the whole record to rounding (a unit test holds it to 1e-12 of the block's
-//! power). Odd N, or N below [`SPLIT_MIN_SAMPLES`], takes the single FFT.
+//! Computation: one decimation-in-time step splits the record into `R` polyphase components
+//! (samples `p, p + R, p + 2R, ...`, `R` = 2, or more for a record so long that one
+//! component would exceed [`MAX_PHASE_SAMPLES`]), whose real FFTs of length N/R run on two
+//! threads; then `X_k = sum_p exp(-2 pi i p k / N) F_p(k mod N/R)` for the kept `k` only, in
+//! the same pass as the blocking (each twiddle by a recurrence re-anchored on `sin_cos`
+//! every [`TWIDDLE_ANCHOR`] steps, so its error stays at rounding level). The result equals
+//! one real FFT of the whole record to rounding (a unit test holds it to 1e-12 of the
+//! block's power). Why the split: the two threads, and the cancellation of a job, which is
+//! polled before each component's FFT and every [`POLL_STRIDE`] bins of the pass, so no
+//! step between two polls is longer than one FFT of [`MAX_PHASE_SAMPLES`] points. Odd N, or
+//! N below [`SPLIT_MIN_SAMPLES`], takes the single FFT.
 //!
-//! Complexity: two real FFTs of length N/2 (O(N log N), on two threads), memory 8N bytes for
-//! the two demeaned halves plus 8N for their spectra; no per-point arrays.
+//! Complexity: `R` real FFTs of length N/R (O(N log N), on two threads), then `R`
+//! multiply-adds per kept bin; memory 8N bytes for the components' spectra plus 8N/R per
+//! thread for the demeaned component being transformed; no per-point arrays.
 
 use realfft::RealFftPlanner;
 use realfft::num_complex::Complex;
 
 use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// A blocked one-sided power spectrum.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,6 +67,23 @@ pub fn periodogram(samples: &[f64], rate_hz: f64) -> (Vec<f64>, Vec<f64>) {
 
 /// Below this many samples one FFT is cheaper than a second thread.
 pub const SPLIT_MIN_SAMPLES: usize = 1 << 16;
+
+/// Longest polyphase component a record is split into while its length allows (the longest
+/// step between two polls for cancellation).
+pub const MAX_PHASE_SAMPLES: usize = 1 << 24;
+
+/// Most polyphase components (each costs a twiddle step and a multiply-add per kept bin).
+const MAX_PHASES: usize = 16;
+
+/// The number of polyphase components of an even record of `n` samples: 2, doubled while a
+/// component would be longer than [`MAX_PHASE_SAMPLES`] and `n` divides evenly.
+fn phase_count(n: usize) -> usize {
+    let mut r = 2;
+    while n / r > MAX_PHASE_SAMPLES && r < MAX_PHASES && n.is_multiple_of(2 * r) {
+        r *= 2;
+    }
+    r
+}
 
 /// Steps of the twiddle recurrence between exact `sin_cos` anchors.
 const TWIDDLE_ANCHOR: usize = 256;
@@ -97,16 +120,40 @@ impl Blocker<'_> {
     }
 }
 
-/// Blocks the periodogram of `samples` over `fit_range` minus `excluded` (module doc).
+/// Blocks the periodogram of `samples` over `fit_range` minus `excluded` (module doc),
+/// polling `interrupt`.
 ///
 /// Errors: `InvalidOption` when the range is not inside `(0, fs/2]`, `n_b` is 0, or an
-/// excluded range is empty or reversed.
+/// excluded range is empty or reversed; `Cancelled` when `interrupt` is raised.
 pub fn blocked_spectrum(
     samples: &[f64],
     rate_hz: f64,
     fit_range_hz: (f64, f64),
     excluded_hz: &[(f64, f64)],
     points_per_block: usize,
+    interrupt: Interrupt,
+) -> Result<BlockedSpectrum, AnalysisError> {
+    let phases = phase_count(samples.len());
+    blocked_in_phases(
+        samples,
+        rate_hz,
+        fit_range_hz,
+        excluded_hz,
+        points_per_block,
+        phases,
+        interrupt,
+    )
+}
+
+/// [`blocked_spectrum`] with `phases` polyphase components for an even record.
+fn blocked_in_phases(
+    samples: &[f64],
+    rate_hz: f64,
+    fit_range_hz: (f64, f64),
+    excluded_hz: &[(f64, f64)],
+    points_per_block: usize,
+    phases: usize,
+    interrupt: Interrupt,
 ) -> Result<BlockedSpectrum, AnalysisError> {
     check_range(rate_hz, fit_range_hz, excluded_hz, points_per_block)?;
     let n = samples.len();
@@ -135,33 +182,43 @@ pub fn blocked_spectrum(
             }
         }
     } else {
-        let (even, odd) = half_spectra(samples);
-        let half = n / 2;
-        // E and O have period N/2; beyond N/4 they are the conjugates of the mirrored bins.
+        let spectra = phase_spectra(samples, phases, interrupt)?;
+        let period = n / phases;
+        // F_p has period N/R; beyond N/(2R) it is the conjugate of the mirrored bin.
         let at = |s: &[Complex<f64>], k: usize| {
-            let k = k % half;
+            let k = k % period;
             if k < s.len() {
                 s[k]
             } else {
-                s[half - k].conj()
+                s[period - k].conj()
             }
         };
         let step = -std::f64::consts::TAU / n as f64;
-        let mut w = Complex::new(1.0, 0.0);
-        let mut w1 = Complex::new(1.0, 0.0);
+        let mut w = vec![Complex::new(1.0, 0.0); phases];
+        let mut w1 = vec![Complex::new(1.0, 0.0); phases];
         for k in k_lo..k_hi {
+            if (k - k_lo).is_multiple_of(POLL_STRIDE) {
+                interrupt.check()?;
+            }
             if (k - k_lo).is_multiple_of(TWIDDLE_ANCHOR) {
-                let (sin, cos) = (step * k as f64).sin_cos();
-                w = Complex::new(cos, sin);
-                let (sin1, cos1) = step.sin_cos();
-                w1 = Complex::new(cos1, sin1);
+                for p in 0..phases {
+                    let (sin, cos) = (step * (p * k) as f64).sin_cos();
+                    w[p] = Complex::new(cos, sin);
+                    let (sin1, cos1) = (step * p as f64).sin_cos();
+                    w1[p] = Complex::new(cos1, sin1);
+                }
             }
             let f = k as f64 * df;
             if blocker.keeps(f) {
-                let x = at(&even, k) + w * at(&odd, k);
+                let mut x = at(&spectra[0], k);
+                for p in 1..phases {
+                    x += w[p] * at(&spectra[p], k);
+                }
                 blocker.push(f, x.norm_sqr() * scale);
             }
-            w *= w1;
+            for p in 1..phases {
+                w[p] *= w1[p];
+            }
         }
     }
     Ok(BlockedSpectrum {
@@ -171,33 +228,49 @@ pub fn blocked_spectrum(
     })
 }
 
-/// The real FFTs of the demeaned even and odd samples (`k = 0..=N/4`), on two threads.
-fn half_spectra(samples: &[f64]) -> (Vec<Complex<f64>>, Vec<Complex<f64>>) {
+/// The real FFTs (`k = 0..=N/(2R)`) of the `phases` demeaned polyphase components, on two
+/// threads, each polling `interrupt` before every component.
+fn phase_spectra(
+    samples: &[f64],
+    phases: usize,
+    interrupt: Interrupt,
+) -> Result<Vec<Vec<Complex<f64>>>, AnalysisError> {
     let n = samples.len();
     let mean = samples.iter().sum::<f64>() / n as f64;
     let mut planner = RealFftPlanner::<f64>::new();
-    let fft = planner.plan_fft_forward(n / 2);
-    let transform = |offset: usize| {
+    let fft = planner.plan_fft_forward(n / phases);
+    let transform = |offset: usize| -> Result<Vec<Complex<f64>>, AnalysisError> {
+        interrupt.check()?;
         let mut input: Vec<f64> = samples[offset..]
             .iter()
-            .step_by(2)
+            .step_by(phases)
             .map(|x| x - mean)
             .collect();
         let mut output = fft.make_output_vec();
         // Lengths always match the plan, so the FFT cannot fail.
         fft.process(&mut input, &mut output)
             .expect("buffers made by the plan");
-        output
+        Ok(output)
     };
-    std::thread::scope(|scope| {
-        let odd = scope.spawn(|| transform(1));
-        let even = transform(0);
-        // The worker only runs the FFT; a panic there is a bug, so re-raise it.
+    let share = |first: usize| -> Result<Vec<Vec<Complex<f64>>>, AnalysisError> {
+        (first..phases).step_by(2).map(transform).collect()
+    };
+    let (even, odd) = std::thread::scope(|scope| {
+        let odd = scope.spawn(|| share(1));
+        let even = share(0);
+        // The worker only runs FFTs; a panic there is a bug, so re-raise it.
         (
             even,
             odd.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
         )
-    })
+    });
+    let (mut even, mut odd) = (even?.into_iter(), odd?.into_iter());
+    // Interleave back into component order 0, 1, 2, ...
+    Ok((0..phases)
+        .map(|p| {
+            if p % 2 == 0 { even.next() } else { odd.next() }.expect("one spectrum per component")
+        })
+        .collect())
 }
 
 /// The checks of [`blocked_spectrum`]'s arguments, usable before any data is read.
@@ -267,8 +340,8 @@ mod tests {
 
     #[test]
     fn the_split_transform_is_the_single_fft() {
-        // A correlated series with an offset, long enough for the split.
-        let n = SPLIT_MIN_SAMPLES * 3 + 2;
+        // A correlated series with an offset, long enough for the split, divisible by 8.
+        let n = SPLIT_MIN_SAMPLES * 3 + 8;
         let mut x = 0.0;
         let mut state = 12345u64;
         let samples: Vec<f64> = (0..n)
@@ -288,13 +361,52 @@ mod tests {
             ((300.0, 9000.0), 50),
             ((0.5, 40.0), 1),
         ] {
-            let got = blocked_spectrum(&samples, rate, range, &excluded, nb).unwrap();
             let (f, p) = blocked_by_one_fft(&samples, rate, range, &excluded, nb);
-            assert_eq!(got.frequency_hz, f);
-            assert_eq!(got.power.len(), p.len());
-            for (a, b) in got.power.iter().zip(&p) {
-                assert!((a - b).abs() <= 1e-12 * b, "{a} vs {b}");
+            for phases in [2, 4, 8] {
+                let got = blocked_in_phases(
+                    &samples,
+                    rate,
+                    range,
+                    &excluded,
+                    nb,
+                    phases,
+                    Interrupt::NEVER,
+                )
+                .unwrap();
+                assert_eq!(got.frequency_hz, f);
+                assert_eq!(got.power.len(), p.len());
+                for (a, b) in got.power.iter().zip(&p) {
+                    assert!((a - b).abs() <= 1e-12 * b, "{phases} phases: {a} vs {b}");
+                }
             }
         }
+    }
+
+    #[test]
+    fn a_raised_interrupt_stops_it() {
+        let samples: Vec<f64> = (0..SPLIT_MIN_SAMPLES * 4).map(|i| (i % 7) as f64).collect();
+        let raised = || true;
+        for phases in [2, 4] {
+            let got = blocked_in_phases(
+                &samples,
+                10_000.0,
+                (10.0, 4000.0),
+                &[],
+                10,
+                phases,
+                Interrupt::new(&raised),
+            );
+            assert!(matches!(got, Err(AnalysisError::Cancelled)), "{got:?}");
+        }
+    }
+
+    #[test]
+    fn long_records_split_into_more_components() {
+        assert_eq!(phase_count(1 << 20), 2);
+        assert_eq!(phase_count(2 * MAX_PHASE_SAMPLES), 2);
+        assert_eq!(phase_count(100_000_000), 8);
+        // Only while the length divides evenly.
+        assert_eq!(phase_count(4 * MAX_PHASE_SAMPLES + 2), 2);
+        assert_eq!(phase_count(1 << 40), MAX_PHASES);
     }
 }

@@ -15,8 +15,10 @@
 //!
 //! Contract: `samples` are the recorded signal in one unit (volts, or nm for a trace already
 //! scaled), `rate_hz` the sampling rate. Errors: options out of range (`InvalidOption`),
-//! a fit that cannot be made or trusted (`Calibration`). Complexity: one real FFT of the
-//! whole record, O(N log N) time and O(N) memory, then O(blocks) per fit iteration.
+//! a fit that cannot be made or trusted (`Calibration`), a raised interrupt (`Cancelled`,
+//! [`calibrate_polled`]). Complexity: one real FFT of the whole record (in polyphase
+//! components, [`blocked`]), O(N log N) time and O(N) memory, then O(blocks) per fit
+//! iteration.
 
 pub mod allan_covariance;
 pub mod allan_diode;
@@ -40,6 +42,7 @@ pub use model::{Diode, SpectrumModel};
 pub use physics::{Physics, Sensitivity, water_viscosity_pa_s};
 
 use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::Interrupt;
 use crate::analysis::pipeline::OptionError;
 
 /// Most entries of `excluded_ranges_hz`.
@@ -412,6 +415,18 @@ pub fn calibrate(
     signal_is_nm: bool,
     options: &CalibrationOptions,
 ) -> Result<Calibration, AnalysisError> {
+    calibrate_polled(samples, rate_hz, signal_is_nm, options, Interrupt::NEVER)
+}
+
+/// [`calibrate`], stopping with `Cancelled` once `interrupt` is raised (polled in the
+/// spectrum's transform, [`blocked`]).
+pub fn calibrate_polled(
+    samples: &[f64],
+    rate_hz: f64,
+    signal_is_nm: bool,
+    options: &CalibrationOptions,
+    interrupt: Interrupt,
+) -> Result<Calibration, AnalysisError> {
     options.validate(samples.len(), rate_hz)?;
     if samples.len() < 2 {
         return Err(AnalysisError::TooFewSamples {
@@ -431,6 +446,7 @@ pub fn calibrate(
         options.fit_range(rate_hz),
         &excluded,
         options.points_per_block,
+        interrupt,
     )?;
     let model = options.model(rate_hz);
     let fit = fit_spectrum(&model, &spectrum)?;

@@ -77,16 +77,24 @@ pub fn add_allan_fit(
 pub fn calibrate_trace(
     trace: &Trace,
     options: &CalibrationOptions,
+    interrupt: Interrupt,
 ) -> Result<(Calibration, Option<Trace>), AnalysisError> {
     match (trace.unit, trace.scale_nm_per_v) {
         (Unit::V, Some(scale)) => {
             let volts: Vec<f64> = trace.samples.iter().map(|x| x / scale).collect();
-            let mut c = calibration::calibrate(&volts, trace.rate_hz, false, options)?;
+            let mut c =
+                calibration::calibrate_polled(&volts, trace.rate_hz, false, options, interrupt)?;
             c.scale_source = Some("trace".into());
             Ok((c, None))
         }
         (Unit::V, None) => {
-            let mut c = calibration::calibrate(&trace.samples, trace.rate_hz, false, options)?;
+            let mut c = calibration::calibrate_polled(
+                &trace.samples,
+                trace.rate_hz,
+                false,
+                options,
+                interrupt,
+            )?;
             let nm_per_v = c
                 .sensitivity
                 .map(|s| s.rd_um_per_v * 1e3)
@@ -103,7 +111,13 @@ pub fn calibrate_trace(
             Ok((c, Some(scaled)))
         }
         (Unit::Nm | Unit::Um, _) => {
-            let mut c = calibration::calibrate(&trace.samples, trace.rate_hz, true, options)?;
+            let mut c = calibration::calibrate_polled(
+                &trace.samples,
+                trace.rate_hz,
+                true,
+                options,
+                interrupt,
+            )?;
             c.scale_source = Some("nm".into());
             Ok((c, None))
         }
