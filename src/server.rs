@@ -43,7 +43,7 @@ use tokio::task::JoinHandle;
 use crate::api::stream::{StoreJobModels, StreamConfig, StreamHub};
 use crate::api::{self, Access, AppState, Auth, Limits, Shutdown};
 use crate::jobs::{JobConfig, JobManager, SharedQueue};
-use crate::store::files::{SHARED_STALE_AFTER, SampleFiles};
+use crate::store::files::{OpenError, SHARED_STALE_AFTER, SampleFiles};
 use crate::store::postgres::PgStore;
 use crate::store::sqlite::SqliteStore;
 use crate::store::{Store, StoreError};
@@ -87,6 +87,9 @@ pub struct Config {
     pub job_lease: Duration,
     /// With a database URL: how often idle workers look for jobs.
     pub job_poll: Duration,
+    /// Where the sample objects live (`s3://bucket/prefix`) instead of the data directory's
+    /// `traces/` and `results/`; credentials and endpoint come from the `AWS_*` variables.
+    pub object_store_url: Option<String>,
 }
 
 impl Default for Config {
@@ -113,6 +116,7 @@ impl Default for Config {
             database_url: None,
             job_lease: Duration::from_secs(30),
             job_poll: Duration::from_secs(1),
+            object_store_url: None,
         }
     }
 }
@@ -170,6 +174,8 @@ pub enum ServerError {
     LockedBySingle(PathBuf),
     #[error("store: {0}")]
     Store(#[from] StoreError),
+    #[error("{0}")]
+    Objects(String),
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: String,
@@ -321,13 +327,19 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
         return Err(ServerError::Locked(dir));
     }
     let files = Arc::new(
-        if replica {
-            SampleFiles::open_shared(&dir)
-        } else {
-            SampleFiles::open(&dir)
-        }
-        .map_err(dir_err)?,
+        SampleFiles::open_with(&dir, config.object_store_url.as_deref(), replica).map_err(|e| {
+            match e {
+                OpenError::Io(e) => dir_err(e),
+                other => ServerError::Objects(other.to_string()),
+            }
+        })?,
     );
+    if config.object_store_url.is_some() {
+        tracing::info!(
+            objects = files.location(),
+            "sample objects in an object store"
+        );
+    }
     let store: Arc<dyn Store> = match &config.database_url {
         Some(url) => {
             // Workers, heartbeats and requests share the pool; a few more than the workers
@@ -349,9 +361,14 @@ pub async fn start(config: Config) -> Result<Running, ServerError> {
     } else {
         Duration::ZERO
     };
+    // Also the first request to the object store: a wrong bucket or credentials stop the
+    // start here.
     let swept = files
         .sweep_orphans_older_than(&traces, &results, spare)
-        .map_err(dir_err)?;
+        .await
+        .map_err(|e| {
+            ServerError::Objects(format!("sample objects in {}: {e}", files.location()))
+        })?;
     if swept > 0 {
         tracing::info!(files = swept, "removed sample files never acknowledged");
     }

@@ -392,7 +392,7 @@ pub async fn get_corrected(
     let format = query.format.map(Format::from).unwrap_or(Format::Csv);
     samples_response(
         &state,
-        state.files.result_path(job.id),
+        state.files.result_key(job.id),
         checksum,
         job.rate_hz,
         job.channel.as_deref(),
@@ -473,7 +473,7 @@ async fn purge_job(state: &AppState, id: &str) -> Result<Response, ApiError> {
             ),
         )),
         DeleteOutcome::Deleted => {
-            if let Err(e) = state.files.remove(&state.files.result_path(uuid)) {
+            if let Err(e) = state.files.remove(&state.files.result_key(uuid)).await {
                 // The row is gone, so the file is an orphan that the next start removes.
                 tracing::warn!(job = %uuid, error = %e, "cannot remove the compensated trace");
             }

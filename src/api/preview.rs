@@ -8,8 +8,9 @@
 //! or "peak" decimation of oscilloscopes. When the range has no more samples than `points`,
 //! every bucket is one sample and min = max = the sample: zooming in ends at the raw data.
 //!
-//! The sample files (little-endian f64, nm; see [`crate::store::files`]) are read in 1 MiB
-//! blocks from the first sample of the range, never whole into memory, on the blocking pool.
+//! The sample objects (little-endian f64, nm; see [`crate::store::files`]) are read in 1 MiB
+//! blocks from the first sample of the range (one ranged read of the object), never whole into
+//! memory, on the blocking pool.
 //! A zoomed request reads only its range. The whole-file checksum is not verified here (that
 //! would mean reading the whole file for a zoomed view); the downloads verify it.
 //!
@@ -19,9 +20,7 @@
 //!
 //! Costs: O(end - start) time, O(points) memory besides one 1 MiB buffer per series.
 
-use std::fs::File;
-use std::io::{self, Read, Seek, SeekFrom};
-use std::path::{Path as FsPath, PathBuf};
+use std::io::{self, Read};
 
 use axum::extract::{Path, State};
 use serde::{Deserialize, Serialize};
@@ -35,7 +34,7 @@ use super::error::{ApiError, ApiQuery};
 use super::traces::parse_id;
 use crate::analysis::pipeline::CompensationMethod;
 use crate::store::JobStatus;
-use crate::store::files::SAMPLE_BYTES;
+use crate::store::files::{Key, ObjectReader, SAMPLE_BYTES, SampleFiles};
 
 /// Default number of buckets.
 pub const DEFAULT_POINTS: u64 = 2000;
@@ -107,9 +106,16 @@ pub fn bucketing(len: u64, points: u64) -> (u64, u64) {
     (per, len.div_ceil(per))
 }
 
-/// Min/max envelope of samples `[start, end)` of a little-endian f64 file, read in blocks.
-pub fn envelope(path: &FsPath, start: u64, end: u64, per: u64) -> io::Result<Envelope> {
-    let mut reader = RangeReader::open(path, start, end)?;
+/// Min/max envelope of samples `[start, end)` of a little-endian f64 object, read in blocks.
+/// Blocking.
+pub fn envelope(
+    files: &SampleFiles,
+    key: &Key,
+    start: u64,
+    end: u64,
+    per: u64,
+) -> io::Result<Envelope> {
+    let mut reader = RangeReader::open(files, key, start, end)?;
     let mut buckets = Buckets::new(end - start, per);
     while let Some(block) = reader.next_block()? {
         buckets.add_block(block.iter().copied());
@@ -117,18 +123,19 @@ pub fn envelope(path: &FsPath, start: u64, end: u64, per: u64) -> io::Result<Env
     Ok(buckets.finish())
 }
 
-/// Min/max envelope of `a - b` over samples `[start, end)` of two sample files of the same
-/// length, read in lockstep.
+/// Min/max envelope of `a - b` over samples `[start, end)` of two sample objects of the same
+/// length, read in lockstep. Blocking.
 pub fn difference_envelope(
-    a: &FsPath,
-    b: &FsPath,
+    files: &SampleFiles,
+    a: &Key,
+    b: &Key,
     start: u64,
     end: u64,
     per: u64,
 ) -> io::Result<Envelope> {
     let (mut ra, mut rb) = (
-        RangeReader::open(a, start, end)?,
-        RangeReader::open(b, start, end)?,
+        RangeReader::open(files, a, start, end)?,
+        RangeReader::open(files, b, start, end)?,
     );
     let mut buckets = Buckets::new(end - start, per);
     while let (Some(x), Some(y)) = (ra.next_block()?, rb.next_block()?) {
@@ -137,25 +144,24 @@ pub fn difference_envelope(
     Ok(buckets.finish())
 }
 
-/// Samples `[start, end)` of a little-endian f64 file, one block at a time.
+/// Samples `[start, end)` of a little-endian f64 object, one block at a time.
 struct RangeReader {
-    file: File,
+    file: ObjectReader,
     left: u64,
     bytes: Vec<u8>,
     values: Vec<f64>,
 }
 
 impl RangeReader {
-    fn open(path: &FsPath, start: u64, end: u64) -> io::Result<Self> {
-        let mut file = File::open(path)?;
-        let have = file.metadata()?.len() / SAMPLE_BYTES;
+    fn open(files: &SampleFiles, key: &Key, start: u64, end: u64) -> io::Result<Self> {
+        let (size, file) = files.open_range(key, Some(start * SAMPLE_BYTES..end * SAMPLE_BYTES))?;
+        let have = size / SAMPLE_BYTES;
         if have < end {
             return Err(io::Error::new(
                 io::ErrorKind::UnexpectedEof,
-                format!("{} holds {have} samples, fewer than {end}", path.display()),
+                format!("{key} holds {have} samples, fewer than {end}"),
             ));
         }
-        file.seek(SeekFrom::Start(start * SAMPLE_BYTES))?;
         Ok(Self {
             file,
             left: end - start,
@@ -286,17 +292,22 @@ pub async fn job_preview(
         .store
         .get_trace(job.trace_id)
         .await?
-        .map(|_| state.files.trace_path(job.trace_id));
+        .map(|_| state.files.trace_key(job.trace_id));
     let done = job.status == JobStatus::Done && job.corrected_checksum_sha256.is_some();
-    let comp_path = done.then(|| state.files.result_path(job.id));
-    let read = |path: Option<PathBuf>| async move {
-        match path {
-            None => Ok(None),
-            Some(p) => tokio::task::spawn_blocking(move || envelope(&p, start, end, per))
-                .await
-                .map_err(|e| ApiError::internal("decimating the trace", e))?
-                .map(Some)
-                .map_err(|e| ApiError::internal("reading the sample file", e)),
+    let comp_path = done.then(|| state.files.result_key(job.id));
+    let read = |path: Option<Key>| {
+        let files = state.files.clone();
+        async move {
+            match path {
+                None => Ok(None),
+                Some(p) => {
+                    tokio::task::spawn_blocking(move || envelope(&files, &p, start, end, per))
+                        .await
+                        .map_err(|e| ApiError::internal("decimating the trace", e))?
+                        .map(Some)
+                        .map_err(|e| ApiError::internal("reading the sample file", e))
+                }
+            }
         }
     };
     let drift_method =
@@ -306,16 +317,17 @@ pub async fn job_preview(
         (Some(r), Some(c)) if drift_method => Some((r.clone(), c.clone())),
         _ => None,
     };
+    let files = state.files.clone();
     let drift = async move {
         match drift_paths {
             None => Ok(None),
-            Some((r, c)) => {
-                tokio::task::spawn_blocking(move || difference_envelope(&r, &c, start, end, per))
-                    .await
-                    .map_err(|e| ApiError::internal("decimating the drift", e))?
-                    .map(Some)
-                    .map_err(|e| ApiError::internal("reading the sample files", e))
-            }
+            Some((r, c)) => tokio::task::spawn_blocking(move || {
+                difference_envelope(&files, &r, &c, start, end, per)
+            })
+            .await
+            .map_err(|e| ApiError::internal("decimating the drift", e))?
+            .map(Some)
+            .map_err(|e| ApiError::internal("reading the sample files", e)),
         }
     };
     let (raw, compensated, drift) = tokio::join!(read(raw_path), read(comp_path), drift);
@@ -355,17 +367,26 @@ mod tests {
     #[test]
     fn envelope_matches_a_direct_computation() {
         let dir = std::env::temp_dir().join(format!("driftlab-preview-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
-        let path = dir.join("x.f64");
+        let files = SampleFiles::open(&dir).expect("store");
+        let path = files.trace_key(Uuid::now_v7());
         // Enough samples to span several read blocks (131072 samples each).
         let xs: Vec<f64> = (0..300_001)
             .map(|i| ((i as f64) * 0.37).sin() * 10.0 + (i % 7) as f64)
             .collect();
-        let bytes: Vec<u8> = xs.iter().flat_map(|x| x.to_le_bytes()).collect();
-        std::fs::write(&path, bytes).expect("write");
+        // The store is called from a blocking thread of a runtime, as in the service.
+        let rt = tokio::runtime::Runtime::new().expect("runtime");
+        rt.block_on(rt.spawn_blocking(move || {
+            files.write(&path, &xs).expect("write");
+            check_envelopes(&files, &path, &xs);
+        }))
+        .expect("checks");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn check_envelopes(files: &SampleFiles, path: &Key, xs: &[f64]) {
         for (start, end, points) in [(0, 300_001, 1000), (12_345, 250_000, 777), (5, 25, 100)] {
             let (per, buckets) = bucketing(end - start, points);
-            let e = envelope(&path, start, end, per).expect("envelope");
+            let e = envelope(files, path, start, end, per).expect("envelope");
             let slice = &xs[start as usize..end as usize];
             let chunks: Vec<&[f64]> = slice.chunks(per as usize).collect();
             assert_eq!(chunks.len() as u64, buckets);
@@ -381,7 +402,6 @@ mod tests {
             assert!((e.mean_nm - mean).abs() <= 1e-12 * mean.abs().max(1.0));
         }
         // Asking past the end of the file is an error, not a short answer.
-        assert!(envelope(&path, 0, 300_002, 1).is_err());
-        let _ = std::fs::remove_dir_all(&dir);
+        assert!(envelope(files, path, 0, 300_002, 1).is_err());
     }
 }

@@ -133,7 +133,7 @@ pub async fn simulate(
     };
     let id = Uuid::now_v7();
     let files = state.files.clone();
-    let dest = files.trace_path(id);
+    let dest = files.trace_key(id);
     let dest2 = dest.clone();
     let rate_hz = paper_preset_with(1, seed).rate_hz;
     let written = tokio::task::spawn_blocking(move || {
@@ -159,7 +159,7 @@ pub async fn simulate(
         created_ms: now_ms(),
     };
     if let Err(e) = state.store.insert_trace(&record).await {
-        let _ = state.files.remove(&dest);
+        let _ = state.files.remove(&dest).await;
         return Err(e.into());
     }
     tracing::info!(trace = %id, samples, seed, "simulated trace stored");

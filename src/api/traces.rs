@@ -325,7 +325,7 @@ pub async fn get_trace(
 pub async fn discard(state: &AppState, id: Uuid) {
     match state.store.delete_trace(id).await {
         Ok(DeleteOutcome::Deleted) => {
-            if let Err(e) = state.files.remove(&state.files.trace_path(id)) {
+            if let Err(e) = state.files.remove(&state.files.trace_key(id)).await {
                 tracing::warn!(trace = %id, error = %e, "cannot remove the sample file");
             }
         }
@@ -358,7 +358,7 @@ pub async fn delete_trace(
         )
         .with("active_jobs", active_jobs)),
         DeleteOutcome::Deleted => {
-            if let Err(e) = state.files.remove(&state.files.trace_path(uuid)) {
+            if let Err(e) = state.files.remove(&state.files.trace_key(uuid)).await {
                 // The row is gone, so the file is an orphan that the next start removes.
                 tracing::warn!(trace = %uuid, error = %e, "cannot remove the sample file");
             }
@@ -392,10 +392,10 @@ pub async fn download_samples(
         .await?
         .ok_or_else(|| ApiError::not_found("trace", &id))?;
     let format = query.format.map(Format::from).unwrap_or(Format::F64);
-    let path = state.files.trace_path(uuid);
+    let key = state.files.trace_key(uuid);
     samples_response(
         &state,
-        path,
+        key,
         record.checksum_sha256,
         record.rate_hz,
         record.column.as_deref(),
@@ -417,11 +417,11 @@ fn ext_of(format: Format) -> &'static str {
     }
 }
 
-/// Reads a checksummed sample file and answers it in `format`; `channel` names the column
+/// Reads a checksummed sample object and answers it in `format`; `channel` names the column
 /// the samples came from (the CSV header).
 pub async fn samples_response(
     state: &AppState,
-    path: std::path::PathBuf,
+    key: crate::store::files::Key,
     checksum: String,
     rate_hz: f64,
     channel: Option<&str>,
@@ -441,7 +441,7 @@ pub async fn samples_response(
     let channel = channel.map(str::to_string);
     let encoded = tokio::task::spawn_blocking(move || {
         let samples = files
-            .read(&path, &checksum)
+            .read(&key, &checksum)
             .map_err(|e| ApiError::internal("reading the sample file", e))?;
         trace_io::encode(&samples, rate_hz, format, channel.as_deref()).map_err(|e| {
             // Values the format cannot hold (f32 overflow): the trace's data conflicts with the

@@ -620,7 +620,7 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
     }
     let id = Uuid::now_v7();
     let files = state.files.clone();
-    let dest = files.trace_path(id);
+    let dest = files.trace_key(id);
     let read = ReadParams {
         rate_hz: spooled.params.rate_hz,
         unit: spooled.params.unit.map(Unit::from),
@@ -700,7 +700,7 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
         created_ms: now_ms(),
     };
     if let Err(e) = state.store.insert_trace(&record).await {
-        let _ = state.files.remove(&dest);
+        let _ = state.files.remove(&dest).await;
         return Err(e.into());
     }
     state.metrics.samples_uploaded.inc_by(record.samples);

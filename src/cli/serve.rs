@@ -36,6 +36,12 @@ pub struct ServeArgs {
     #[arg(long, env = "DRIFTLAB_DATABASE_URL", hide_env_values = true)]
     pub database_url: Option<String>,
 
+    /// Keep the sample objects in S3 or an S3-compatible store (s3://bucket/prefix) instead
+    /// of the data directory; endpoint, credentials and region come from AWS_ENDPOINT_URL,
+    /// AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION (AWS_ALLOW_HTTP=true for http).
+    #[arg(long, env = "DRIFTLAB_OBJECT_STORE_URL")]
+    pub object_store_url: Option<String>,
+
     /// With --database-url: seconds a job's claim holds without a heartbeat (renewed every
     /// third of it); a dead replica's job is taken over after it.
     #[arg(long, env = "DRIFTLAB_JOB_LEASE_S", default_value_t = 30.0)]
@@ -144,6 +150,7 @@ impl Default for ServeArgs {
                     port: 8080,
                     data_dir: PathBuf::from("driftlab-data"),
                     database_url: None,
+                    object_store_url: None,
                     job_lease_s: 30.0,
                     job_poll_s: 1.0,
                     api_token: None,
@@ -221,6 +228,11 @@ impl ServeArgs {
                 .filter(|u| !u.is_empty()),
             job_lease: seconds("--job-lease-s", self.job_lease_s)?,
             job_poll: seconds("--job-poll-s", self.job_poll_s)?,
+            object_store_url: self
+                .object_store_url
+                .clone()
+                .map(|u| u.trim().to_string())
+                .filter(|u| !u.is_empty()),
         })
     }
 }
@@ -241,6 +253,7 @@ pub fn describe(c: &Config) -> String {
         ),
         None => "sqlite".to_string(),
     };
+    let objects = c.object_store_url.as_deref().unwrap_or("data_dir");
     let cors = if c.cors_origins.is_empty() {
         "(off)".to_string()
     } else {
@@ -251,7 +264,7 @@ pub fn describe(c: &Config) -> String {
          allow_unauthenticated={} workers={} queue_capacity={} job_timeout_s={} \
          max_body_bytes={} max_samples={} request_timeout_s={} max_concurrent_requests={} \
          header_timeout_s={} max_connections={} cors_origin={cors} shutdown_grace_s={} \
-         database={database}",
+         database={database} objects={objects}",
         env!("CARGO_PKG_VERSION"),
         c.host,
         c.port,

@@ -816,7 +816,7 @@ fn run_blocking(
 ) -> Result<(String, JobSummary, String), RunError> {
     let t0 = Instant::now();
     let samples = files
-        .read(&files.trace_path(rec.id), &rec.checksum_sha256)
+        .read(&files.trace_key(rec.id), &rec.checksum_sha256)
         .map_err(RunError::Samples)?;
     let t1 = Instant::now();
     let trace = trace_from_record(rec, samples);
@@ -833,7 +833,7 @@ fn run_blocking(
     let report = serde_json::to_string(&output.report).map_err(RunError::Report)?;
     let summary = summary::summary_of(&output.report);
     let written = files
-        .write(&files.result_path(job_id), &output.compensated)
+        .write(&files.result_key(job_id), &output.compensated)
         .map_err(RunError::Write)?;
     tracing::debug!(
         job = %job_id,

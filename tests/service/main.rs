@@ -19,5 +19,6 @@ mod service_durability;
 mod service_errors;
 mod service_openapi;
 mod service_replicas;
+mod service_s3;
 mod service_shutdown;
 mod service_support;
