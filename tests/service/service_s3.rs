@@ -187,3 +187,81 @@ async fn uploads_jobs_and_downloads_go_through_an_s3_bucket() {
         .await
         .expect("remove the test's last object");
 }
+
+/// Two replicas (PostgreSQL and one bucket, each with a data directory of its own): an
+/// upload through one is analysed through the other and its compensated trace served by
+/// the first, read from the bucket.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_replicas_share_one_bucket() {
+    let Some((url, bucket_name, prefix)) = fresh_prefix("replicas") else {
+        return;
+    };
+    let Some(schema) = TestSchema::create().await else {
+        return;
+    };
+    let db = schema.url();
+    let args = [
+        "--database-url",
+        db.as_str(),
+        "--object-store-url",
+        url.as_str(),
+        "--workers",
+        "1",
+        "--job-poll-s",
+        "0.2",
+        "--shutdown-grace-s",
+        "1",
+    ];
+    let (dir_a, dir_b) = (temp_dir("s3-a"), temp_dir("s3-b"));
+    let (a, b) = (Spawned::start(&dir_a, &args), Spawned::start(&dir_b, &args));
+    let c = client();
+
+    let samples = ar1(20_000, 21);
+    let r = c
+        .post(format!("{}/v1/traces?rate_hz=1000&name=shared.f64", a.base))
+        .header("content-type", "application/octet-stream")
+        .body(f64_bytes(&samples))
+        .send()
+        .await
+        .expect("upload");
+    assert_eq!(r.status(), 201);
+    let trace: Value = r.json().await.expect("json");
+    let trace_id = trace["id"].as_str().expect("id").to_string();
+    let r = c
+        .post(format!("{}/v1/jobs", b.base))
+        .json(&serde_json::json!({ "trace_id": trace_id }))
+        .send()
+        .await
+        .expect("submit");
+    assert_eq!(r.status(), 202);
+    let job: Value = r.json().await.expect("json");
+    let job_id = job["id"].as_str().expect("id").to_string();
+    let done = wait_job(&c, &b.base, &job_id, std::time::Duration::from_secs(120)).await;
+    assert_eq!(done["status"], "done", "{done}");
+    for base in [&a.base, &b.base] {
+        let r = c
+            .get(format!("{base}/v1/jobs/{job_id}/corrected?format=f64"))
+            .send()
+            .await
+            .expect("corrected");
+        assert_eq!(r.status(), 200, "through {base}");
+        assert_eq!(
+            parse_f64(&r.bytes().await.expect("bytes")).len(),
+            samples.len()
+        );
+    }
+    for dir in [&dir_a, &dir_b] {
+        assert!(!dir.join("traces").exists(), "no sample files in {dir:?}");
+    }
+    let store = bucket(&bucket_name);
+    let mut expected = vec![
+        format!("{prefix}/results/{job_id}.f64"),
+        format!("{prefix}/traces/{trace_id}.f64"),
+    ];
+    expected.sort();
+    assert_eq!(keys(&store, &prefix).await, expected);
+    drop((a, b));
+    for key in expected {
+        store.delete(&Key::from(key)).await.expect("clean up");
+    }
+}
