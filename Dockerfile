@@ -20,6 +20,8 @@ RUN groupadd --system --gid 10001 driftlab \
     && mkdir -p /data \
     && chown driftlab:driftlab /data
 COPY --from=builder /usr/local/bin/driftlab /usr/local/bin/driftlab
+# The CA bundle of the build image, for an object store over HTTPS (--object-store-url).
+COPY --from=builder /etc/ssl/certs/ca-certificates.crt /etc/ssl/certs/ca-certificates.crt
 ENV DRIFTLAB_HOST=0.0.0.0 \
     DRIFTLAB_PORT=8080 \
     DRIFTLAB_DATA_DIR=/data
