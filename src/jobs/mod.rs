@@ -769,10 +769,14 @@ impl JobManager {
                 tracing::error!(job = %job.id, error = %e, "cannot read the trace's samples");
                 failed("corrupted-trace", sample_file_problem(&e))
             }
-            Ok(Err(RunError::Write(e))) => failed(
-                "storage",
-                format!("cannot write the compensated trace: {e}"),
-            ),
+            Ok(Err(RunError::Write(e))) => {
+                // The store's error may name its address or a path: the log keeps it.
+                tracing::error!(job = %job.id, error = %e, "cannot write the compensated trace");
+                failed(
+                    "storage",
+                    "cannot write the compensated trace (the server's log has the cause)".into(),
+                )
+            }
             Ok(Err(RunError::Report(e))) => {
                 failed("internal", format!("cannot serialise the report: {e}"))
             }
