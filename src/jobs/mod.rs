@@ -769,10 +769,14 @@ impl JobManager {
                 tracing::error!(job = %job.id, error = %e, "cannot read the trace's samples");
                 failed("corrupted-trace", sample_file_problem(&e))
             }
-            Ok(Err(RunError::Write(e))) => failed(
-                "storage",
-                format!("cannot write the compensated trace: {e}"),
-            ),
+            Ok(Err(RunError::Write(e))) => {
+                // The store's error may name its address or a path: the log keeps it.
+                tracing::error!(job = %job.id, error = %e, "cannot write the compensated trace");
+                failed(
+                    "storage",
+                    "cannot write the compensated trace (the server's log has the cause)".into(),
+                )
+            }
             Ok(Err(RunError::Report(e))) => {
                 failed("internal", format!("cannot serialise the report: {e}"))
             }
@@ -816,7 +820,7 @@ fn run_blocking(
 ) -> Result<(String, JobSummary, String), RunError> {
     let t0 = Instant::now();
     let samples = files
-        .read(&files.trace_path(rec.id), &rec.checksum_sha256)
+        .read(&files.trace_key(rec.id), &rec.checksum_sha256)
         .map_err(RunError::Samples)?;
     let t1 = Instant::now();
     let trace = trace_from_record(rec, samples);
@@ -833,7 +837,7 @@ fn run_blocking(
     let report = serde_json::to_string(&output.report).map_err(RunError::Report)?;
     let summary = summary::summary_of(&output.report);
     let written = files
-        .write(&files.result_path(job_id), &output.compensated)
+        .write(&files.result_key(job_id), &output.compensated)
         .map_err(RunError::Write)?;
     tracing::debug!(
         job = %job_id,
