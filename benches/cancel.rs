@@ -4,9 +4,12 @@
 //! model, recording the time of every poll of `Control::cancelled`. Prints the longest gap
 //! between two polls and the stage it fell in; a cancel request waits at most that long.
 //!
+//! A third run calibrates a simulated volt trace without a scale (the calibration's
+//! spectrum of the whole record first, then the default analysis in nm).
+//!
 //! Run: `cargo bench --bench cancel`. `DRIFTLAB_BENCH_SAMPLES` overrides N (default 1e8, the
 //! service's default `--max-samples`); `DRIFTLAB_BENCH_DRIFT_SAMPLES` the drift run's N
-//! (default 1e7).
+//! (default 1e7); `DRIFTLAB_BENCH_CALIBRATION_SAMPLES` the calibration run's (default 1e8).
 //!
 //! The last line printed is the host's speed at the start and at the end and the steal
 //! time in between (`common::HostWatch`), to tell a slow host from slow code.
@@ -18,6 +21,7 @@ use std::time::Instant;
 
 use common::HostWatch;
 use driftlab::analysis::allan::Deviation;
+use driftlab::analysis::calibration::{CalibrationOptions, Diode};
 use driftlab::analysis::pipeline::{
     self, CompensationMethod, Control, MAX_ACF_LAG, MAX_INITIAL_AR_ORDER, Options, Stage,
 };
@@ -140,6 +144,38 @@ fn main() {
         "drift model, whole family",
         n_drift,
         &measure(&trace, &drift),
+    );
+
+    let n_calibration = samples_from_env("DRIFTLAB_BENCH_CALIBRATION_SAMPLES", 100_000_000);
+    let trap = simulate::CalibrationTrace {
+        rate_hz: 100_000.0,
+        kappa_pn_per_nm: 0.05,
+        gamma_kg_per_s: 3.0 * std::f64::consts::PI * 0.89e-3 * 1e-6,
+        temperature_k: 298.15,
+        nm_per_v: 800.0,
+        diode: None,
+    };
+    let volts = Trace {
+        samples: simulate::simulate_calibration_trace(&trap, n_calibration, 5),
+        rate_hz: trap.rate_hz,
+        unit: Unit::V,
+        scale_nm_per_v: None,
+        source: Source::default(),
+    };
+    let calibrating = Options {
+        calibration: Some(CalibrationOptions {
+            bead_diameter_um: 1.0,
+            temperature_c: 25.0,
+            diode: Diode::None,
+            aliasing: true,
+            ..CalibrationOptions::default()
+        }),
+        ..Options::default()
+    };
+    show(
+        "calibration of an unscaled volt trace, then the default analysis",
+        n_calibration,
+        &measure(&volts, &calibrating),
     );
     println!("{}", host.finish());
 }
