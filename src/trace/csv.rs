@@ -560,11 +560,11 @@ impl Rows {
 /// Feeds every line (without its `\n`) and the input offset after it to `f`, scanning the
 /// reader's own buffer with `memchr`; only a line split across two buffer fills is copied.
 /// A line longer than [`MAX_LINE_BYTES`] fails as soon as that much of it is seen, so at most
-/// that much is ever copied. Returns the number of lines.
+/// that much is ever copied. `f` returns whether to go on. Returns the number of lines.
 fn for_each_line<R: BufRead>(
     reader: &mut R,
     place: &str,
-    mut f: impl FnMut(&[u8], u64) -> Result<(), TraceError>,
+    mut f: impl FnMut(&[u8], u64) -> Result<bool, TraceError>,
 ) -> Result<usize, TraceError> {
     let mut carry: Vec<u8> = Vec::new();
     let mut offset = 0u64;
@@ -586,12 +586,16 @@ fn for_each_line<R: BufRead>(
             if carry.len() + (end - start) > MAX_LINE_BYTES {
                 return Err(line_too_long(lines));
             }
-            if carry.is_empty() {
-                f(&chunk[start..end], offset)?;
+            let go_on = if carry.is_empty() {
+                f(&chunk[start..end], offset)?
             } else {
                 carry.extend_from_slice(&chunk[start..end]);
-                f(&carry, offset)?;
+                let go_on = f(&carry, offset)?;
                 carry.clear();
+                go_on
+            };
+            if !go_on {
+                return Ok(lines);
             }
             start = end + 1;
         }
@@ -624,6 +628,14 @@ struct Preamble {
     last_comment: Option<(usize, Vec<u8>)>,
 }
 
+/// The first data row as the preamble sees it: its separator, cell count and which of its
+/// cells are numbers (the header, if any, is in the preamble).
+struct FirstRow {
+    sep: Sep,
+    ncols: usize,
+    numeric: Vec<bool>,
+}
+
 impl Preamble {
     /// Takes one line before the data; returns the row state once `raw` is the first data row.
     fn line(
@@ -633,6 +645,38 @@ impl Preamble {
         offset: u64,
         opts: &ReadOptions,
     ) -> Result<Option<Rows>, TraceError> {
+        let Some(first) = self.first_row(raw, line_no)? else {
+            return Ok(None);
+        };
+        let (lay, axis) = layout(
+            opts,
+            self.header.as_ref(),
+            first.sep,
+            first.ncols,
+            line_no,
+            &mut self.meta,
+        )?;
+        let resolved = meta::resolve(&self.meta, opts)?;
+        let mut samples = Vec::new();
+        if let Some(total) = opts.size_hint_bytes {
+            // Rows like this one fill the rest of the input; 1/8 spare covers longer rows.
+            let remaining = total.saturating_sub(offset) as usize;
+            let estimate = remaining / (raw.len() + 1) + 1;
+            samples.reserve(estimate + estimate / 8);
+        }
+        let mut state = Rows {
+            lay,
+            axis,
+            resolved,
+            samples,
+        };
+        state.push(raw, line_no)?;
+        Ok(Some(state))
+    }
+
+    /// Takes one line before the data (a comment, a blank line, the header); once `raw` is
+    /// the first data row, fixes the header's names and returns what the row says.
+    fn first_row(&mut self, raw: &[u8], line_no: usize) -> Result<Option<FirstRow>, TraceError> {
         let trimmed = raw.trim_ascii();
         if trimmed.is_empty() {
             return Ok(None);
@@ -654,11 +698,11 @@ impl Preamble {
             });
         }
         let own_cells = cells(line, sep);
-        let numeric = own_cells
+        let numeric: Vec<bool> = own_cells
             .iter()
-            .filter(|c| parse_number(c).is_some())
-            .count();
-        if self.header.is_none() && numeric == 0 {
+            .map(|c| parse_number(c).is_some())
+            .collect();
+        if self.header.is_none() && !numeric.contains(&true) {
             self.header = Some(Header {
                 names: Vec::new(),
                 text: line.to_vec(),
@@ -701,31 +745,55 @@ impl Preamble {
                 });
             }
         }
-        let (lay, axis) = layout(
-            opts,
-            self.header.as_ref(),
+        Ok(Some(FirstRow {
             sep,
             ncols,
-            line_no,
-            &mut self.meta,
-        )?;
-        let resolved = meta::resolve(&self.meta, opts)?;
-        let mut samples = Vec::new();
-        if let Some(total) = opts.size_hint_bytes {
-            // Rows like this one fill the rest of the input; 1/8 spare covers longer rows.
-            let remaining = total.saturating_sub(offset) as usize;
-            let estimate = remaining / (raw.len() + 1) + 1;
-            samples.reserve(estimate + estimate / 8);
-        }
-        let mut state = Rows {
-            lay,
-            axis,
-            resolved,
-            samples,
-        };
-        state.push(raw, line_no)?;
-        Ok(Some(state))
+            numeric,
+        }))
     }
+}
+
+/// The data columns of delimited text, as (label, 0-based index) in file order: every column
+/// whose first data cell is a number, except the time column (`time_column`, else a header
+/// named like one, see the module doc) and index columns (headers `k`, `i`, `idx`, ...). The
+/// label is the header name, or the index as text without a header. Only the lines up to the
+/// first data row are read.
+pub(crate) fn data_columns<R: BufRead>(
+    mut reader: R,
+    opts: &ReadOptions,
+) -> Result<Vec<(String, usize)>, TraceError> {
+    let mut pre = Preamble::default();
+    let mut found: Option<FirstRow> = None;
+    let mut line_no = 0usize;
+    for_each_line(&mut reader, "input", |raw, _| {
+        line_no += 1;
+        let raw = if line_no == 1 {
+            raw.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(raw)
+        } else {
+            raw
+        };
+        found = pre.first_row(raw, line_no)?;
+        Ok(found.is_none())
+    })?;
+    let Some(first) = found else {
+        return Err(TraceError::Empty {
+            detail: "no data rows".to_string(),
+        });
+    };
+    let header = pre.header.as_ref();
+    let names = header.map(|h| h.names.as_slice());
+    if first.ncols == 1 {
+        return Ok(vec![(column_label(header, 0), 0)]);
+    }
+    let time = match &opts.time_column {
+        Some(sel) => Some(find_column(sel, header, first.ncols)?),
+        None => names.and_then(|n| n.iter().position(|name| time_name(name).is_some())),
+    };
+    Ok((0..first.ncols)
+        .filter(|&i| Some(i) != time && first.numeric[i])
+        .filter(|&i| names.is_none_or(|n| !is_index_name(&n[i])))
+        .map(|i| (column_label(header, i), i))
+        .collect())
 }
 
 /// A comment line without its leading `#` marks and surrounding whitespace.
@@ -747,7 +815,8 @@ pub(crate) fn read_csv<R: BufRead>(
     for_each_line(&mut reader, &place, |raw, offset| {
         line_no += 1;
         if let Some(state) = rows.as_mut() {
-            return state.push(raw, line_no);
+            state.push(raw, line_no)?;
+            return Ok(true);
         }
         let raw = if line_no == 1 {
             raw.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(raw)
@@ -755,7 +824,7 @@ pub(crate) fn read_csv<R: BufRead>(
             raw
         };
         rows = pre.line(raw, line_no, offset, opts)?;
-        Ok(())
+        Ok(true)
     })?;
     let header = pre.header;
 

@@ -271,6 +271,29 @@ pub enum TraceError {
         second_len: usize,
     },
 
+    /// A file with more data channels than a multi-channel read takes.
+    #[error(
+        "too many channels: the file has {count} data channels, more than the {limit} read together"
+    )]
+    TooManyChannels {
+        /// The data channels found.
+        count: usize,
+        /// The limit ([`MAX_CHANNELS`](super::limits::MAX_CHANNELS)).
+        limit: usize,
+    },
+
+    /// The channels of a multi-channel read hold more samples together than the caller's
+    /// limit.
+    #[error(
+        "too many samples: the channels hold more than {limit} samples together (at least {samples})"
+    )]
+    TooManySamples {
+        /// The samples read when the limit was passed.
+        samples: u64,
+        /// The limit.
+        limit: u64,
+    },
+
     /// Binary input that ends before its header says it should.
     #[error("truncated {format} data: {detail}")]
     Truncated {
@@ -395,6 +418,8 @@ impl TraceError {
             TraceError::UnsupportedData { .. } => "unsupported-data",
             TraceError::MixedRates { .. } => "mixed-rates",
             TraceError::LengthMismatch { .. } => "length-mismatch",
+            TraceError::TooManyChannels { .. } => "too-many-channels",
+            TraceError::TooManySamples { .. } => "too-many-samples",
             TraceError::Truncated { .. } => "truncated",
             TraceError::MissingRate { .. } => "missing-rate",
             TraceError::MissingScale { .. } => "missing-scale",

@@ -111,45 +111,8 @@ fn read_inner(input: Input, opts: &ReadOptions, name: Option<String>) -> Result<
                 .to_string(),
         });
     }
-    let (file, file_len) = match input {
-        Input::File(f) => {
-            let len = f.metadata().map_err(|e| TraceError::io("input", e))?.len();
-            let storage = FileStorage::from_file(f).map_err(convert_error)?;
-            let max_read =
-                usize::try_from(len.saturating_mul(8 * MAX_HDF5_EXPANSION)).unwrap_or(usize::MAX);
-            let options = OpenOptions::default().with_max_read_bytes(max_read);
-            (
-                Hdf5File::from_storage_with_options(Arc::new(storage), options)
-                    .map_err(convert_error)?,
-                len,
-            )
-        }
-        Input::Bytes(b) => {
-            let len = b.len() as u64;
-            if len == 0 {
-                return Err(TraceError::Empty {
-                    detail: "the HDF5 file has no bytes".to_string(),
-                });
-            }
-            let max_read =
-                usize::try_from(len.saturating_mul(8 * MAX_HDF5_EXPANSION)).unwrap_or(usize::MAX);
-            let options = OpenOptions::default().with_max_read_bytes(max_read);
-            (
-                Hdf5File::from_vec_with_options(b, options).map_err(convert_error)?,
-                len,
-            )
-        }
-    };
-    let root = file.root_group().map_err(convert_error)?;
-    let (groups, datasets) = root.members().map_err(convert_error)?;
-    let mut found = datasets;
-    let mut names: Vec<String> = found.iter().map(|d| d.name().to_string()).collect();
-    for g in groups {
-        for d in g.datasets().map_err(convert_error)? {
-            names.push(format!("{}/{}", g.name(), d.name()));
-            found.push(d);
-        }
-    }
+    let (file, file_len) = open(input)?;
+    let (found, names) = members(&file)?;
     let chosen = channels::select(&names, opts.column.as_ref(), FORMAT)?;
     let (ds, channel) = (&found[chosen], names[chosen].clone());
 
@@ -225,6 +188,90 @@ fn read_inner(input: Input, opts: &ReadOptions, name: Option<String>) -> Result<
     meta::finish_trace(samples, rate_hz, &resolved, source, opts, || {
         format!("the HDF5 channel {channel} has no values")
     })
+}
+
+/// Opens the file with the crate's reads bounded by its size; returns it and that size.
+fn open(input: Input) -> Result<(Hdf5File, u64), TraceError> {
+    Ok(match input {
+        Input::File(f) => {
+            let len = f.metadata().map_err(|e| TraceError::io("input", e))?.len();
+            let storage = FileStorage::from_file(f).map_err(convert_error)?;
+            let max_read =
+                usize::try_from(len.saturating_mul(8 * MAX_HDF5_EXPANSION)).unwrap_or(usize::MAX);
+            let options = OpenOptions::default().with_max_read_bytes(max_read);
+            (
+                Hdf5File::from_storage_with_options(Arc::new(storage), options)
+                    .map_err(convert_error)?,
+                len,
+            )
+        }
+        Input::Bytes(b) => {
+            let len = b.len() as u64;
+            if len == 0 {
+                return Err(TraceError::Empty {
+                    detail: "the HDF5 file has no bytes".to_string(),
+                });
+            }
+            let max_read =
+                usize::try_from(len.saturating_mul(8 * MAX_HDF5_EXPANSION)).unwrap_or(usize::MAX);
+            let options = OpenOptions::default().with_max_read_bytes(max_read);
+            (
+                Hdf5File::from_vec_with_options(b, options).map_err(convert_error)?,
+                len,
+            )
+        }
+    })
+}
+
+/// The datasets at the root and in the root's groups, with their names, in file order.
+fn members(file: &Hdf5File) -> Result<(Vec<hdf5_reader::Dataset>, Vec<String>), TraceError> {
+    let root = file.root_group().map_err(convert_error)?;
+    let (groups, datasets) = root.members().map_err(convert_error)?;
+    let mut found = datasets;
+    let mut names: Vec<String> = found.iter().map(|d| d.name().to_string()).collect();
+    for g in groups {
+        for d in g.datasets().map_err(convert_error)? {
+            names.push(format!("{}/{}", g.name(), d.name()));
+            found.push(d);
+        }
+    }
+    Ok((found, names))
+}
+
+/// The names of the channels [`read_hdf5`] can read, in file order: one-dimensional datasets
+/// of a supported type whose "Kind", if stated, is "Continuous". Reads the structure and
+/// attributes only.
+pub(crate) fn numeric_channels(input: Input) -> Result<Vec<String>, TraceError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let (file, _) = open(input)?;
+        let (found, names) = members(&file)?;
+        Ok(found
+            .iter()
+            .zip(names)
+            .filter(|(ds, _)| readable(ds))
+            .map(|(_, name)| name)
+            .collect())
+    }))
+    .unwrap_or_else(|_| {
+        Err(TraceError::BadFile {
+            format: FORMAT,
+            detail: "the file's structure could not be decoded".to_string(),
+        })
+    })
+}
+
+fn readable(ds: &hdf5_reader::Dataset) -> bool {
+    let one_dim = matches!(ds.shape(), [_] | [_, 1] | [1, _]);
+    let numeric = match ds.dtype() {
+        Datatype::FloatingPoint { size, .. } => matches!(size, 4 | 8),
+        Datatype::FixedPoint { size, .. } => matches!(size, 1 | 2 | 4),
+        _ => false,
+    };
+    let continuous = match ds.attribute("Kind") {
+        Ok(kind) => attr_string(&kind).is_none_or(|k| k == "Continuous"),
+        Err(_) => true,
+    };
+    one_dim && numeric && continuous
 }
 
 /// The dataset's values as f64 (every supported type converts exactly).

@@ -5,6 +5,7 @@
 //! input is:
 //! - [`MAX_LINE_BYTES`] and [`MAX_COLUMNS`]: a text line is never buffered beyond 1 MiB and a
 //!   row never split into more than 1024 cells;
+//! - [`MAX_CHANNELS`]: a multi-channel read takes at most 64 data channels;
 //! - [`MAX_DETAIL_BYTES`]: an error message is at most 4 KiB; lists in it (column names) are
 //!   cut with "... and N more", quoted texts shortened;
 //! - [`MAX_ABS_SAMPLE_NM`]: samples beyond 1e50 nm in magnitude are refused, so that the
@@ -26,6 +27,11 @@ pub const MAX_LINE_BYTES: usize = 1 << 20;
 
 /// Most cells in one CSV row (and header): 1024.
 pub const MAX_COLUMNS: usize = 1024;
+
+/// Most data channels read together from one file ([`read_channels`](super::read_channels)):
+/// 64. Every channel of a text file is a pass over the whole file, so this bounds the work of
+/// a multi-channel read to 64 single reads.
+pub const MAX_CHANNELS: usize = 64;
 
 /// Largest error message of the trace layer, in bytes: 4 KiB.
 pub const MAX_DETAIL_BYTES: usize = 4096;

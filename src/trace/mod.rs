@@ -1,7 +1,8 @@
 //! Traces: ingestion from lab file formats and export to them.
 //!
 //! Every reader produces one [`Trace`] whose samples are displacements in nanometres; the unit
-//! the file was recorded in is kept for the report.
+//! the file was recorded in is kept for the report. [`read_channels`] reads every data
+//! channel of a file, each as its own `Trace` (`multi`).
 //!
 //! Entry points: [`read_path`] (a file: format from the option, the extension, or sniffing),
 //! [`read`] (any `io::Read`, e.g. an HTTP body, with an explicit format), [`write()`] and
@@ -28,6 +29,7 @@ mod hdf5;
 mod json;
 pub mod limits;
 mod meta;
+mod multi;
 mod npy;
 pub mod options;
 mod raw;
@@ -38,11 +40,23 @@ mod write;
 
 pub use error::TraceError;
 pub use limits::{
-    MAX_ABS_SAMPLE_NM, MAX_COLUMNS, MAX_DETAIL_BYTES, MAX_LINE_BYTES, MAX_NAME_CHARS, MAX_RATE_HZ,
-    MIN_RATE_HZ, check_name, check_rate,
+    MAX_ABS_SAMPLE_NM, MAX_CHANNELS, MAX_COLUMNS, MAX_DETAIL_BYTES, MAX_LINE_BYTES, MAX_NAME_CHARS,
+    MAX_RATE_HZ, MIN_RATE_HZ, check_name, check_rate,
 };
+pub use multi::{ChannelRef, default_primary, is_position_channel, list_channels, read_channels};
 pub use options::{ColumnSelector, DEFAULT_MIN_SAMPLES, ReadOptions, WriteOptions};
 pub use write::{write, write_path};
+
+/// The index in `names` of the channel `wanted` names, by the rule of a TDMS or HDF5 channel
+/// ([`ColumnSelector`] text: the full name, the bare name after the last `/` where unique,
+/// either case-insensitively where unique, or a 0-based index): for choosing among the
+/// channels of a stored trace. An unknown name is an `unknown-column` error listing `names`.
+pub fn select_channel(names: &[String], wanted: &str) -> Result<usize, TraceError> {
+    let sel = wanted
+        .parse::<ColumnSelector>()
+        .unwrap_or_else(|never| match never {});
+    channels::select(names, Some(&sel), "stored trace")
+}
 
 /// Read buffer size: large enough that per-call overhead vanishes for raw data, small enough
 /// to stay in L2.

@@ -123,6 +123,17 @@ fn plan(header: &NpyHeader, opts: &ReadOptions) -> Result<Plan, TraceError> {
     })
 }
 
+/// The number of columns of a `.npy` array (1 for `(n,)`, `(n, 1)` and `(1, n)`), from its
+/// header only.
+pub(crate) fn column_count<R: BufRead>(mut reader: R) -> Result<u64, TraceError> {
+    let header = NpyHeader::from_reader(&mut reader).map_err(|e| header_error(e, "input"))?;
+    let probe = ReadOptions {
+        column: Some(ColumnSelector::Index(0)),
+        ..ReadOptions::default()
+    };
+    Ok(plan(&header, &probe)?.cols)
+}
+
 /// Reads a `.npy` stream.
 pub(crate) fn read_npy<R: BufRead>(
     mut reader: R,

@@ -21,6 +21,7 @@ mod calibration_support;
 mod calibration_tweezepy;
 mod drift_recovery;
 mod drift_statsmodels;
+mod formats_channels;
 mod formats_hdf5;
 mod formats_support;
 mod formats_tdms;

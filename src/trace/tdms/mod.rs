@@ -64,34 +64,8 @@ pub(crate) fn read_tdms<R: Read + Seek>(
     let file_len = reader
         .seek(SeekFrom::End(0))
         .map_err(|e| TraceError::io("input", e))?;
-
-    let mut extents: Vec<Extent> = Vec::new();
-    let objects = segment::walk(&mut reader, file_len, |_, _, layout| {
-        for &(id, ix) in layout.entries {
-            if extents.len() <= id {
-                extents.resize(id + 1, Extent::default());
-            }
-            let e = &mut extents[id];
-            e.values = ix
-                .count
-                .checked_mul(layout.chunks)
-                .and_then(|n| n.checked_add(e.values))
-                .ok_or_else(|| types::bad("a channel declares more values than fit".into()))?;
-            if !ix.dtype.is_sample_type() && e.unsupported.is_none() {
-                e.unsupported = Some(ix.dtype);
-            }
-        }
-        Ok(())
-    })?;
-    let ids: Vec<usize> = (0..objects.list.len())
-        .filter(|&id| {
-            objects.list[id].parts.len() == 2 && extents.get(id).is_some_and(|e| e.values > 0)
-        })
-        .collect();
-    let names: Vec<String> = ids
-        .iter()
-        .map(|&id| objects.list[id].parts.join("/"))
-        .collect();
+    let table = channel_table(&mut reader, file_len)?;
+    let (objects, extents, ids, names) = (table.objects, table.extents, table.ids, table.names);
     let chosen = channels::select(&names, opts.column.as_ref(), FORMAT)?;
     let (id, channel) = (ids[chosen], names[chosen].clone());
     let extent = extents[id];
@@ -164,6 +138,68 @@ pub(crate) fn read_tdms<R: Read + Seek>(
     meta::finish_trace(samples, rate_hz, &resolved, source, opts, || {
         format!("the TDMS channel {channel} has no values")
     })
+}
+
+/// The channels of a file from the first walk over its segments.
+struct Table {
+    objects: segment::Objects,
+    extents: Vec<Extent>,
+    /// Object ids of the channels with values, in file order.
+    ids: Vec<usize>,
+    /// Their `group/channel` names.
+    names: Vec<String>,
+}
+
+fn channel_table<R: Read + Seek>(reader: &mut R, file_len: u64) -> Result<Table, TraceError> {
+    let mut extents: Vec<Extent> = Vec::new();
+    let objects = segment::walk(reader, file_len, |_, _, layout| {
+        for &(id, ix) in layout.entries {
+            if extents.len() <= id {
+                extents.resize(id + 1, Extent::default());
+            }
+            let e = &mut extents[id];
+            e.values = ix
+                .count
+                .checked_mul(layout.chunks)
+                .and_then(|n| n.checked_add(e.values))
+                .ok_or_else(|| types::bad("a channel declares more values than fit".into()))?;
+            if !ix.dtype.is_sample_type() && e.unsupported.is_none() {
+                e.unsupported = Some(ix.dtype);
+            }
+        }
+        Ok(())
+    })?;
+    let ids: Vec<usize> = (0..objects.list.len())
+        .filter(|&id| {
+            objects.list[id].parts.len() == 2 && extents.get(id).is_some_and(|e| e.values > 0)
+        })
+        .collect();
+    let names: Vec<String> = ids
+        .iter()
+        .map(|&id| objects.list[id].parts.join("/"))
+        .collect();
+    Ok(Table {
+        objects,
+        extents,
+        ids,
+        names,
+    })
+}
+
+/// The `group/channel` names of the channels with numeric values (the ones [`read_tdms`]
+/// reads), in file order: one walk over the segments' lead-ins and metadata.
+pub(crate) fn numeric_channels<R: Read + Seek>(mut reader: R) -> Result<Vec<String>, TraceError> {
+    let file_len = reader
+        .seek(SeekFrom::End(0))
+        .map_err(|e| TraceError::io("input", e))?;
+    let table = channel_table(&mut reader, file_len)?;
+    Ok(table
+        .ids
+        .iter()
+        .zip(table.names)
+        .filter(|(id, _)| table.extents[**id].unsupported.is_none())
+        .map(|(_, name)| name)
+        .collect())
 }
 
 /// Walks the file again, appending channel `id`'s values converted by `convert`.
