@@ -145,7 +145,7 @@ pub async fn simulate(
     })
     .await
     .map_err(|e| ApiError::internal("simulating the trace", e))??;
-    let record = TraceRecord {
+    let mut record = TraceRecord {
         id,
         name: Some(format!("simulated-paper-seed{seed}-{samples}.f64")),
         format: "f64".into(),
@@ -157,7 +157,9 @@ pub async fn simulate(
         bytes: written.bytes,
         checksum_sha256: written.checksum_sha256,
         created_ms: now_ms(),
+        channels: Vec::new(),
     };
+    record.channels = vec![record.primary_channel()];
     if let Err(e) = state.store.insert_trace(&record).await {
         let _ = state.files.remove(&dest);
         return Err(e.into());

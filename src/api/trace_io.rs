@@ -32,8 +32,21 @@ pub struct ReadFailure {
     pub input: bool,
 }
 
-/// Reads a spooled upload in `format`.
-pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, ReadFailure> {
+fn failure(e: trace::TraceError) -> ReadFailure {
+    ReadFailure {
+        kind: e.kind(),
+        detail: e.to_string(),
+        input: e.is_input_error(),
+    }
+}
+
+fn selector(c: &str) -> ColumnSelector {
+    c.parse::<ColumnSelector>()
+        .unwrap_or_else(|never| match never {})
+}
+
+/// The reader's options for a spooled upload with the client's parameters.
+fn options(path: &Path, format: Format, p: &ReadParams) -> Result<ReadOptions, ReadFailure> {
     let size = std::fs::metadata(path)
         .map_err(|e| ReadFailure {
             kind: "io",
@@ -41,11 +54,7 @@ pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, R
             input: false,
         })?
         .len();
-    let selector = |c: &str| {
-        c.parse::<ColumnSelector>()
-            .unwrap_or_else(|never| match never {})
-    };
-    let opts = ReadOptions {
+    Ok(ReadOptions {
         format: Some(format),
         column: p.column.as_deref().map(selector),
         reference_column: p.reference_column.as_deref().map(selector),
@@ -54,16 +63,53 @@ pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, R
         scale_nm_per_v: p.scale_nm_per_v,
         size_hint_bytes: Some(size),
         ..ReadOptions::default()
-    };
-    let mut t = trace::read_file(path, format, &opts).map_err(|e| ReadFailure {
-        kind: e.kind(),
-        detail: e.to_string(),
-        input: e.is_input_error(),
-    })?;
+    })
+}
+
+/// Reads a spooled upload in `format`.
+pub fn read_path(path: &Path, format: Format, p: &ReadParams) -> Result<Trace, ReadFailure> {
+    let opts = options(path, format, p)?;
+    let mut t = trace::read_file(path, format, &opts).map_err(failure)?;
     if t.source.name.is_none() {
         t.source.name = p.name.clone();
     }
     Ok(t)
+}
+
+/// How many data channels a spooled upload has ([`trace::list_channels`]), the reference
+/// column not counted.
+pub fn channel_count(path: &Path, format: Format, p: &ReadParams) -> Result<usize, ReadFailure> {
+    let opts = options(path, format, p)?;
+    let n = trace::list_channels(path, format, &opts)
+        .map_err(failure)?
+        .len();
+    Ok(n - usize::from(p.reference_column.is_some() && n > 0))
+}
+
+/// The column an upload without one stores first ([`trace::default_primary`]), as a
+/// `column` parameter.
+pub fn default_column(
+    path: &Path,
+    format: Format,
+    p: &ReadParams,
+) -> Result<Option<String>, ReadFailure> {
+    let opts = options(path, format, p)?;
+    Ok(trace::default_primary(path, format, &opts)
+        .map_err(failure)?
+        .and_then(|c| c.selector)
+        .map(|s| s.to_string()))
+}
+
+/// Reads every data channel of a spooled upload ([`trace::read_channels`]), at most
+/// `max_total_samples` together.
+pub fn read_channels(
+    path: &Path,
+    format: Format,
+    p: &ReadParams,
+    max_total_samples: u64,
+) -> Result<Vec<Trace>, ReadFailure> {
+    let opts = options(path, format, p)?;
+    trace::read_channels(path, format, &opts, max_total_samples).map_err(failure)
 }
 
 /// Encodes samples (nm) in a download format (CSV and JSON carry the rate and the unit; CSV

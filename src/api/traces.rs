@@ -15,7 +15,8 @@ use super::AppState;
 use super::error::{ApiError, ApiQuery};
 use super::trace_io;
 use super::upload::{self, UnitParam, UploadForm, UploadQuery};
-use crate::store::{DeleteOutcome, Page, TraceRecord, rfc3339};
+use crate::store::files::SampleFiles;
+use crate::store::{ChannelRecord, DeleteOutcome, Page, TraceRecord, rfc3339};
 use crate::trace::Format;
 
 /// The routes of this module that answer within the request timeout.
@@ -109,6 +110,9 @@ pub struct TraceInfo {
     pub created_at: String,
     /// Where to download the samples.
     pub samples_url: String,
+    /// Every channel the trace keeps, channel 0 (the one described above) first: all the
+    /// data channels of a multi-channel upload, each in its own sample file.
+    pub channels: Vec<ChannelRecord>,
 }
 
 impl From<&TraceRecord> for TraceInfo {
@@ -127,6 +131,7 @@ impl From<&TraceRecord> for TraceInfo {
             checksum_sha256: t.checksum_sha256.clone(),
             created_at: rfc3339(t.created_ms),
             samples_url: format!("/v1/traces/{}/samples", t.id),
+            channels: t.channels.clone(),
         }
     }
 }
@@ -179,6 +184,9 @@ pub fn next_before<T>(rows: &[T], page: Page, id: impl Fn(&T) -> Uuid) -> Option
 pub struct DownloadQuery {
     /// csv, f32, f64 (raw little-endian), npy or json; samples in nm.
     pub format: Option<DownloadFormat>,
+    /// The channel of a multi-channel trace: its name (`group/channel`, or the bare name
+    /// where unique) or its 0-based index; default channel 0.
+    pub channel: Option<String>,
 }
 
 /// The formats samples are downloaded in (TDMS and HDF5 are read, never written).
@@ -320,15 +328,34 @@ pub async fn get_trace(
     Ok(axum::Json(TraceInfo::from(&record)))
 }
 
+/// How many channel files a trace has (read before its row is deleted; at least channel 0,
+/// which a failed look-up still removes).
+async fn channel_count(state: &AppState, id: Uuid) -> u32 {
+    match state.store.get_trace(id).await {
+        Ok(Some(t)) => (t.channels.len() as u32).max(1),
+        _ => 1,
+    }
+}
+
+/// Removes the sample files of a deleted trace's channels. A failure is logged: the row is
+/// gone, so the file is an orphan that the next start removes.
+fn remove_files(state: &AppState, id: Uuid, channels: u32) {
+    for idx in 0..channels {
+        if let Err(e) = state
+            .files
+            .remove(&SampleFiles::channel_path(&state.files.trace_path(id), idx))
+        {
+            tracing::warn!(trace = %id, channel = idx, error = %e, "cannot remove the sample file");
+        }
+    }
+}
+
 /// Removes a trace stored by a request that then failed (its row, then its sample file);
 /// failures are logged, the file left for the next start's sweep.
 pub async fn discard(state: &AppState, id: Uuid) {
+    let channels = channel_count(state, id).await;
     match state.store.delete_trace(id).await {
-        Ok(DeleteOutcome::Deleted) => {
-            if let Err(e) = state.files.remove(&state.files.trace_path(id)) {
-                tracing::warn!(trace = %id, error = %e, "cannot remove the sample file");
-            }
-        }
+        Ok(DeleteOutcome::Deleted) => remove_files(state, id, channels),
         Ok(other) => tracing::warn!(trace = %id, ?other, "the refused upload was not removed"),
         Err(e) => tracing::warn!(trace = %id, error = %e, "cannot remove the refused upload"),
     }
@@ -347,6 +374,7 @@ pub async fn delete_trace(
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
     let uuid = parse_id(&id, "trace")?;
+    let channels = channel_count(&state, uuid).await;
     match state.store.delete_trace(uuid).await? {
         DeleteOutcome::NotFound => Err(ApiError::not_found("trace", &id)),
         DeleteOutcome::InUse { active_jobs } => Err(ApiError::conflict(
@@ -358,10 +386,7 @@ pub async fn delete_trace(
         )
         .with("active_jobs", active_jobs)),
         DeleteOutcome::Deleted => {
-            if let Err(e) = state.files.remove(&state.files.trace_path(uuid)) {
-                // The row is gone, so the file is an orphan that the next start removes.
-                tracing::warn!(trace = %uuid, error = %e, "cannot remove the sample file");
-            }
+            remove_files(&state, uuid, channels);
             Ok(StatusCode::NO_CONTENT)
         }
     }
@@ -392,17 +417,38 @@ pub async fn download_samples(
         .await?
         .ok_or_else(|| ApiError::not_found("trace", &id))?;
     let format = query.format.map(Format::from).unwrap_or(Format::F64);
-    let path = state.files.trace_path(uuid);
+    let Some(wanted) = query.channel.as_deref().filter(|c| !c.trim().is_empty()) else {
+        let path = state.files.trace_path(uuid);
+        return samples_response(
+            &state,
+            path,
+            record.checksum_sha256,
+            record.rate_hz,
+            record.column.as_deref(),
+            format,
+            &format!("trace-{uuid}"),
+        )
+        .await;
+    };
+    let channel = &record.channels[channel_index(&record, wanted)?];
     samples_response(
         &state,
-        path,
-        record.checksum_sha256,
+        SampleFiles::channel_path(&state.files.trace_path(uuid), channel.idx),
+        channel.checksum_sha256.clone(),
         record.rate_hz,
-        record.column.as_deref(),
+        channel.name.as_deref(),
         format,
-        &format!("trace-{uuid}"),
+        &format!("trace-{uuid}-{}", channel.idx),
     )
     .await
+}
+
+/// The position in `record.channels` of the channel `wanted` names
+/// ([`crate::trace::select_channel`]); a 422 `unknown-channel` listing the channels else.
+pub fn channel_index(record: &TraceRecord, wanted: &str) -> Result<usize, ApiError> {
+    crate::trace::select_channel(&record.channel_names(), wanted).map_err(|e| {
+        ApiError::unprocessable("unknown-channel", format!("trace {}: {e}", record.id))
+    })
 }
 
 fn ext_of(format: Format) -> &'static str {

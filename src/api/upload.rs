@@ -25,9 +25,9 @@ use uuid::Uuid;
 use super::AppState;
 use super::error::{ApiError, rejection};
 use super::trace_io::{self, ReadParams};
-use crate::store::files::{self, Written};
-use crate::store::{TraceRecord, now_ms};
-use crate::trace::{Format, Unit};
+use crate::store::files::{self, SampleFiles, Written};
+use crate::store::{ChannelRecord, TraceRecord, now_ms};
+use crate::trace::{Format, Trace, Unit};
 
 /// The unit a trace was recorded in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
@@ -594,7 +594,71 @@ fn unit_name(u: Unit) -> &'static str {
     }
 }
 
-/// Parses a spooled upload, writes its sample file (fsynced) and records it.
+/// What a further channel's row needs from its trace once its samples are written.
+struct ChannelInfo {
+    name: Option<String>,
+    unit: String,
+    scale_nm_per_v: Option<f64>,
+}
+
+impl ChannelInfo {
+    fn of(t: &Trace) -> ChannelInfo {
+        ChannelInfo {
+            name: t.source.column.clone(),
+            unit: unit_name(t.unit).to_string(),
+            scale_nm_per_v: t.scale_nm_per_v,
+        }
+    }
+}
+
+/// Reads an upload's channels: the primary one (`column`; without one, what a single read
+/// takes, else, for a file of several data channels, the first position channel), read and
+/// checked exactly as a single-channel upload, and the file's further data channels in file
+/// order ([`trace_io::read_channels`], each minus the reference when there is one). A file of
+/// one data channel is read once, as before channels were kept; one of more than
+/// [`MAX_CHANNELS`](crate::trace::MAX_CHANNELS) keeps its primary channel only.
+fn read_upload(
+    path: &std::path::Path,
+    format: Format,
+    mut read: ReadParams,
+    max: u64,
+) -> Result<(Trace, Vec<Trace>), trace_io::ReadFailure> {
+    let primary = match trace_io::read_path(path, format, &read) {
+        Err(f) if f.kind == "ambiguous-column" && read.column.is_none() => {
+            let Some(column) = trace_io::default_column(path, format, &read)? else {
+                return Err(f);
+            };
+            read.column = Some(column);
+            trace_io::read_path(path, format, &read)?
+        }
+        other => other?,
+    };
+    // A listing that fails where the single read did not (it never should) leaves the
+    // upload as it was: one channel.
+    let several = trace_io::channel_count(path, format, &read).is_ok_and(|n| n > 1);
+    if !several || primary.samples.len() as u64 > max {
+        return Ok((primary, Vec::new()));
+    }
+    let all = match trace_io::read_channels(path, format, &read, max) {
+        Err(f) if f.kind == "too-many-channels" => return Ok((primary, Vec::new())),
+        other => other?,
+    };
+    let mut primary = primary;
+    let mut extra = Vec::with_capacity(all.len().saturating_sub(1));
+    for t in all {
+        // The primary channel is in the listing too; its own read is the one kept.
+        if t.source.column == primary.source.column && t.samples.len() == primary.samples.len() {
+            continue;
+        }
+        extra.push(t);
+    }
+    if primary.source.name.is_none() {
+        primary.source.name = read.name.clone();
+    }
+    Ok((primary, extra))
+}
+
+/// Parses a spooled upload, writes its sample files (fsynced) and records it.
 pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, ApiError> {
     let max = state.limits.max_samples;
     let too_many = |n: u64| {
@@ -620,6 +684,7 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
     }
     let id = Uuid::now_v7();
     let files = state.files.clone();
+    type Parsed = Result<(Trace, Vec<ChannelInfo>, std::io::Result<Vec<Written>>), u64>;
     let dest = files.trace_path(id);
     let read = ReadParams {
         rate_hz: spooled.params.rate_hz,
@@ -632,12 +697,12 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
     let format = spooled.format;
     let (spool, spool_bytes, spool_sha) = (spooled.file, spooled.bytes, spooled.sha256);
     let dest2 = dest.clone();
-    type Parsed = Result<(crate::trace::Trace, std::io::Result<Written>), u64>;
     let parsed = tokio::task::spawn_blocking(move || -> Result<Parsed, trace_io::ReadFailure> {
-        let trace = trace_io::read_path(&spool.0, format, &read)?;
+        let (trace, extra) = read_upload(&spool.0, format, read, max)?;
         let n = trace.samples.len() as u64;
-        if n > max {
-            return Ok(Err(n));
+        let total = n * (1 + extra.len() as u64);
+        if total > max {
+            return Ok(Err(total));
         }
         if !trace.duration_s().is_finite() {
             return Err(trace_io::ReadFailure {
@@ -663,13 +728,43 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
         } else {
             files.write(&dest2, &trace.samples)
         };
-        Ok(Ok((trace, written)))
+        let mut channels = Vec::with_capacity(extra.len());
+        let mut written = written.map(|w| vec![w]);
+        for (k, t) in extra.iter().enumerate() {
+            let Ok(done) = written.as_mut() else { break };
+            match files.write(
+                &SampleFiles::channel_path(&files.trace_path(id), k as u32 + 1),
+                &t.samples,
+            ) {
+                Ok(w) => done.push(w),
+                Err(e) => written = Err(e),
+            }
+            channels.push(ChannelInfo::of(t));
+        }
+        if written.is_err() {
+            for k in 0..=extra.len() {
+                let _ = files.remove(&SampleFiles::channel_path(&files.trace_path(id), k as u32));
+            }
+        }
+        Ok(Ok((trace, channels, written)))
     })
     .await
     .map_err(|e| ApiError::internal("reading the trace", e))?;
-    let (trace, written) = match parsed {
+    let (trace, extra, written) = match parsed {
         Err(failure) if !failure.input => {
             return Err(ApiError::internal("reading the upload", failure.detail));
+        }
+        Err(failure) if failure.kind == "too-many-samples" => {
+            return Err(ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "too-many-samples",
+                format!(
+                    "the trace's channels hold more samples together than this server's limit \
+                     of {max} (--max-samples / DRIFTLAB_MAX_SAMPLES): {}",
+                    failure.detail
+                ),
+            )
+            .with("limit_samples", max));
         }
         Err(failure) => {
             return Err(ApiError::unprocessable(
@@ -686,7 +781,7 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
         Ok(Ok(t)) => t,
     };
     let written = written.map_err(|e| ApiError::internal("writing the sample file", e))?;
-    let record = TraceRecord {
+    let mut record = TraceRecord {
         id,
         name: trace.source.name.clone(),
         format: format_name(format).to_string(),
@@ -695,12 +790,30 @@ pub async fn store(state: &AppState, spooled: Spooled) -> Result<TraceRecord, Ap
         scale_nm_per_v: trace.scale_nm_per_v,
         rate_hz: trace.rate_hz,
         samples: trace.samples.len() as u64,
-        bytes: written.bytes,
-        checksum_sha256: written.checksum_sha256,
+        bytes: written[0].bytes,
+        checksum_sha256: written[0].checksum_sha256.clone(),
         created_ms: now_ms(),
+        channels: Vec::new(),
     };
+    record.channels.push(record.primary_channel());
+    for (k, (c, w)) in extra.into_iter().zip(&written[1..]).enumerate() {
+        record.channels.push(ChannelRecord {
+            idx: k as u32 + 1,
+            name: c.name,
+            unit: c.unit,
+            scale_nm_per_v: c.scale_nm_per_v,
+            samples: record.samples,
+            bytes: w.bytes,
+            checksum_sha256: w.checksum_sha256.clone(),
+        });
+    }
     if let Err(e) = state.store.insert_trace(&record).await {
-        let _ = state.files.remove(&dest);
+        for c in &record.channels {
+            let _ = state.files.remove(&SampleFiles::channel_path(
+                &state.files.trace_path(id),
+                c.idx,
+            ));
+        }
         return Err(e.into());
     }
     state.metrics.samples_uploaded.inc_by(record.samples);

@@ -14,7 +14,8 @@ use uuid::Uuid;
 use super::postgres::PgStore;
 use super::sqlite::SqliteStore;
 use super::{
-    DeleteOutcome, JobOutcome, JobRecord, JobStatus, JobSummary, Lease, Page, Store, TraceRecord,
+    ChannelRecord, DeleteOutcome, JobOutcome, JobRecord, JobStatus, JobSummary, Lease, Page, Store,
+    TraceRecord,
 };
 
 /// The variable that makes a missing PostgreSQL a failure.
@@ -106,6 +107,7 @@ macro_rules! on_every_store {
 
 on_every_store!(
     life_cycle,
+    trace_channels,
     recovery_fails_a_job_interrupted_too_often,
     lease_claim_renew_and_takeover,
     cancel_request_reaches_the_heartbeat,
@@ -125,7 +127,75 @@ fn trace(id: Uuid) -> TraceRecord {
         bytes: 80,
         checksum_sha256: "00".into(),
         created_ms: 1,
+        channels: vec![ChannelRecord {
+            idx: 0,
+            name: Some("z_nm".into()),
+            unit: "nm".into(),
+            scale_nm_per_v: Some(12.5),
+            samples: 10,
+            bytes: 80,
+            checksum_sha256: "00".into(),
+        }],
     }
+}
+
+/// A trace of three channels: x (its primary), a volt sum and an unnamed one.
+fn multi_channel_trace(id: Uuid) -> TraceRecord {
+    let mut t = trace(id);
+    t.format = "tdms".into();
+    t.column = Some("QPD/x".into());
+    t.scale_nm_per_v = None;
+    t.channels = vec![t.primary_channel()];
+    t.channels.push(ChannelRecord {
+        idx: 1,
+        name: Some("QPD/sum".into()),
+        unit: "V".into(),
+        scale_nm_per_v: Some(250.0),
+        samples: 10,
+        bytes: 80,
+        checksum_sha256: "11".into(),
+    });
+    t.channels.push(ChannelRecord {
+        idx: 2,
+        name: None,
+        unit: "um".into(),
+        scale_nm_per_v: None,
+        samples: 10,
+        bytes: 80,
+        checksum_sha256: "22".into(),
+    });
+    t
+}
+
+/// A trace's channels come back in order with every field, in a get and in a list, and go
+/// with the trace when it is deleted (a later trace of the same id has only its own).
+async fn trace_channels(store: Arc<dyn Store>) {
+    let t = Uuid::now_v7();
+    let record = multi_channel_trace(t);
+    store.insert_trace(&record).await.expect("trace");
+    let got = store.get_trace(t).await.expect("get").expect("stored");
+    assert_eq!(got, record);
+    assert_eq!(got.channels[0], record.primary_channel());
+    let page = Page {
+        limit: 10,
+        before: None,
+    };
+    let listed = store.list_traces(page).await.expect("list");
+    assert_eq!(listed, vec![record.clone()]);
+    assert_eq!(
+        store.delete_trace(t).await.expect("del"),
+        DeleteOutcome::Deleted
+    );
+    assert_eq!(store.get_trace(t).await.expect("get"), None);
+    store.insert_trace(&trace(t)).await.expect("again");
+    assert_eq!(
+        store
+            .get_trace(t)
+            .await
+            .expect("get")
+            .map(|r| r.channels.len()),
+        Some(1)
+    );
 }
 
 fn job(id: Uuid, trace_id: Uuid) -> JobRecord {

@@ -1,8 +1,10 @@
 //! Sample files: raw little-endian f64 in the data directory, written atomically, checksummed.
 //!
 //! Layout under the data directory:
-//! - `traces/<id>.f64`: an uploaded trace's samples in nm;
-//! - `results/<id>.f64`: a finished job's compensated samples in nm;
+//! - `traces/<id>.f64`: an uploaded trace's samples in nm (its channel 0);
+//! - `traces/<id>.<k>.f64`: its channel k > 0, for a multi-channel trace;
+//! - `results/<id>.f64`: a finished job's compensated samples in nm (its first analysed
+//!   channel; `results/<id>.<k>.f64` the further ones);
 //! - `tmp/`: uploads being received and files being written (emptied at start).
 //!
 //! Several replicas may share one directory (a network file system, with PostgreSQL as the
@@ -112,6 +114,16 @@ impl SampleFiles {
     /// Where a trace's samples live.
     pub fn trace_path(&self, id: Uuid) -> PathBuf {
         self.root.join("traces").join(format!("{id}.f64"))
+    }
+
+    /// Where channel `idx` of the samples at `base` (a [`SampleFiles::trace_path`] or
+    /// [`SampleFiles::result_path`]) lives: channel 0 is `base` itself, channel k `<id>.<k>.f64`
+    /// beside it.
+    pub fn channel_path(base: &Path, idx: u32) -> PathBuf {
+        if idx == 0 {
+            return base.to_path_buf();
+        }
+        base.with_extension(format!("{idx}.f64"))
     }
 
     /// Where a job's compensated samples live.
@@ -243,10 +255,11 @@ impl SampleFiles {
                     continue;
                 }
                 let path = entry.path();
+                // `<id>.f64`, or `<id>.<k>.f64` for a further channel of trace `<id>`.
                 let id = path
                     .file_stem()
                     .and_then(|s| s.to_str())
-                    .and_then(|s| Uuid::parse_str(s).ok());
+                    .and_then(|s| Uuid::parse_str(s.split('.').next().unwrap_or(s)).ok());
                 if id.is_none_or(|id| !keep.contains(&id)) {
                     self.remove(&path)?;
                     removed += 1;
@@ -340,6 +353,33 @@ mod tests {
             files.read(&path, &written.checksum_sha256),
             Err(FileError::Checksum { .. })
         ));
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_sweep_keeps_the_channel_files_of_known_traces() {
+        let dir = std::env::temp_dir().join(format!("driftlab-sweep-{}", std::process::id()));
+        let files = SampleFiles::open(&dir).expect("open");
+        let (kept, orphan) = (Uuid::now_v7(), Uuid::now_v7());
+        for id in [kept, orphan] {
+            for idx in [0, 1, 2] {
+                let path = SampleFiles::channel_path(&files.trace_path(id), idx);
+                files.write(&path, &[1.0]).expect("write");
+            }
+        }
+        assert_eq!(
+            SampleFiles::channel_path(&files.trace_path(kept), 0),
+            files.trace_path(kept)
+        );
+        let keep = std::collections::HashSet::from([kept]);
+        let removed = files
+            .sweep_orphans(&keep, &std::collections::HashSet::new())
+            .expect("sweep");
+        assert_eq!(removed, 3);
+        for idx in [0, 1, 2] {
+            assert!(SampleFiles::channel_path(&files.trace_path(kept), idx).exists());
+            assert!(!SampleFiles::channel_path(&files.trace_path(orphan), idx).exists());
+        }
         let _ = fs::remove_dir_all(&dir);
     }
 }

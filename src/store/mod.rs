@@ -118,6 +118,55 @@ pub struct TraceRecord {
     /// SHA-256 of the sample file, lower-case hex.
     pub checksum_sha256: String,
     pub created_ms: i64,
+    /// Every channel of the trace, channel 0 (this record's own samples, column and unit)
+    /// first; a single-channel trace has that one. All share `rate_hz` and `samples`.
+    pub channels: Vec<ChannelRecord>,
+}
+
+/// One channel of a stored trace (its samples are in [`files::SampleFiles::channel_path`]).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct ChannelRecord {
+    /// 0-based, in file order with the trace's primary channel first.
+    pub idx: u32,
+    /// The channel's name in the file (header name, column index, `group/channel`); none
+    /// for a one-channel format (raw, JSON, 1-D npy).
+    pub name: Option<String>,
+    /// The unit it was recorded in; the stored samples are nm.
+    #[schema(example = "nm")]
+    pub unit: String,
+    /// The nm/V calibration of a volt channel.
+    pub scale_nm_per_v: Option<f64>,
+    /// Number of samples (the trace's).
+    pub samples: u64,
+    /// Size of its sample file in bytes.
+    pub bytes: u64,
+    /// SHA-256 of its sample file, lower-case hex.
+    pub checksum_sha256: String,
+}
+
+impl TraceRecord {
+    /// The channels' names for choosing among them ([`crate::trace::select_channel`]): the
+    /// name, or the index as text for an unnamed channel.
+    pub fn channel_names(&self) -> Vec<String> {
+        self.channels
+            .iter()
+            .map(|c| c.name.clone().unwrap_or_else(|| c.idx.to_string()))
+            .collect()
+    }
+
+    /// Channel 0 as this record's own fields describe it (a single-channel trace's only
+    /// channel).
+    pub fn primary_channel(&self) -> ChannelRecord {
+        ChannelRecord {
+            idx: 0,
+            name: self.column.clone(),
+            unit: self.unit.clone(),
+            scale_nm_per_v: self.scale_nm_per_v,
+            samples: self.samples,
+            bytes: self.bytes,
+            checksum_sha256: self.checksum_sha256.clone(),
+        }
+    }
 }
 
 /// One stored job (without its result JSON, which is fetched on its own).
@@ -285,13 +334,13 @@ pub enum Lease {
 
 /// The metadata store. Every method is one short statement or transaction.
 pub trait Store: Send + Sync + 'static {
-    /// Inserts a trace whose sample file is already on disk.
+    /// Inserts a trace, with its channels, whose sample files are already on disk.
     fn insert_trace<'a>(&'a self, trace: &'a TraceRecord) -> StoreFuture<'a, ()>;
-    /// A trace by id.
+    /// A trace by id, with its channels.
     fn get_trace(&self, id: Uuid) -> StoreFuture<'_, Option<TraceRecord>>;
     /// A page of traces, newest first.
     fn list_traces(&self, page: Page) -> StoreFuture<'_, Vec<TraceRecord>>;
-    /// Deletes a trace unless queued or running jobs use it.
+    /// Deletes a trace (and its channels' rows) unless queued or running jobs use it.
     fn delete_trace(&self, id: Uuid) -> StoreFuture<'_, DeleteOutcome>;
     /// Every trace id (for the start-up sweep of orphan files).
     fn trace_ids(&self) -> StoreFuture<'_, Vec<Uuid>>;

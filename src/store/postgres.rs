@@ -28,8 +28,8 @@ use tokio::task::JoinHandle;
 use uuid::Uuid;
 
 use super::{
-    DeleteOutcome, JobOutcome, JobRecord, JobRun, JobStatus, JobSummary, Lease, Page, Recovery,
-    Store, StoreError, StoreFuture, StoreResult, TraceRecord,
+    ChannelRecord, DeleteOutcome, JobOutcome, JobRecord, JobRun, JobStatus, JobSummary, Lease,
+    Page, Recovery, Store, StoreError, StoreFuture, StoreResult, TraceRecord,
 };
 
 /// The channel of the "a job was queued" notifications.
@@ -53,6 +53,11 @@ pub(crate) fn migrations() -> Vec<Migration> {
             20261201000000,
             "job lease",
             include_str!("../../migrations/postgres/20261201000000_job_lease.sql"),
+        ),
+        (
+            20261222000000,
+            "trace channels",
+            include_str!("../../migrations/postgres/20261222000000_trace_channels.sql"),
         ),
     ]
     .into_iter()
@@ -89,6 +94,11 @@ macro_rules! trace_columns {
     () => {
         "id, name, format, column_name, unit, scale_nm_per_v, rate_hz, samples, bytes, \
          checksum_sha256, created_ms"
+    };
+}
+macro_rules! channel_columns {
+    () => {
+        "trace_id, idx, name, unit, scale_nm_per_v, samples, bytes, checksum_sha256"
     };
 }
 macro_rules! job_columns {
@@ -208,6 +218,20 @@ fn trace_from_row(row: &PgRow) -> StoreResult<TraceRecord> {
         bytes: u64_col(row, "bytes")?,
         checksum_sha256: row.try_get("checksum_sha256")?,
         created_ms: row.try_get("created_ms")?,
+        channels: Vec::new(),
+    })
+}
+
+fn channel_from_row(row: &PgRow) -> StoreResult<ChannelRecord> {
+    let idx: i64 = row.try_get("idx")?;
+    Ok(ChannelRecord {
+        idx: u32::try_from(idx).map_err(|_| StoreError::Corrupt(format!("channel idx {idx}")))?,
+        name: row.try_get("name")?,
+        unit: row.try_get("unit")?,
+        scale_nm_per_v: row.try_get("scale_nm_per_v")?,
+        samples: u64_col(row, "samples")?,
+        bytes: u64_col(row, "bytes")?,
+        checksum_sha256: row.try_get("checksum_sha256")?,
     })
 }
 
@@ -318,9 +342,26 @@ async fn record_outcome(
     Ok(updated)
 }
 
+impl PgStore {
+    /// A trace's channels, in order.
+    async fn channels_of(&self, id: Uuid) -> StoreResult<Vec<ChannelRecord>> {
+        let rows = sqlx::query(concat!(
+            "SELECT ",
+            channel_columns!(),
+            " FROM trace_channels WHERE trace_id = $1 ORDER BY idx"
+        ))
+        .bind(id.to_string())
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(channel_from_row).collect()
+    }
+}
+
 impl Store for PgStore {
     fn insert_trace<'a>(&'a self, t: &'a TraceRecord) -> StoreFuture<'a, ()> {
         Box::pin(async move {
+            // The trace and its channels are one transaction: a reader sees all or none.
+            let mut tx = self.pool.begin().await?;
             sqlx::query(concat!(
                 "INSERT INTO traces (",
                 trace_columns!(),
@@ -337,8 +378,26 @@ impl Store for PgStore {
             .bind(to_i64(t.bytes))
             .bind(&t.checksum_sha256)
             .bind(t.created_ms)
-            .execute(&self.pool)
+            .execute(&mut *tx)
             .await?;
+            for c in &t.channels {
+                sqlx::query(concat!(
+                    "INSERT INTO trace_channels (",
+                    channel_columns!(),
+                    ") VALUES ($1, $2, $3, $4, $5, $6, $7, $8)"
+                ))
+                .bind(t.id.to_string())
+                .bind(i64::from(c.idx))
+                .bind(&c.name)
+                .bind(&c.unit)
+                .bind(c.scale_nm_per_v)
+                .bind(to_i64(c.samples))
+                .bind(to_i64(c.bytes))
+                .bind(&c.checksum_sha256)
+                .execute(&mut *tx)
+                .await?;
+            }
+            tx.commit().await?;
             Ok(())
         })
     }
@@ -353,7 +412,10 @@ impl Store for PgStore {
             .bind(id.to_string())
             .fetch_optional(&self.pool)
             .await?;
-            row.as_ref().map(trace_from_row).transpose()
+            let Some(row) = row else { return Ok(None) };
+            let mut trace = trace_from_row(&row)?;
+            trace.channels = self.channels_of(trace.id).await?;
+            Ok(Some(trace))
         })
     }
 
@@ -368,7 +430,13 @@ impl Store for PgStore {
             .bind(i64::from(page.limit))
             .fetch_all(&self.pool)
             .await?;
-            rows.iter().map(trace_from_row).collect()
+            let mut traces = Vec::with_capacity(rows.len());
+            for row in &rows {
+                let mut trace = trace_from_row(row)?;
+                trace.channels = self.channels_of(trace.id).await?;
+                traces.push(trace);
+            }
+            Ok(traces)
         })
     }
 
@@ -397,6 +465,10 @@ impl Store for PgStore {
                     active_jobs: active as u64,
                 });
             }
+            sqlx::query("DELETE FROM trace_channels WHERE trace_id = $1")
+                .bind(&id)
+                .execute(&mut *tx)
+                .await?;
             sqlx::query("DELETE FROM traces WHERE id = $1")
                 .bind(&id)
                 .execute(&mut *tx)

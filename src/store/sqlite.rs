@@ -22,8 +22,8 @@ use sqlx::sqlite::{
 use uuid::Uuid;
 
 use super::{
-    DeleteOutcome, JobOutcome, JobRecord, JobRun, JobStatus, JobSummary, Lease, Page, Recovery,
-    Store, StoreError, StoreFuture, StoreResult, TraceRecord,
+    ChannelRecord, DeleteOutcome, JobOutcome, JobRecord, JobRun, JobStatus, JobSummary, Lease,
+    Page, Recovery, Store, StoreError, StoreFuture, StoreResult, TraceRecord,
 };
 
 /// The embedded migrations (`migrations/*.sql`): version and description as the file name
@@ -44,6 +44,11 @@ pub(crate) fn migrations() -> Vec<Migration> {
             20261201000000,
             "job lease",
             include_str!("../../migrations/20261201000000_job_lease.sql"),
+        ),
+        (
+            20261222000000,
+            "trace channels",
+            include_str!("../../migrations/20261222000000_trace_channels.sql"),
         ),
     ]
     .into_iter()
@@ -90,6 +95,11 @@ macro_rules! trace_columns {
     () => {
         "id, name, format, column_name, unit, scale_nm_per_v, rate_hz, samples, bytes, \
          checksum_sha256, created_ms"
+    };
+}
+macro_rules! channel_columns {
+    () => {
+        "trace_id, idx, name, unit, scale_nm_per_v, samples, bytes, checksum_sha256"
     };
 }
 macro_rules! job_columns {
@@ -158,6 +168,20 @@ fn trace_from_row(row: &SqliteRow) -> StoreResult<TraceRecord> {
         bytes: u64_col(row, "bytes")?,
         checksum_sha256: row.try_get("checksum_sha256")?,
         created_ms: row.try_get("created_ms")?,
+        channels: Vec::new(),
+    })
+}
+
+fn channel_from_row(row: &SqliteRow) -> StoreResult<ChannelRecord> {
+    let idx: i64 = row.try_get("idx")?;
+    Ok(ChannelRecord {
+        idx: u32::try_from(idx).map_err(|_| StoreError::Corrupt(format!("channel idx {idx}")))?,
+        name: row.try_get("name")?,
+        unit: row.try_get("unit")?,
+        scale_nm_per_v: row.try_get("scale_nm_per_v")?,
+        samples: u64_col(row, "samples")?,
+        bytes: u64_col(row, "bytes")?,
+        checksum_sha256: row.try_get("checksum_sha256")?,
     })
 }
 
@@ -268,9 +292,26 @@ async fn record_outcome(
     Ok(updated)
 }
 
+impl SqliteStore {
+    /// A trace's channels, in order.
+    async fn channels_of(&self, id: Uuid) -> StoreResult<Vec<ChannelRecord>> {
+        let rows = sqlx::query(concat!(
+            "SELECT ",
+            channel_columns!(),
+            " FROM trace_channels WHERE trace_id = ? ORDER BY idx"
+        ))
+        .bind(id.to_string())
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter().map(channel_from_row).collect()
+    }
+}
+
 impl Store for SqliteStore {
     fn insert_trace<'a>(&'a self, t: &'a TraceRecord) -> StoreFuture<'a, ()> {
         Box::pin(async move {
+            // The trace and its channels are one transaction: a reader sees all or none.
+            let mut tx = self.pool.begin().await?;
             sqlx::query(concat!(
                 "INSERT INTO traces (",
                 trace_columns!(),
@@ -287,8 +328,26 @@ impl Store for SqliteStore {
             .bind(to_i64(t.bytes))
             .bind(&t.checksum_sha256)
             .bind(t.created_ms)
-            .execute(&self.pool)
+            .execute(&mut *tx)
             .await?;
+            for c in &t.channels {
+                sqlx::query(concat!(
+                    "INSERT INTO trace_channels (",
+                    channel_columns!(),
+                    ") VALUES (?, ?, ?, ?, ?, ?, ?, ?)"
+                ))
+                .bind(t.id.to_string())
+                .bind(i64::from(c.idx))
+                .bind(&c.name)
+                .bind(&c.unit)
+                .bind(c.scale_nm_per_v)
+                .bind(to_i64(c.samples))
+                .bind(to_i64(c.bytes))
+                .bind(&c.checksum_sha256)
+                .execute(&mut *tx)
+                .await?;
+            }
+            tx.commit().await?;
             Ok(())
         })
     }
@@ -303,7 +362,10 @@ impl Store for SqliteStore {
             .bind(id.to_string())
             .fetch_optional(&self.pool)
             .await?;
-            row.as_ref().map(trace_from_row).transpose()
+            let Some(row) = row else { return Ok(None) };
+            let mut trace = trace_from_row(&row)?;
+            trace.channels = self.channels_of(trace.id).await?;
+            Ok(Some(trace))
         })
     }
 
@@ -318,7 +380,13 @@ impl Store for SqliteStore {
             .bind(i64::from(page.limit))
             .fetch_all(&self.pool)
             .await?;
-            rows.iter().map(trace_from_row).collect()
+            let mut traces = Vec::with_capacity(rows.len());
+            for row in &rows {
+                let mut trace = trace_from_row(row)?;
+                trace.channels = self.channels_of(trace.id).await?;
+                traces.push(trace);
+            }
+            Ok(traces)
         })
     }
 
@@ -340,6 +408,10 @@ impl Store for SqliteStore {
                     active_jobs: active as u64,
                 });
             }
+            sqlx::query("DELETE FROM trace_channels WHERE trace_id = ?")
+                .bind(&id)
+                .execute(&mut *tx)
+                .await?;
             let done = sqlx::query("DELETE FROM traces WHERE id = ?")
                 .bind(&id)
                 .execute(&mut *tx)
@@ -846,5 +918,37 @@ mod tests {
         assert_eq!(d.model, "drift: level + AR(1)");
         assert_eq!(d.variance_ratio, Some(3.0));
         assert_eq!(get(2).await.summary, None);
+    }
+
+    /// A trace stored before version 4 gets its one channel, channel 0, from its own row.
+    #[tokio::test]
+    async fn the_channel_migration_gives_old_traces_their_channel() {
+        let options = SqliteConnectOptions::from_str("sqlite::memory:").expect("url");
+        let pool = SqlitePoolOptions::new()
+            .max_connections(1)
+            .connect_with(options)
+            .await
+            .expect("pool");
+        let v3 = Migrator {
+            migrations: Cow::Owned(migrations()[..3].to_vec()),
+            ..Migrator::DEFAULT
+        };
+        v3.run(&pool).await.expect("v3");
+        let t = Uuid::now_v7();
+        sqlx::query(
+            "INSERT INTO traces VALUES (?, 'ref.csv', 'csv', 'z_nm', 'V', 12.5, 1000.0, 10, 80, \
+             'ab', 1)",
+        )
+        .bind(t.to_string())
+        .execute(&pool)
+        .await
+        .expect("trace");
+        migrator().run(&pool).await.expect("v4");
+        let store = SqliteStore { pool };
+        let got = store.get_trace(t).await.expect("get").expect("row");
+        assert_eq!(got.channels, vec![got.primary_channel()]);
+        assert_eq!(got.channels[0].name.as_deref(), Some("z_nm"));
+        assert_eq!(got.channels[0].unit, "V");
+        assert_eq!(got.channels[0].checksum_sha256, "ab");
     }
 }

@@ -455,12 +455,14 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.doesNotMatch(rag.error, /csv trace/);
       assert.equal(rag.focus, 'file');
       assert.equal(rag.progress, false);
-      // Several data columns: the message names the form's Column field, and focuses it.
+      // A column the file does not have (several data columns are all kept, so only a
+      // wrong name is an error): the message lists the columns and focuses the Column field.
       await page.setInputFiles('#file', refPath);
-      const ambiguous = await submitForError();
-      assert.match(ambiguous.error, /\u201cColumn\u201d/);
-      assert.doesNotMatch(ambiguous.error, /`column`/);
-      assert.equal(ambiguous.focus, 'f-column');
+      await page.fill('#f-column', 'w_nm');
+      const unknown = await submitForError();
+      assert.match(unknown.error, /z_nm/);
+      assert.equal(unknown.focus, 'f-column');
+      await page.fill('#f-column', '');
       allowHttpErrors = false;
     });
 

@@ -9,6 +9,7 @@ mod calibration_api;
 mod cli_analyze;
 mod dashboard_routes;
 mod drift_compensation;
+mod formats_channels;
 mod formats_upload;
 mod report_frozen;
 mod service_api;

@@ -1,0 +1,219 @@
+//! Multi-channel uploads through `POST /v1/traces`: every data channel of a TDMS, HDF5 or CSV
+//! file is stored, the chosen `column` (else the first position channel) as channel 0; each
+//! channel downloads (`?channel=`) bit-identical to the samples npTDMS and h5py read back
+//! (tests/data/formats) or to the values written into the CSV; a single-channel upload keeps
+//! one channel; mixed rates are a 422; deleting the trace removes every channel's file.
+
+use serde_json::Value;
+
+use super::service_support::{TestServer, assert_problem, parse_f64};
+
+fn fixture(name: &str) -> Vec<u8> {
+    std::fs::read(format!("tests/data/formats/{name}")).expect("fixture")
+}
+
+/// The `<f8` data of a NumPy 1.0 `.npy` file (header parsed from its own length field).
+fn npy_f64(name: &str) -> Vec<f64> {
+    let raw = fixture(name);
+    assert_eq!(&raw[..8], b"\x93NUMPY\x01\x00");
+    let len = u16::from_le_bytes([raw[8], raw[9]]) as usize;
+    assert!(
+        std::str::from_utf8(&raw[10..10 + len])
+            .unwrap()
+            .contains("'<f8'")
+    );
+    parse_f64(&raw[10 + len..])
+}
+
+fn assert_bits(got: &[f64], want: &[f64], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    for (i, (a, b)) in got.iter().zip(want).enumerate() {
+        assert_eq!(a.to_bits(), b.to_bits(), "{what}: sample {i}");
+    }
+}
+
+async fn upload(srv: &TestServer, query: &str, content_type: &str, body: Vec<u8>) -> Value {
+    let resp = srv
+        .client
+        .post(srv.url(&format!("/v1/traces{query}")))
+        .header("content-type", content_type)
+        .body(body)
+        .send()
+        .await
+        .expect("upload");
+    assert_eq!(resp.status(), 201, "{:?}", resp.text().await);
+    resp.json().await.expect("json")
+}
+
+async fn channel_samples(srv: &TestServer, id: &str, channel: &str) -> Vec<f64> {
+    let resp = srv
+        .get(&format!(
+            "/v1/traces/{id}/samples?format=f64&channel={}",
+            channel.replace(' ', "%20")
+        ))
+        .await;
+    assert_eq!(resp.status(), 200, "channel {channel}");
+    parse_f64(&resp.bytes().await.expect("bytes"))
+}
+
+fn channel_names(info: &Value) -> Vec<String> {
+    info["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .map(|c| c["name"].as_str().unwrap_or("").to_string())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_tdms_upload_keeps_every_channel() {
+    let srv = TestServer::start().await;
+    // No column: the first position channel (QPD/x) is channel 0.
+    let info = upload(&srv, "", "application/x-tdms", fixture("qpd.tdms")).await;
+    assert_eq!(info["column"], "QPD/x");
+    assert_eq!(
+        channel_names(&info),
+        ["QPD/x", "QPD/y", "QPD/sum", "Reference/x"]
+    );
+    let id = info["id"].as_str().unwrap();
+    for (k, c) in info["channels"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(c["idx"], k);
+        assert_eq!(c["samples"], 4096);
+        assert_eq!(c["bytes"], 4096 * 8);
+        let name = c["name"].as_str().unwrap();
+        let want = npy_f64(&format!("qpd__{}.npy", name.replace('/', "__")));
+        assert_bits(&channel_samples(&srv, id, name).await, &want, name);
+        assert_bits(
+            &channel_samples(&srv, id, &k.to_string()).await,
+            &want,
+            "by index",
+        );
+    }
+    assert_eq!(
+        info["channels"][0]["checksum_sha256"],
+        info["checksum_sha256"]
+    );
+    // The bare name where unique; an unknown channel lists those present.
+    assert_bits(
+        &channel_samples(&srv, id, "sum").await,
+        &npy_f64("qpd__QPD__sum.npy"),
+        "bare name",
+    );
+    let resp = srv
+        .get(&format!("/v1/traces/{id}/samples?channel=QPD/z"))
+        .await;
+    let p = assert_problem(resp, 422, &["QPD/z", "QPD/x, QPD/y, QPD/sum"]).await;
+    assert!(
+        p["type"].as_str().unwrap().ends_with("unknown-channel"),
+        "{p}"
+    );
+    let listed: Value = srv
+        .get(&format!("/v1/traces/{id}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(listed["channels"], info["channels"]);
+
+    // A chosen column is channel 0, the others follow in file order.
+    let info = upload(
+        &srv,
+        "?column=QPD/y",
+        "application/x-tdms",
+        fixture("qpd.tdms"),
+    )
+    .await;
+    assert_eq!(
+        channel_names(&info),
+        ["QPD/y", "QPD/x", "QPD/sum", "Reference/x"]
+    );
+
+    // Deleting the trace removes every channel's file.
+    let id = info["id"].as_str().unwrap().to_string();
+    let files: Vec<_> = (0..4)
+        .map(|k| {
+            let name = if k == 0 {
+                format!("{id}.f64")
+            } else {
+                format!("{id}.{k}.f64")
+            };
+            srv.dir.join("traces").join(name)
+        })
+        .collect();
+    assert!(files.iter().all(|f| f.exists()), "{files:?}");
+    assert_eq!(srv.delete(&format!("/v1/traces/{id}")).await.status(), 204);
+    assert!(files.iter().all(|f| !f.exists()), "{files:?}");
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hdf5_csv_and_single_channel_uploads() {
+    let srv = TestServer::start().await;
+    let info = upload(
+        &srv,
+        "",
+        "application/x-hdf5",
+        fixture("bluelake_chunked.h5"),
+    )
+    .await;
+    assert_eq!(
+        channel_names(&info),
+        [
+            "Force HF/Force 1x",
+            "Force HF/Force 1y",
+            "Force HF/Force 2x"
+        ]
+    );
+    let id = info["id"].as_str().unwrap();
+    for name in ["Force 1x", "Force 1y", "Force 2x"] {
+        let want = npy_f64(&format!("bluelake_chunked__Force HF__{name}.npy"));
+        assert_bits(&channel_samples(&srv, id, name).await, &want, name);
+    }
+
+    // CSV: the time and index columns are no channels; each column keeps its unit.
+    let mut csv = String::from("k,t_s,x_nm,y_um\n");
+    for k in 0..40 {
+        csv.push_str(&format!("{k},{},{}.5,{}.25\n", k as f64 * 1e-3, k, -k));
+    }
+    let info = upload(&srv, "", "text/csv", csv.into_bytes()).await;
+    assert_eq!(channel_names(&info), ["x_nm", "y_um"]);
+    assert_eq!(info["channels"][1]["unit"], "um");
+    let id = info["id"].as_str().unwrap();
+    let y = channel_samples(&srv, id, "y_um").await;
+    let want: Vec<f64> = (0..40)
+        .map(|k| format!("{}.25", -k).parse::<f64>().unwrap() * 1000.0)
+        .collect();
+    assert_bits(&y, &want, "y_um");
+
+    // One data column: one channel, described as the trace itself.
+    let info = upload(
+        &srv,
+        "?column=Force%201x",
+        "application/x-hdf5",
+        fixture("bluelake.h5"),
+    )
+    .await;
+    assert_eq!(info["channels"].as_array().unwrap().len(), 3);
+    let one = srv.upload_f64(&[1.0; 30], 100.0, "one.f64").await;
+    let channels = one["channels"].as_array().unwrap();
+    assert_eq!(channels.len(), 1);
+    assert_eq!(channels[0]["name"], Value::Null);
+    assert_eq!(channels[0]["checksum_sha256"], one["checksum_sha256"]);
+    srv.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn channels_at_different_rates_are_a_422() {
+    let srv = TestServer::start().await;
+    let resp = srv
+        .client
+        .post(srv.url("/v1/traces?column=QPD/x"))
+        .header("content-type", "application/x-tdms")
+        .body(fixture("mixed_rates.tdms"))
+        .send()
+        .await
+        .expect("upload");
+    let p = assert_problem(resp, 422, &["mixed rates", "QPD/y"]).await;
+    assert_eq!(p["reason"], "mixed-rates", "{p}");
+    srv.stop().await;
+}
