@@ -147,6 +147,16 @@ pub struct Options {
     /// Trap calibration from the same trace (report section `calibration`); absent: none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub calibration: Option<CalibrationOptions>,
+    /// Service jobs on a multi-channel trace: the channels to analyse, by name (`group/channel`,
+    /// the bare name where unique) or 0-based index; absent: every position channel (not a
+    /// sum, total, force, time or trigger channel), or the only one. `run` analyses the trace
+    /// it is given and ignores this (the job reads the channels, `jobs::channels`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub channels: Option<Vec<String>>,
+    /// Service jobs: a channel of the trace subtracted sample by sample from every analysed
+    /// channel (a reference bead). Ignored by `run`, like `channels`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_channel: Option<String>,
 }
 
 /// Step 1: checks and transformations before identification.
@@ -277,6 +287,23 @@ pub struct Report {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibration: Option<Calibration>,
     pub timings: Timings,
+    /// A job on several channels of a trace: one section per analysed channel, in the
+    /// order analysed (the report's top level is the first one's); absent for one channel.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub channels: Vec<ChannelSection>,
+}
+
+/// One analysed channel of a multi-channel job.
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ChannelSection {
+    /// The channel's name in the trace (with ` - <reference>` when a reference was
+    /// subtracted); none for an unnamed channel.
+    pub name: Option<String>,
+    /// SHA-256 of its compensated trace (`GET /v1/jobs/{id}/corrected?channel=`), hex.
+    pub corrected_checksum_sha256: String,
+    /// That channel's report, of the same schema as the top level (without `channels`).
+    #[schema(value_type = Object)]
+    pub report: Box<Report>,
 }
 
 /// Conventions stated once in every report.
@@ -619,6 +646,7 @@ pub fn run(trace: &Trace, options: &Options, control: &Control) -> Result<Output
         allan,
         calibration,
         timings,
+        channels: Vec::new(),
     };
     Ok(Output {
         report,

@@ -19,8 +19,9 @@ use super::traces::{
 };
 use crate::analysis::pipeline::{Options, Report};
 use crate::jobs::{CancelOutcome, Progress, SubmitError};
+use crate::store::files::SampleFiles;
 use crate::store::{DeleteOutcome, JobRecord, JobStatus, JobSummary, TraceRecord, rfc3339};
-use crate::trace::Format;
+use crate::trace::{Format, select_channel};
 
 /// The routes of this module.
 pub fn router() -> OpenApiRouter<AppState> {
@@ -167,6 +168,18 @@ pub fn options_json(options: Option<Value>) -> Result<SubmittedOptions, ApiError
 /// `pipeline::limits`, so a job that could not run, or would run unbounded, is refused at
 /// submit with the option's path instead of failing later.
 pub fn check_against_trace(options: &Options, trace: &TraceRecord) -> Result<(), ApiError> {
+    if let Err(reason) = crate::jobs::channels::plan(trace, options) {
+        let option = if reason.starts_with("options.reference_channel") {
+            "reference_channel"
+        } else {
+            "channels"
+        };
+        return Err(ApiError::unprocessable(
+            "invalid-options",
+            format!("{reason} (trace {})", trace.id),
+        )
+        .with("option", option));
+    }
     let samples = usize::try_from(trace.samples).unwrap_or(usize::MAX);
     options.validate(samples, trace.rate_hz).map_err(|e| {
         ApiError::unprocessable(
@@ -390,16 +403,86 @@ pub async fn get_corrected(
         _ => return Err(not_done(&job)),
     };
     let format = query.format.map(Format::from).unwrap_or(Format::Csv);
+    let Some(wanted) = query.channel.as_deref().filter(|c| !c.trim().is_empty()) else {
+        return samples_response(
+            &state,
+            state.files.result_path(job.id),
+            checksum,
+            job.rate_hz,
+            job.channel.as_deref(),
+            format,
+            &format!("corrected-{}", job.id),
+        )
+        .await;
+    };
+    let sections = report_channels(&state, &job).await?;
+    if sections.is_empty() {
+        // One analysed channel: only it can be asked for.
+        let names = vec![job.channel.clone().unwrap_or_else(|| "0".to_string())];
+        select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
+        return samples_response(
+            &state,
+            state.files.result_path(job.id),
+            checksum,
+            job.rate_hz,
+            job.channel.as_deref(),
+            format,
+            &format!("corrected-{}", job.id),
+        )
+        .await;
+    }
+    let names: Vec<String> = sections
+        .iter()
+        .enumerate()
+        .map(|(j, (name, _))| name.clone().unwrap_or_else(|| j.to_string()))
+        .collect();
+    let j = select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
+    let (name, checksum) = sections[j].clone();
     samples_response(
         &state,
-        state.files.result_path(job.id),
+        SampleFiles::channel_path(&state.files.result_path(job.id), j as u32),
         checksum,
         job.rate_hz,
-        job.channel.as_deref(),
+        name.as_deref(),
         format,
-        &format!("corrected-{}", job.id),
+        &format!("corrected-{}-{j}", job.id),
     )
     .await
+}
+
+fn unknown_channel(job: &JobRecord, e: crate::trace::TraceError) -> ApiError {
+    ApiError::unprocessable(
+        "unknown-channel",
+        format!("job {} analysed no such channel: {e}", job.id),
+    )
+}
+
+/// The (name, compensated checksum) of each channel section of a finished job's report;
+/// empty for a job on one channel.
+async fn report_channels(
+    state: &AppState,
+    job: &JobRecord,
+) -> Result<Vec<(Option<String>, String)>, ApiError> {
+    #[derive(Deserialize)]
+    struct Section {
+        name: Option<String>,
+        corrected_checksum_sha256: String,
+    }
+    #[derive(Deserialize)]
+    struct Sections {
+        #[serde(default)]
+        channels: Vec<Section>,
+    }
+    let Some(text) = state.store.get_job_result(job.id).await? else {
+        return Ok(Vec::new());
+    };
+    let parsed: Sections = serde_json::from_str(&text)
+        .map_err(|e| ApiError::internal("reading the stored report", e))?;
+    Ok(parsed
+        .channels
+        .into_iter()
+        .map(|s| (s.name, s.corrected_checksum_sha256))
+        .collect())
 }
 
 /// What `DELETE /v1/jobs/{id}` does.
@@ -463,6 +546,12 @@ pub async fn cancel_job(
 /// Deletes a finished job's row (report included), then its compensated trace file.
 async fn purge_job(state: &AppState, id: &str) -> Result<Response, ApiError> {
     let uuid = parse_id(id, "job")?;
+    let files = match state.store.get_job(uuid).await? {
+        Some(job) => report_channels(state, &job)
+            .await
+            .map_or(1, |s| s.len().max(1)),
+        None => 1,
+    };
     match state.store.delete_job(uuid).await? {
         DeleteOutcome::NotFound => Err(ApiError::not_found("job", id)),
         DeleteOutcome::InUse { .. } => Err(ApiError::conflict(
@@ -473,9 +562,12 @@ async fn purge_job(state: &AppState, id: &str) -> Result<Response, ApiError> {
             ),
         )),
         DeleteOutcome::Deleted => {
-            if let Err(e) = state.files.remove(&state.files.result_path(uuid)) {
-                // The row is gone, so the file is an orphan that the next start removes.
-                tracing::warn!(job = %uuid, error = %e, "cannot remove the compensated trace");
+            for j in 0..files as u32 {
+                let path = SampleFiles::channel_path(&state.files.result_path(uuid), j);
+                if let Err(e) = state.files.remove(&path) {
+                    // The row is gone, so the file is an orphan that the next start removes.
+                    tracing::warn!(job = %uuid, error = %e, "cannot remove the compensated trace");
+                }
             }
             Ok(StatusCode::NO_CONTENT.into_response())
         }

@@ -35,7 +35,7 @@ use super::error::{ApiError, ApiQuery};
 use super::traces::parse_id;
 use crate::analysis::pipeline::CompensationMethod;
 use crate::store::JobStatus;
-use crate::store::files::SAMPLE_BYTES;
+use crate::store::files::{SAMPLE_BYTES, SampleFiles};
 
 /// Default number of buckets.
 pub const DEFAULT_POINTS: u64 = 2000;
@@ -61,6 +61,9 @@ pub struct PreviewQuery {
     pub start: Option<u64>,
     /// One past the last sample of the range (default: the trace's length).
     pub end: Option<u64>,
+    /// Which analysed channel of a multi-channel job, by its position in the report's
+    /// `channels` (default 0, the first: the report's top level).
+    pub channel: Option<u32>,
 }
 
 /// The minimum and maximum of each bucket of one series, in nm.
@@ -282,13 +285,36 @@ pub async fn job_preview(
     }
     let (per, buckets) = bucketing(end - start, points);
     // The trace row may be gone (deleted after the job); then there is no raw series.
-    let raw_path = state
-        .store
-        .get_trace(job.trace_id)
-        .await?
-        .map(|_| state.files.trace_path(job.trace_id));
+    let options = serde_json::from_str::<crate::analysis::pipeline::Options>(&job.options_json);
+    let j = query.channel.unwrap_or(0);
+    let raw_path = match state.store.get_trace(job.trace_id).await? {
+        Some(trace) => {
+            // The stored channel the job's `j`-th analysed channel was read from.
+            let plan = options
+                .as_ref()
+                .ok()
+                .and_then(|o| crate::jobs::channels::plan(&trace, o).ok());
+            let stored = match plan {
+                Some(p) => p.analysed.get(j as usize).map(|&i| trace.channels[i].idx),
+                None => (j == 0).then_some(0),
+            };
+            let Some(idx) = stored else {
+                return Err(ApiError::bad_request(
+                    "invalid-query",
+                    format!("job {} analysed no channel at position {j}", job.id),
+                ));
+            };
+            Some(SampleFiles::channel_path(
+                &state.files.trace_path(job.trace_id),
+                idx,
+            ))
+        }
+        None => None,
+    };
     let done = job.status == JobStatus::Done && job.corrected_checksum_sha256.is_some();
-    let comp_path = done.then(|| state.files.result_path(job.id));
+    let comp_path = done
+        .then(|| SampleFiles::channel_path(&state.files.result_path(job.id), j))
+        .filter(|p| j == 0 || p.exists());
     let read = |path: Option<PathBuf>| async move {
         match path {
             None => Ok(None),
@@ -299,9 +325,7 @@ pub async fn job_preview(
                 .map_err(|e| ApiError::internal("reading the sample file", e)),
         }
     };
-    let drift_method =
-        serde_json::from_str::<crate::analysis::pipeline::Options>(&job.options_json)
-            .is_ok_and(|o| o.compensation.method == CompensationMethod::Drift);
+    let drift_method = options.is_ok_and(|o| o.compensation.method == CompensationMethod::Drift);
     let drift_paths = match (&raw_path, &comp_path) {
         (Some(r), Some(c)) if drift_method => Some((r.clone(), c.clone())),
         _ => None,

@@ -184,8 +184,9 @@ pub fn next_before<T>(rows: &[T], page: Page, id: impl Fn(&T) -> Uuid) -> Option
 pub struct DownloadQuery {
     /// csv, f32, f64 (raw little-endian), npy or json; samples in nm.
     pub format: Option<DownloadFormat>,
-    /// The channel of a multi-channel trace: its name (`group/channel`, or the bare name
-    /// where unique) or its 0-based index; default channel 0.
+    /// The channel of a multi-channel trace (`/samples`; default channel 0) or of a
+    /// multi-channel job (`/corrected`; default the first analysed): its name
+    /// (`group/channel`, or the bare name where unique) or its 0-based position.
     pub channel: Option<String>,
 }
 

@@ -13,7 +13,8 @@ use crate::analysis::pipeline::{self, CompensatedOutput, CompensationMethod, Con
 use crate::analysis::selection::{CandidateSpec, Criterion};
 use crate::analysis::spectrum::Overlap;
 use crate::analysis::state_space::{Form, MeasurementNoise};
-use crate::trace::{self, Format, WriteOptions};
+use crate::trace::{self, ColumnSelector, Format, WriteOptions};
+use sha2::{Digest, Sha256};
 
 /// Options of `driftlab analyze`.
 #[derive(Debug, Clone, Args)]
@@ -331,6 +332,9 @@ pub fn run(args: AnalyzeArgs) -> i32 {
 }
 
 fn analyze(args: &AnalyzeArgs) -> Result<(), String> {
+    if let Some(columns) = column_list(args) {
+        return analyze_channels(args, &columns);
+    }
     let options = args.options()?;
     // With calibration options a volt trace needs no scale: the calibration gives it one.
     let trace = args.input.read_calibrating(options.calibration.is_some())?;
@@ -369,12 +373,97 @@ fn analyze(args: &AnalyzeArgs) -> Result<(), String> {
         )
         .map_err(|err| format!("{}: {err}", path.display()))?;
     }
+    print_report(args, &output.report)
+}
+
+fn print_report(args: &AnalyzeArgs, report: &pipeline::Report) -> Result<(), String> {
     let json = if args.pretty {
-        serde_json::to_string_pretty(&output.report)
+        serde_json::to_string_pretty(report)
     } else {
-        serde_json::to_string(&output.report)
+        serde_json::to_string(report)
     }
     .map_err(|err| err.to_string())?;
     let mut stdout = std::io::stdout().lock();
     writeln!(stdout, "{json}").map_err(|err| format!("writing the report: {err}"))
+}
+
+/// `--column x,y`: the channels listed (a name with a comma is no column of a delimited
+/// file, so a comma always separates).
+fn column_list(args: &AnalyzeArgs) -> Option<Vec<ColumnSelector>> {
+    match &args.input.column {
+        Some(ColumnSelector::Name(list)) if list.contains(',') => Some(
+            list.split(',')
+                .map(|c| c.parse().unwrap_or_else(|never| match never {}))
+                .collect(),
+        ),
+        _ => None,
+    }
+}
+
+/// Several channels: each read and analysed as `--column` alone would, the report of the
+/// first at the top level with a section per channel (`channels`, the shape of a
+/// multi-channel job's report), and `--corrected` a CSV with one column per channel (nm).
+fn analyze_channels(args: &AnalyzeArgs, columns: &[ColumnSelector]) -> Result<(), String> {
+    let options = args.options()?;
+    let mut sections = Vec::with_capacity(columns.len());
+    let mut corrected: Vec<(Option<String>, Vec<f64>)> = Vec::new();
+    let mut rate_hz = None;
+    for column in columns {
+        if columns.iter().filter(|c| *c == column).count() > 1 {
+            return Err(format!("--column names {column} twice"));
+        }
+        let mut input = args.input.clone();
+        input.column = Some(column.clone());
+        let trace = input.read_calibrating(options.calibration.is_some())?;
+        options
+            .validate(trace.samples.len(), trace.rate_hz)
+            .map_err(|e| format!("channel {column}: {e}"))?;
+        let output = pipeline::run(&trace, &options, &Control::none())
+            .map_err(|e| format!("channel {column}: {e}"))?;
+        let first_rate = *rate_hz.get_or_insert(trace.rate_hz);
+        if args.corrected.is_some() && first_rate != trace.rate_hz {
+            return Err(format!(
+                "--corrected: channel {column} is sampled at {} Hz, the first at {first_rate} Hz; \
+                 one file holds one rate",
+                trace.rate_hz
+            ));
+        }
+        let bytes: Vec<u8> = output
+            .compensated
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        sections.push(pipeline::ChannelSection {
+            name: trace.source.column.clone(),
+            // The checksum a job records for the same samples in its f64 file.
+            corrected_checksum_sha256: crate::store::files::hex(&Sha256::digest(&bytes)),
+            report: Box::new(output.report),
+        });
+        if args.corrected.is_some() {
+            corrected.push((trace.source.column.clone(), output.compensated));
+        }
+    }
+    if let Some(path) = &args.corrected {
+        let format = args
+            .corrected_format
+            .map(Format::from)
+            .or_else(|| trace::format_from_extension(path))
+            .unwrap_or(Format::Csv);
+        if format != Format::Csv {
+            return Err(format!(
+                "--corrected {}: several channels are written as CSV, one column each",
+                path.display()
+            ));
+        }
+        let columns: Vec<(Option<&str>, &[f64])> = corrected
+            .iter()
+            .map(|(n, s)| (n.as_deref(), s.as_slice()))
+            .collect();
+        let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        trace::write_csv_channels(file, &columns, rate_hz.unwrap_or(1.0))
+            .map_err(|err| format!("{}: {err}", path.display()))?;
+    }
+    let mut report = (*sections[0].report).clone();
+    report.channels = sections;
+    print_report(args, &report)
 }

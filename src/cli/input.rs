@@ -74,7 +74,8 @@ pub struct InputArgs {
     #[arg(long, value_name = "HZ")]
     pub rate_hz: Option<f64>,
     /// Column to analyse in a multi-column file: a header name or a 0-based index; in a
-    /// TDMS or HDF5 file a channel, GROUP/CHANNEL or its bare name where unique.
+    /// TDMS or HDF5 file a channel, GROUP/CHANNEL or its bare name where unique. `analyze`
+    /// takes several, comma separated (x,y), and reports each.
     #[arg(long, value_name = "NAME|INDEX")]
     pub column: Option<ColumnSelector>,
     /// A reference column or channel of the same file (a fixed bead), subtracted sample by

@@ -27,6 +27,7 @@
 //! Costs: one blocking thread per running job (at most `workers`), the trace and its
 //! compensated copy in memory while it runs (16 bytes per sample) plus what the pipeline needs.
 
+pub mod channels;
 pub mod queue;
 pub mod summary;
 pub(crate) mod trim;
@@ -374,6 +375,7 @@ impl JobManager {
                 retry_after_s: self.retry_after_s(),
             });
         }
+        let channel = first_channel(trace, &options_json);
         let job = JobRecord {
             id: Uuid::now_v7(),
             trace_id: trace.id,
@@ -389,7 +391,7 @@ impl JobManager {
             error: None,
             corrected_checksum_sha256: None,
             trace_name: trace.name.clone(),
-            channel: trace.column.clone(),
+            channel,
             summary: None,
         };
         if !self
@@ -815,34 +817,109 @@ fn run_blocking(
     deadline: Instant,
 ) -> Result<(String, JobSummary, String), RunError> {
     let t0 = Instant::now();
-    let samples = files
-        .read(&files.trace_path(rec.id), &rec.checksum_sha256)
-        .map_err(RunError::Samples)?;
-    let t1 = Instant::now();
-    let trace = trace_from_record(rec, samples);
-    let progress = |stage: Stage, fraction: f64| active.report(stage, fraction);
+    let plan = channels::plan(rec, options).map_err(|reason| {
+        RunError::Analysis(AnalysisError::InvalidOption {
+            name: "channels",
+            reason,
+        })
+    })?;
+    let reference = match plan.reference {
+        Some(i) => Some(read_channel(files, rec, i)?),
+        None => None,
+    };
     let cancelled =
         || active.cancel.load(Ordering::Relaxed) != CANCEL_NONE || Instant::now() >= deadline;
-    let control = Control {
-        progress: &progress,
-        cancelled: &cancelled,
-    };
-    let output = pipeline::run(&trace, options, &control).map_err(RunError::Analysis)?;
-    drop(trace);
-    let t2 = Instant::now();
-    let report = serde_json::to_string(&output.report).map_err(RunError::Report)?;
-    let summary = summary::summary_of(&output.report);
-    let written = files
-        .write(&files.result_path(job_id), &output.compensated)
-        .map_err(RunError::Write)?;
+    let count = plan.analysed.len();
+    let mut top: Option<(pipeline::Report, String)> = None;
+    let mut sections = Vec::new();
+    for (j, &i) in plan.analysed.iter().enumerate() {
+        let mut samples = read_channel(files, rec, i)?;
+        if let Some(r) = &reference {
+            for (s, r) in samples.iter_mut().zip(r) {
+                *s -= r;
+            }
+        }
+        let mut trace = trace_from_channel(rec, i, samples);
+        if let (Some(r), Some(name)) = (plan.reference, trace.source.column.as_mut()) {
+            let reference_name = rec.channel_names()[r].clone();
+            *name = format!("{name} - {reference_name}");
+        }
+        // One job's progress over all its channels: channel j covers [j, j + 1) / count.
+        let progress = |stage: Stage, fraction: f64| {
+            active.report(stage, (j as f64 + fraction) / count as f64)
+        };
+        let control = Control {
+            progress: &progress,
+            cancelled: &cancelled,
+        };
+        let output = pipeline::run(&trace, options, &control).map_err(RunError::Analysis)?;
+        let name = trace.source.column.clone();
+        drop(trace);
+        let path = SampleFiles::channel_path(&files.result_path(job_id), j as u32);
+        let written = files
+            .write(&path, &output.compensated)
+            .map_err(RunError::Write)?;
+        if count > 1 {
+            sections.push(pipeline::ChannelSection {
+                name,
+                corrected_checksum_sha256: written.checksum_sha256.clone(),
+                report: Box::new(output.report.clone()),
+            });
+        }
+        if top.is_none() {
+            top = Some((output.report, written.checksum_sha256));
+        }
+    }
+    let (mut report, checksum) = top.ok_or_else(|| {
+        RunError::Analysis(AnalysisError::InvalidOption {
+            name: "channels",
+            reason: "no channel to analyse".into(),
+        })
+    })?;
+    report.channels = sections;
+    let summary = summary::summary_of(&report);
+    let report = serde_json::to_string(&report).map_err(RunError::Report)?;
     tracing::debug!(
         job = %job_id,
-        read_ms = (t1 - t0).as_millis() as u64,
-        pipeline_ms = (t2 - t1).as_millis() as u64,
-        write_ms = t2.elapsed().as_millis() as u64,
+        channels = count,
+        run_ms = t0.elapsed().as_millis() as u64,
         "job stages"
     );
-    Ok((report, summary, written.checksum_sha256))
+    Ok((report, summary, checksum))
+}
+
+/// The samples of the trace's channel at position `i` of `rec.channels`, checked against the
+/// recorded checksum.
+fn read_channel(files: &SampleFiles, rec: &TraceRecord, i: usize) -> Result<Vec<f64>, RunError> {
+    let channel = &rec.channels[i];
+    let path = SampleFiles::channel_path(&files.trace_path(rec.id), channel.idx);
+    files
+        .read(&path, &channel.checksum_sha256)
+        .map_err(RunError::Samples)
+}
+
+/// [`trace_from_record`] for the channel at position `i` of `rec.channels`: its own name,
+/// unit and calibration. Channel 0 gives what `trace_from_record` gives.
+pub fn trace_from_channel(rec: &TraceRecord, i: usize, samples: Vec<f64>) -> Trace {
+    let channel = &rec.channels[i];
+    let mut own = rec.clone();
+    own.column = channel.name.clone();
+    own.unit = channel.unit.clone();
+    own.scale_nm_per_v = channel.scale_nm_per_v;
+    trace_from_record(&own, samples)
+}
+
+/// The name of the first channel a job analyses (the one its top-level report and default
+/// compensated trace are of): the trace's column for a single-channel trace.
+fn first_channel(trace: &TraceRecord, options_json: &str) -> Option<String> {
+    let planned = serde_json::from_str::<Options>(options_json)
+        .ok()
+        .and_then(|o| channels::plan(trace, &o).ok())
+        .and_then(|p| trace.channels.get(p.analysed[0]));
+    match planned {
+        Some(c) => c.name.clone(),
+        None => trace.column.clone(),
+    }
 }
 
 /// Rebuilds the [`Trace`] the pipeline sees from a stored row and its samples (nm).

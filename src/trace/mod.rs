@@ -45,7 +45,7 @@ pub use limits::{
 };
 pub use multi::{ChannelRef, default_primary, is_position_channel, list_channels, read_channels};
 pub use options::{ColumnSelector, DEFAULT_MIN_SAMPLES, ReadOptions, WriteOptions};
-pub use write::{write, write_path};
+pub use write::{write, write_csv_channels, write_path};
 
 /// The index in `names` of the channel `wanted` names, by the rule of a TDMS or HDF5 channel
 /// ([`ColumnSelector`] text: the full name, the bare name after the last `/` where unique,

@@ -129,6 +129,57 @@ pub fn write_path(
     })
 }
 
+/// Writes several channels (nm) sampled at `rate_hz` as one CSV file: the metadata comments,
+/// a header `t_s,<channel>_nm,...` (each name as [`write`] would head it alone), and one row
+/// per sample. The channels must have one length.
+pub fn write_csv_channels<W: Write>(
+    writer: W,
+    channels: &[(Option<&str>, &[f64])],
+    rate_hz: f64,
+) -> Result<(), TraceError> {
+    check_positive("rate_hz", rate_hz, "the write call")?;
+    let n = channels.first().map_or(0, |(_, s)| s.len());
+    if channels.iter().any(|(_, s)| s.len() != n) {
+        return Err(TraceError::LengthMismatch {
+            first: "the first channel".into(),
+            first_len: n,
+            second: "another channel".into(),
+            second_len: channels
+                .iter()
+                .map(|(_, s)| s.len())
+                .find(|&l| l != n)
+                .unwrap_or(n),
+        });
+    }
+    let bad = channels
+        .iter()
+        .flat_map(|(_, s)| s.iter().enumerate())
+        .find(|(_, x)| !x.is_finite());
+    if let Some((index, _)) = bad {
+        return Err(TraceError::NonFinite {
+            what: "sample",
+            index,
+            line: None,
+        });
+    }
+    let mut w = BufWriter::with_capacity(BUFFER, writer);
+    let opts = WriteOptions::default();
+    write_metadata(&mut w, rate_hz, &opts).map_err(out_err)?;
+    let mut header = String::from("t_s");
+    for (name, _) in channels {
+        header.push_str(&format!(",{}_{}", channel_base(*name), Unit::Nm));
+    }
+    writeln!(w, "{header}").map_err(out_err)?;
+    for i in 0..n {
+        write!(w, "{:?}", i as f64 / rate_hz).map_err(out_err)?;
+        for (_, s) in channels {
+            write!(w, ",{:?}", s[i]).map_err(out_err)?;
+        }
+        writeln!(w).map_err(out_err)?;
+    }
+    w.flush().map_err(out_err)
+}
+
 fn write_metadata<W: Write>(w: &mut W, rate_hz: f64, opts: &WriteOptions) -> std::io::Result<()> {
     writeln!(w, "# rate_hz: {rate_hz:?}")?;
     writeln!(w, "# unit: {}", opts.unit)?;

@@ -1,6 +1,6 @@
 //! The service and the command line agree: a job's report equals `driftlab analyze` on the
-//! same file (every field but `timings`), and its compensated trace equals the CLI's
-//! `--corrected` output, bit for bit. A binary without a working `analyze` subcommand fails
+//! same file and channels (every field but `timings`), and its compensated trace equals the
+//! CLI's `--corrected` output, bit for bit. A binary without a working `analyze` subcommand fails
 //! the test.
 
 use crate::service_support as support;
@@ -14,8 +14,31 @@ use support::*;
 fn without_timings(mut v: Value) -> Value {
     if let Some(o) = v.as_object_mut() {
         o.remove("timings");
+        if let Some(Value::Array(sections)) = o.get_mut("channels") {
+            for s in sections {
+                if let Some(r) = s.get_mut("report").and_then(Value::as_object_mut) {
+                    r.remove("timings");
+                }
+            }
+        }
     }
     v
+}
+
+/// The CLI's report on `file` alone (no compensated trace written).
+fn cli_json(file: &Path, args: &[&str]) -> Value {
+    let output = Command::new(binary())
+        .arg("analyze")
+        .arg(file)
+        .args(args)
+        .output()
+        .expect("run driftlab analyze");
+    assert!(
+        output.status.success(),
+        "driftlab analyze failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).expect("report JSON on stdout")
 }
 
 /// Runs the CLI on `file` and returns (report, compensated samples).
@@ -84,7 +107,13 @@ async fn a_job_equals_driftlab_analyze_on_the_same_file() {
         std::fs::read(csv).expect("csv"),
     )
     .await;
-    assert_eq!(without_timings(api_report), without_timings(cli_report));
+    // The trace keeps both position channels, z_nm (its column) and x_nm, and the job
+    // analyses both: its report is the CLI's on both, whose top level is the CLI's on z_nm.
+    let both = cli_json(csv, &["--column", "z_nm,x_nm"]);
+    assert_eq!(without_timings(api_report.clone()), without_timings(both));
+    let mut top = without_timings(api_report);
+    top.as_object_mut().expect("report").remove("channels");
+    assert_eq!(top, without_timings(cli_report));
     assert_eq!(api_out, cli_out, "compensated trace (CSV input)");
 
     // A raw f64 file with the rate given.
