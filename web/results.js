@@ -7,8 +7,11 @@
 // missing, so a partial report never breaks the page, and a part that throws is reported
 // under the title while the rest is still drawn. When everything is drawn, body carries
 // data-results-ready=<job id> (the browser test waits on it).
-// Cost: three requests per job, one more per zoom step of the trace; drawing is linear in
-// the report's points and the plot width.
+// A report of several channels (its `channels` sections) gets a channel switcher: the cards,
+// plots, trace and downloads then show the chosen channel's section (position i, sent as
+// `channel=i` to /preview and /corrected); one channel shows no switcher.
+// Cost: three requests per job, one more per zoom step of the trace or channel switch;
+// drawing is linear in the report's points and the plot width.
 
 import { api } from './api.js';
 import { badge, beforeAfter, card, num } from './cards.js';
@@ -25,7 +28,15 @@ const state = {
   job: null,
   preview: null,
   range: null,
+  // Position of the shown channel among the report's `channels` sections (0: the top level).
+  channel: 0,
 };
+
+/** The report of the shown channel: its section's, or the whole report's for one channel. */
+function shownReport() {
+  const sections = arr(get(state.report, 'channels'));
+  return sections.length ? get(sections[state.channel], 'report') || state.report : state.report;
+}
 
 function paramList(symbol, values, field) {
   // The space between two parameters is outside them: a line may break there.
@@ -317,6 +328,7 @@ async function loadTrace(range) {
   const rate = get(state.job, 'rate_hz') || get(state.report, 'trace.rate_hz');
   const points = Math.min(4000, Math.max(200, Math.floor(f.width())));
   const q = new URLSearchParams({ points: String(points) });
+  if (state.channel) q.set('channel', String(state.channel));
   if (range) {
     q.set('start', String(range[0]));
     q.set('end', String(range[1]));
@@ -370,7 +382,7 @@ function drawTrace() {
   const offset = $('#trace-offset');
   const rm = get(pv, 'raw.mean_nm');
   const cm = get(pv, 'compensated.mean_nm');
-  const removed = get(state.report, 'preprocessing.mean_removed_nm');
+  const removed = get(shownReport(), 'preprocessing.mean_removed_nm');
   offset.textContent = !demean && isNum(rm) && isNum(cm)
     ? `Means kept: the raw trace sits at ${fmtNum(rm)} nm and the compensated one at ${fmtNum(cm)} nm, because the analysis removes the trace's mean` +
       `${isNum(removed) ? ` (${fmtNum(removed)} nm)` : ''} before filtering; tick “subtract means” to overlay them.`
@@ -470,22 +482,15 @@ export async function loadResults(jobId) {
   }
   if (state.jobId !== jobId) return;
   state.report = report;
+  state.channel = 0;
   $('#result-meta').textContent = `job ${shortId(jobId)} \u00b7 trace ${shortId(job.trace_id)} \u00b7 finished ${fmtTime(job.finished_at)}` +
     (report.software_version ? ` \u00b7 driftlab ${report.software_version}` : '');
   setLink('dl-report', `/v1/jobs/${jobId}/result`, `report-${jobId}.json`);
-  setLink('dl-csv', `/v1/jobs/${jobId}/corrected?format=csv`, `corrected-${jobId}.csv`);
-  setLink('dl-f64', `/v1/jobs/${jobId}/corrected?format=f64`, `corrected-${jobId}.f64`);
-  setLink('dl-npy', `/v1/jobs/${jobId}/corrected?format=npy`, `corrected-${jobId}.npy`);
-  const render = [renderCards, renderCalibration, renderAllan, renderCorrelogram, renderPsd, renderCandidates];
-  for (const r of render) {
-    try {
-      r(report, job);
-    } catch (e) {
-      // A malformed part of a report must not take the rest of the page with it.
-      $('#results-error').textContent = `Part of the report could not be shown: ${e.message}`;
-    }
-  }
-  await loadTrace(null);
+  const sections = arr(report.channels);
+  const pick = $('#result-channel');
+  pick.replaceChildren(...sections.map((c, i) => h('option', { value: String(i) }, String(get(c, 'name') ?? `channel ${i}`))));
+  $('#channel-pick').hidden = sections.length < 2;
+  await showChannel(0);
   if (state.jobId !== jobId) return;
   const ms = performance.now() - t0;
   document.body.dataset.resultsReady = jobId;
@@ -493,6 +498,27 @@ export async function loadResults(jobId) {
   document.body.dataset.resultsAt = String(Math.round(performance.now()));
 }
 
+
+/** Draws the cards, plots, trace and download links of analysed channel `i`. */
+async function showChannel(i) {
+  const jobId = state.jobId;
+  state.channel = i;
+  const ch = i ? `&channel=${i}` : '';
+  setLink('dl-csv', `/v1/jobs/${jobId}/corrected?format=csv${ch}`, `corrected-${jobId}${i ? '-' + i : ''}.csv`);
+  setLink('dl-f64', `/v1/jobs/${jobId}/corrected?format=f64${ch}`, `corrected-${jobId}${i ? '-' + i : ''}.f64`);
+  setLink('dl-npy', `/v1/jobs/${jobId}/corrected?format=npy${ch}`, `corrected-${jobId}${i ? '-' + i : ''}.npy`);
+  const report = shownReport();
+  const render = [renderCards, renderCalibration, renderAllan, renderCorrelogram, renderPsd, renderCandidates];
+  for (const r of render) {
+    try {
+      r(report, state.job);
+    } catch (e) {
+      // A malformed part of a report must not take the rest of the page with it.
+      $('#results-error').textContent = `Part of the report could not be shown: ${e.message}`;
+    }
+  }
+  await loadTrace(null);
+}
 
 /** Downloads through fetch when a token must be sent (links cannot carry the header). */
 export function setupResults() {
@@ -509,6 +535,7 @@ export function setupResults() {
     });
   }
   $('#trace-demean').addEventListener('change', drawTrace);
+  $('#result-channel').addEventListener('change', (ev) => showChannel(Number(ev.target.value) || 0));
   for (const b of $$('[data-zoom]')) b.addEventListener('click', () => zoomButton(b.dataset.zoom));
   $('#live-from-job').addEventListener('click', () => {
     if (state.job) location.hash = `#/live?trace=${state.job.trace_id}&job=${state.job.id}`;
