@@ -91,7 +91,7 @@ pub struct TraceInfo {
     /// The format it was uploaded in.
     #[schema(example = "csv")]
     pub format: String,
-    /// The column read from a multi-column file.
+    /// The column read from a multi-column file: channel 0's name.
     pub column: Option<String>,
     /// The unit it was recorded in; stored samples are in nm.
     #[schema(example = "nm")]

@@ -112,7 +112,10 @@ pub struct UploadQuery {
     #[param(exclusive_minimum = 0)]
     pub scale_nm_per_v: Option<f64>,
     /// The column of a multi-column CSV or 2-D `.npy` (a header name or a 0-based index), or
-    /// the channel of a TDMS or HDF5 file (`group/channel`, or the bare name where unique).
+    /// the channel of a TDMS or HDF5 file (`group/channel`, or the bare name where unique):
+    /// the trace's channel 0. Every other data channel of the file is kept too; without
+    /// `column`, channel 0 is the first position channel (not a sum, total, force, time or
+    /// trigger channel).
     pub column: Option<String>,
     /// A reference column or channel of the same file (a fixed bead) subtracted sample by
     /// sample from `column`; it must have the same rate and length.
