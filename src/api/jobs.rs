@@ -19,8 +19,9 @@ use super::traces::{
 };
 use crate::analysis::pipeline::{Options, Report};
 use crate::jobs::{CancelOutcome, Progress, SubmitError};
+use crate::store::files::SampleFiles;
 use crate::store::{DeleteOutcome, JobRecord, JobStatus, JobSummary, TraceRecord, rfc3339};
-use crate::trace::{Format, Unit};
+use crate::trace::{Format, Unit, select_channel};
 
 /// The routes of this module.
 pub fn router() -> OpenApiRouter<AppState> {
@@ -170,10 +171,24 @@ pub fn check_against_trace(options: &Options, trace: &TraceRecord) -> Result<(),
     if trace.unit == "V" && trace.scale_nm_per_v.is_none() && options.calibration.is_none() {
         return Err(ApiError::unprocessable(
             "missing-scale",
-            "the trace is in volts without a scale_nm_per_v: give calibration options              (at least calibration.bead_diameter_um), so that the job calibrates it and              analyses it in nm, or upload it again with scale_nm_per_v"
+            "the trace is in volts without a scale_nm_per_v: give calibration options (at \
+             least calibration.bead_diameter_um), so that the job calibrates it and analyses \
+             it in nm, or upload it again with scale_nm_per_v"
                 .to_string(),
         )
         .with("option", "calibration"));
+    }
+    if let Err(reason) = crate::jobs::channels::plan(trace, options) {
+        let option = if reason.starts_with("options.reference_channel") {
+            "reference_channel"
+        } else {
+            "channels"
+        };
+        return Err(ApiError::unprocessable(
+            "invalid-options",
+            format!("{reason} (trace {})", trace.id),
+        )
+        .with("option", option));
     }
     let samples = usize::try_from(trace.samples).unwrap_or(usize::MAX);
     options.validate(samples, trace.rate_hz).map_err(|e| {
@@ -398,17 +413,89 @@ pub async fn get_corrected(
         _ => return Err(not_done(&job)),
     };
     let format = query.format.map(Format::from).unwrap_or(Format::Csv);
+    let Some(wanted) = query.channel.as_deref().filter(|c| !c.trim().is_empty()) else {
+        return samples_response(
+            &state,
+            state.files.result_key(job.id),
+            checksum,
+            job.rate_hz,
+            Unit::Nm,
+            job.channel.as_deref(),
+            format,
+            &format!("corrected-{}", job.id),
+        )
+        .await;
+    };
+    let sections = report_channels(&state, &job).await?;
+    if sections.is_empty() {
+        // One analysed channel: only it can be asked for.
+        let names = vec![job.channel.clone().unwrap_or_else(|| "0".to_string())];
+        select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
+        return samples_response(
+            &state,
+            state.files.result_key(job.id),
+            checksum,
+            job.rate_hz,
+            Unit::Nm,
+            job.channel.as_deref(),
+            format,
+            &format!("corrected-{}", job.id),
+        )
+        .await;
+    }
+    let names: Vec<String> = sections
+        .iter()
+        .enumerate()
+        .map(|(j, (name, _))| name.clone().unwrap_or_else(|| j.to_string()))
+        .collect();
+    let j = select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
+    let (name, checksum) = sections[j].clone();
     samples_response(
         &state,
-        state.files.result_key(job.id),
+        SampleFiles::channel_key(&state.files.result_key(job.id), j as u32),
         checksum,
         job.rate_hz,
         Unit::Nm,
-        job.channel.as_deref(),
+        name.as_deref(),
         format,
-        &format!("corrected-{}", job.id),
+        &format!("corrected-{}-{j}", job.id),
     )
     .await
+}
+
+fn unknown_channel(job: &JobRecord, e: crate::trace::TraceError) -> ApiError {
+    ApiError::unprocessable(
+        "unknown-channel",
+        format!("job {} analysed no such channel: {e}", job.id),
+    )
+}
+
+/// The (name, compensated checksum) of each channel section of a finished job's report;
+/// empty for a job on one channel.
+async fn report_channels(
+    state: &AppState,
+    job: &JobRecord,
+) -> Result<Vec<(Option<String>, String)>, ApiError> {
+    #[derive(Deserialize)]
+    struct Section {
+        name: Option<String>,
+        corrected_checksum_sha256: String,
+    }
+    #[derive(Deserialize)]
+    struct Sections {
+        #[serde(default)]
+        channels: Vec<Section>,
+    }
+    let Some(text) = state.store.get_job_result(job.id).await? else {
+        return Ok(Vec::new());
+    };
+    let parsed: Sections = serde_json::from_str(&text)
+        .map_err(|e| ApiError::internal("reading the stored report", e))?;
+    Ok(parsed
+        .channels
+        .into_iter()
+        .map(|s| (s.name, s.corrected_checksum_sha256))
+        .collect())
 }
 
 /// What `DELETE /v1/jobs/{id}` does.
@@ -472,6 +559,12 @@ pub async fn cancel_job(
 /// Deletes a finished job's row (report included), then its compensated trace file.
 async fn purge_job(state: &AppState, id: &str) -> Result<Response, ApiError> {
     let uuid = parse_id(id, "job")?;
+    let files = match state.store.get_job(uuid).await? {
+        Some(job) => report_channels(state, &job)
+            .await
+            .map_or(1, |s| s.len().max(1)),
+        None => 1,
+    };
     match state.store.delete_job(uuid).await? {
         DeleteOutcome::NotFound => Err(ApiError::not_found("job", id)),
         DeleteOutcome::InUse { .. } => Err(ApiError::conflict(
@@ -482,9 +575,12 @@ async fn purge_job(state: &AppState, id: &str) -> Result<Response, ApiError> {
             ),
         )),
         DeleteOutcome::Deleted => {
-            if let Err(e) = state.files.remove(&state.files.result_key(uuid)).await {
-                // The row is gone, so the file is an orphan that the next start removes.
-                tracing::warn!(job = %uuid, error = %e, "cannot remove the compensated trace");
+            for j in 0..files as u32 {
+                let key = SampleFiles::channel_key(&state.files.result_key(uuid), j);
+                if let Err(e) = state.files.remove(&key).await {
+                    // The row is gone, so the file is an orphan that the next start removes.
+                    tracing::warn!(job = %uuid, error = %e, "cannot remove the compensated trace");
+                }
             }
             Ok(StatusCode::NO_CONTENT.into_response())
         }

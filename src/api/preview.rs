@@ -60,6 +60,9 @@ pub struct PreviewQuery {
     pub start: Option<u64>,
     /// One past the last sample of the range (default: the trace's length).
     pub end: Option<u64>,
+    /// Which analysed channel of a multi-channel job, by its position in the report's
+    /// `channels` (default 0, the first: the report's top level).
+    pub channel: Option<u32>,
 }
 
 /// The minimum and maximum of each bucket of one series, in nm.
@@ -288,13 +291,35 @@ pub async fn job_preview(
     }
     let (per, buckets) = bucketing(end - start, points);
     // The trace row may be gone (deleted after the job); then there is no raw series.
-    let raw_path = state
-        .store
-        .get_trace(job.trace_id)
-        .await?
-        .map(|_| state.files.trace_key(job.trace_id));
+    let options = serde_json::from_str::<crate::analysis::pipeline::Options>(&job.options_json);
+    let j = query.channel.unwrap_or(0);
+    // The trace row may be gone (deleted after the job); then there is no raw series, and
+    // only the first analysed channel is known to exist.
+    let (raw_path, analysed) = match state.store.get_trace(job.trace_id).await? {
+        Some(trace) => {
+            // The stored channel the job's `j`-th analysed channel was read from.
+            let plan = options
+                .as_ref()
+                .ok()
+                .and_then(|o| crate::jobs::channels::plan(&trace, o).ok());
+            let stored = match &plan {
+                Some(p) => p.analysed.get(j as usize).map(|&i| trace.channels[i].idx),
+                None => (j == 0).then_some(0),
+            };
+            let Some(idx) = stored else {
+                return Err(ApiError::bad_request(
+                    "invalid-query",
+                    format!("job {} analysed no channel at position {j}", job.id),
+                ));
+            };
+            let key = SampleFiles::channel_key(&state.files.trace_key(job.trace_id), idx);
+            (Some(key), plan.map_or(1, |p| p.analysed.len()))
+        }
+        None => (None, 1),
+    };
     let done = job.status == JobStatus::Done && job.corrected_checksum_sha256.is_some();
-    let comp_path = done.then(|| state.files.result_key(job.id));
+    let comp_path = (done && (j as usize) < analysed)
+        .then(|| SampleFiles::channel_key(&state.files.result_key(job.id), j));
     let read = |path: Option<Key>| {
         let files = state.files.clone();
         async move {
@@ -310,9 +335,7 @@ pub async fn job_preview(
             }
         }
     };
-    let drift_method =
-        serde_json::from_str::<crate::analysis::pipeline::Options>(&job.options_json)
-            .is_ok_and(|o| o.compensation.method == CompensationMethod::Drift);
+    let drift_method = options.is_ok_and(|o| o.compensation.method == CompensationMethod::Drift);
     let drift_paths = match (&raw_path, &comp_path) {
         (Some(r), Some(c)) if drift_method => Some((r.clone(), c.clone())),
         _ => None,

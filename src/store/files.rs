@@ -2,8 +2,10 @@
 //!
 //! Keys, under the store's root (the data directory by default, `s3://bucket/prefix` with
 //! `--object-store-url`):
-//! - `traces/<id>.f64`: an uploaded trace's samples in nm;
-//! - `results/<id>.f64`: a finished job's compensated samples in nm.
+//! - `traces/<id>.f64`: an uploaded trace's samples in nm (its channel 0);
+//! - `traces/<id>.<k>.f64`: its channel k > 0, for a multi-channel trace;
+//! - `results/<id>.f64`: a finished job's compensated samples in nm (its first analysed
+//!   channel; `results/<id>.<k>.f64` the further ones).
 //!
 //! The data directory's `tmp/` holds uploads being received, whatever the store (emptied at
 //! start). In the default store an object is the file `<data dir>/<key>`, so
@@ -206,6 +208,18 @@ impl SampleFiles {
         Key::from(format!("results/{id}.f64"))
     }
 
+    /// The key of channel `idx` of the samples at `base` (a [`SampleFiles::trace_key`] or
+    /// [`SampleFiles::result_key`]): channel 0 is `base` itself, channel k `<id>.<k>.f64`
+    /// beside it.
+    pub fn channel_key(base: &Key, idx: u32) -> Key {
+        if idx == 0 {
+            return base.clone();
+        }
+        let name = base.as_ref();
+        let stem = name.strip_suffix(".f64").unwrap_or(name);
+        Key::from(format!("{stem}.{idx}.f64"))
+    }
+
     /// A fresh path in the data directory's `tmp/` (for an upload being received).
     pub fn tmp_path(&self, what: &str) -> PathBuf {
         let n = self.next_tmp.fetch_add(1, Ordering::Relaxed);
@@ -403,7 +417,8 @@ impl SampleFiles {
                     .location
                     .filename()
                     .and_then(|name| name.strip_suffix(".f64"))
-                    .and_then(|stem| Uuid::parse_str(stem).ok());
+                    // `<id>.f64`, or `<id>.<k>.f64` for a further channel of `<id>`.
+                    .and_then(|stem| Uuid::parse_str(stem.split('.').next().unwrap_or(stem)).ok());
                 if id.is_none_or(|id| !keep.contains(&id)) {
                     orphans.push(meta.location);
                 }
@@ -722,6 +737,34 @@ mod tests {
         assert!(!root.join("tmp").join("upload-1").exists());
         assert!(root.join("traces").join("keep#a").exists());
         let _ = fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn the_sweep_keeps_the_channel_objects_of_known_traces() {
+        let root = temp_root("channels");
+        let files = SampleFiles::open(&root).expect("open");
+        on_runtime(move || {
+            let (kept, orphan) = (Uuid::now_v7(), Uuid::now_v7());
+            let key = |id, idx| SampleFiles::channel_key(&files.trace_key(id), idx);
+            for id in [kept, orphan] {
+                for idx in [0, 1, 2] {
+                    files.write(&key(id, idx), &[1.0]).expect("write");
+                }
+            }
+            assert_eq!(key(kept, 0), files.trace_key(kept));
+            assert_eq!(
+                root.join("traces").join(format!("{kept}.2.f64")),
+                root.join(key(kept, 2).as_ref())
+            );
+            let keep = HashSet::from([kept]);
+            let removed = block_on(files.sweep_orphans(&keep, &HashSet::new())).expect("sweep");
+            assert_eq!(removed, 3);
+            for idx in [0, 1, 2] {
+                assert!(root.join(key(kept, idx).as_ref()).exists());
+                assert!(!root.join(key(orphan, idx).as_ref()).exists());
+            }
+            let _ = fs::remove_dir_all(&root);
+        });
     }
 
     #[test]
