@@ -16,6 +16,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::model::{Diode, SpectrumModel};
+use crate::analysis::AnalysisError;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 
 /// Points of the midpoint sum of the filter's variance ratio.
 const RATIO_POINTS: usize = 1 << 14;
@@ -50,7 +52,8 @@ pub fn filter_variance_ratio(model: &SpectrumModel, params: &[f64]) -> f64 {
 }
 
 /// Equipartition from `samples` (in any unit), `nm_per_unit` (with relative standard error
-/// `scale_rel_se`), the fitted model and `k_B T` (J).
+/// `scale_rel_se`), the fitted model and `k_B T` (J); `Cancelled` once `interrupt` is raised
+/// (polled every [`POLL_STRIDE`] samples).
 pub fn equipartition(
     samples: &[f64],
     nm_per_unit: f64,
@@ -58,20 +61,35 @@ pub fn equipartition(
     model: &SpectrumModel,
     params: &[f64],
     kt_j: f64,
-) -> Equipartition {
+    interrupt: Interrupt,
+) -> Result<Equipartition, AnalysisError> {
     let n = samples.len() as f64;
-    // Two passes: the mean first, so the squares do not cancel.
-    let mean = samples.iter().sum::<f64>() / n;
-    let var = samples.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n;
+    // Two passes: the mean first, so the squares do not cancel. Each is one running sum in
+    // sample order, polled between strides.
+    let (mut sum, mut squares) = (0.0, 0.0);
+    for chunk in samples.chunks(POLL_STRIDE) {
+        interrupt.check()?;
+        for x in chunk {
+            sum += x;
+        }
+    }
+    let mean = sum / n;
+    for chunk in samples.chunks(POLL_STRIDE) {
+        interrupt.check()?;
+        for x in chunk {
+            squares += (x - mean) * (x - mean);
+        }
+    }
+    let var = squares / n;
     let variance_nm2 = var * nm_per_unit * nm_per_unit / filter_variance_ratio(model, params);
     // J/nm^2 = 1e18 N/m = 1e21 pN/nm.
     let kappa = kt_j / variance_nm2 * 1e21;
     let c = (-std::f64::consts::TAU * params[0] / model.rate_hz).exp();
     let var_rel2 = 2.0 * (1.0 + c * c) / ((1.0 - c * c) * n);
     let rel = (var_rel2 + 4.0 * scale_rel_se * scale_rel_se).sqrt();
-    Equipartition {
+    Ok(Equipartition {
         variance_nm2,
         kappa_pn_per_nm: kappa,
         kappa_std_error: kappa * rel,
-    }
+    })
 }

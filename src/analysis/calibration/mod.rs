@@ -484,7 +484,8 @@ pub fn calibrate_polled(
         &model,
         &params,
         physics.kt_j,
-    );
+        interrupt,
+    )?;
     let fitted_values: Vec<f64> = spectrum
         .frequency_hz
         .iter()

@@ -17,7 +17,7 @@
 use crate::analysis::AnalysisError;
 use crate::analysis::allan::{self, AllanCurve, AllanOptions, DataKind, Deviation, TauSpec};
 use crate::analysis::calibration::{self, AllanSample, Calibration, CalibrationOptions};
-use crate::analysis::interrupt::Interrupt;
+use crate::analysis::interrupt::{Interrupt, POLL_STRIDE};
 use crate::trace::{Trace, Unit};
 
 /// Adds the Allan-variance fit and the verdict to `calibration` (module doc); `octave_curve`
@@ -81,7 +81,11 @@ pub fn calibrate_trace(
 ) -> Result<(Calibration, Option<Trace>), AnalysisError> {
     match (trace.unit, trace.scale_nm_per_v) {
         (Unit::V, Some(scale)) => {
-            let volts: Vec<f64> = trace.samples.iter().map(|x| x / scale).collect();
+            let mut volts = Vec::with_capacity(trace.samples.len());
+            for chunk in trace.samples.chunks(POLL_STRIDE) {
+                interrupt.check()?;
+                volts.extend(chunk.iter().map(|x| x / scale));
+            }
             let mut c =
                 calibration::calibrate_polled(&volts, trace.rate_hz, false, options, interrupt)?;
             c.scale_source = Some("trace".into());
@@ -103,8 +107,13 @@ pub fn calibrate_trace(
                     reason: "the displacement sensitivity is not a positive number".into(),
                 })?;
             c.scale_source = Some("calibration".into());
+            let mut samples = Vec::with_capacity(trace.samples.len());
+            for chunk in trace.samples.chunks(POLL_STRIDE) {
+                interrupt.check()?;
+                samples.extend(chunk.iter().map(|x| x * nm_per_v));
+            }
             let scaled = Trace {
-                samples: trace.samples.iter().map(|x| x * nm_per_v).collect(),
+                samples,
                 scale_nm_per_v: Some(nm_per_v),
                 ..trace.clone()
             };
