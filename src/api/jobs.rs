@@ -463,8 +463,10 @@ pub async fn get_corrected(
     .await
 }
 
+/// A 404: the job has no compensated trace of that channel (the detail lists its channels).
 fn unknown_channel(job: &JobRecord, e: crate::trace::TraceError) -> ApiError {
-    ApiError::unprocessable(
+    ApiError::new(
+        StatusCode::NOT_FOUND,
         "unknown-channel",
         format!("job {} analysed no such channel: {e}", job.id),
     )

@@ -455,10 +455,15 @@ pub async fn download_samples(
 }
 
 /// The position in `record.channels` of the channel `wanted` names
-/// ([`crate::trace::select_channel`]); a 422 `unknown-channel` listing the channels else.
+/// ([`crate::trace::select_channel`]); else a 404 `unknown-channel` (the trace has no such
+/// channel) listing the channels.
 pub fn channel_index(record: &TraceRecord, wanted: &str) -> Result<usize, ApiError> {
     crate::trace::select_channel(&record.channel_names(), wanted).map_err(|e| {
-        ApiError::unprocessable("unknown-channel", format!("trace {}: {e}", record.id))
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "unknown-channel",
+            format!("trace {}: {e}", record.id),
+        )
     })
 }
 

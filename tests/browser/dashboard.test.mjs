@@ -1157,6 +1157,61 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${tr.json.id}`)).status, 204);
     });
 
+    await t.test('a two-channel trace: the channel switcher shows each channel\'s section, trace and download', async () => {
+      // Two AR(1) columns from a seeded generator, the second ten times the first's scale,
+      // in a CSV with a header: one stored trace of two position channels.
+      const n = 4000;
+      let state = 20261222;
+      const uniform = () => {
+        state = (state * 1103515245 + 12345) % 2147483648;
+        return (state + 0.5) / 2147483648;
+      };
+      const gauss = () => Math.sqrt(-2 * Math.log(uniform())) * Math.cos(2 * Math.PI * uniform());
+      let x = 0;
+      let y = 0;
+      const rows = ['x_nm,y_nm'];
+      for (let i = 0; i < n; i++) {
+        x = 0.8 * x + gauss();
+        y = 0.5 * y + 10 * gauss();
+        rows.push(`${x.toFixed(6)},${y.toFixed(6)}`);
+      }
+      const up = await fetch(`${base}/v1/traces?rate_hz=1000`, {
+        method: 'POST', headers: { 'Content-Type': 'text/csv' }, body: rows.join('\n') + '\n',
+      });
+      const tr = JSON.parse(await up.text());
+      assert.equal(up.status, 201, JSON.stringify(tr));
+      assert.equal(tr.channels.length, 2, JSON.stringify(tr.channels));
+      const sub = await apiJson(base, 'POST', '/v1/jobs', { trace_id: tr.id });
+      assert.equal(sub.status, 202, sub.text);
+      assert.equal(await jobEnd(base, sub.json.id), 'done');
+      const report = (await apiJson(base, 'GET', `/v1/jobs/${sub.json.id}/result`)).json;
+      assert.equal(report.channels.length, 2, 'a section per channel');
+      await page.goto(`${base}/#/results/${sub.json.id}`);
+      await page.waitForFunction((id) => document.body.dataset.resultsReady === id, sub.json.id, { timeout: 60000 });
+      assert.equal(await page.isVisible('#channel-pick'), true);
+      const names = await page.$$eval('#result-channel option', (os) => os.map((o) => o.textContent));
+      assert.deepEqual(names, report.channels.map((c, i) => c.name ?? `channel ${i}`));
+      const field = 'compensation.variance_before_nm2';
+      const card = `#cards [data-field="${field}"]`;
+      assertShown(await page.textContent(card), get(report.channels[0].report, field), `${field} of channel 0`);
+      const before = await page.getAttribute('#dl-csv', 'href');
+      await page.selectOption('#result-channel', '1');
+      const wanted = get(report.channels[1].report, field);
+      await page.waitForFunction(([sel, v]) => {
+        const e = document.querySelector(sel);
+        return e && Number(e.dataset.value) === v;
+      }, [card, wanted], { timeout: 10000 });
+      assertShown(await page.textContent(card), wanted, `${field} of channel 1`);
+      // The second channel's variance is about a hundred times the first's: a different section.
+      assert.ok(wanted > 20 * get(report.channels[0].report, field), `${wanted}`);
+      const after = await page.getAttribute('#dl-csv', 'href');
+      assert.notEqual(after, before);
+      assert.match(after, /channel=1/);
+      const dl = await fetch(new URL(after, base));
+      assert.equal(dl.status, 200);
+      assert.match(await dl.text(), /y_nm/);
+    });
+
     await t.test('a calibration job: the calibration card, the three stiffnesses, the blocked spectrum with its model and residuals', async () => {
       // A point-sampled trapped bead (an AR(1) series, fc 950 Hz at 100 kHz) in volts,
       // from a seeded generator, uploaded with its scale.

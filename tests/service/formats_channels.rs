@@ -107,7 +107,7 @@ async fn a_tdms_upload_keeps_every_channel() {
     let resp = srv
         .get(&format!("/v1/traces/{id}/samples?channel=QPD/z"))
         .await;
-    let p = assert_problem(resp, 422, &["QPD/z", "QPD/x, QPD/y, QPD/sum"]).await;
+    let p = assert_problem(resp, 404, &["QPD/z", "QPD/x, QPD/y, QPD/sum"]).await;
     assert!(
         p["type"].as_str().unwrap().ends_with("unknown-channel"),
         "{p}"
@@ -406,7 +406,7 @@ async fn a_job_reports_every_chosen_channel() {
     let resp = srv
         .get(&format!("/v1/jobs/{default_job}/corrected?channel=QPD/sum"))
         .await;
-    assert_problem(resp, 422, &["QPD/x, QPD/y, Reference/x"]).await;
+    assert_problem(resp, 404, &["QPD/x, QPD/y, Reference/x"]).await;
     srv.stop().await;
 }
 
