@@ -413,43 +413,33 @@ pub async fn get_corrected(
         _ => return Err(not_done(&job)),
     };
     let format = query.format.map(Format::from).unwrap_or(Format::Csv);
-    let Some(wanted) = query.channel.as_deref().filter(|c| !c.trim().is_empty()) else {
-        return samples_response(
-            &state,
-            state.files.result_key(job.id),
-            checksum,
-            job.rate_hz,
-            Unit::Nm,
-            job.channel.as_deref(),
-            format,
-            &format!("corrected-{}", job.id),
-        )
-        .await;
+    // Which compensated channel: the first unless `channel` names another section.
+    let (j, name, checksum) = match query.channel.as_deref().filter(|c| !c.trim().is_empty()) {
+        None => (0, job.channel.clone(), checksum),
+        Some(wanted) => {
+            let sections = report_channels(&state, &job).await?;
+            if sections.is_empty() {
+                // One analysed channel: only it can be asked for.
+                let names = vec![job.channel.clone().unwrap_or_else(|| "0".to_string())];
+                select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
+                (0, job.channel.clone(), checksum)
+            } else {
+                let names: Vec<String> = sections
+                    .iter()
+                    .enumerate()
+                    .map(|(j, (name, _))| name.clone().unwrap_or_else(|| j.to_string()))
+                    .collect();
+                let j = select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
+                let (name, checksum) = sections[j].clone();
+                (j, name, checksum)
+            }
+        }
     };
-    let sections = report_channels(&state, &job).await?;
-    if sections.is_empty() {
-        // One analysed channel: only it can be asked for.
-        let names = vec![job.channel.clone().unwrap_or_else(|| "0".to_string())];
-        select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
-        return samples_response(
-            &state,
-            state.files.result_key(job.id),
-            checksum,
-            job.rate_hz,
-            Unit::Nm,
-            job.channel.as_deref(),
-            format,
-            &format!("corrected-{}", job.id),
-        )
-        .await;
-    }
-    let names: Vec<String> = sections
-        .iter()
-        .enumerate()
-        .map(|(j, (name, _))| name.clone().unwrap_or_else(|| j.to_string()))
-        .collect();
-    let j = select_channel(&names, wanted).map_err(|e| unknown_channel(&job, e))?;
-    let (name, checksum) = sections[j].clone();
+    let stem = if j == 0 {
+        format!("corrected-{}", job.id)
+    } else {
+        format!("corrected-{}-{j}", job.id)
+    };
     samples_response(
         &state,
         SampleFiles::channel_key(&state.files.result_key(job.id), j as u32),
@@ -458,7 +448,7 @@ pub async fn get_corrected(
         Unit::Nm,
         name.as_deref(),
         format,
-        &format!("corrected-{}-{j}", job.id),
+        &stem,
     )
     .await
 }
