@@ -15,7 +15,10 @@
 //! `TooManySamples`, raised as soon as the limit is passed, so memory stays within the limit
 //! plus one channel). A volt channel the options give no calibration for (a detector sum
 //! beside calibrated positions) is kept in volts (unit V, no scale), as
-//! `volts_unscaled` reads it. With `reference_column` set, the reference is read once, left
+//! `volts_unscaled` reads it. The options' `unit` applies to the channels whose file states
+//! none; a channel whose file states another unit (a sum channel in V beside positions the
+//! user calls nm) keeps the file's, since the options describe the chosen column, which the
+//! caller reads and checks on its own. With `reference_column` set, the reference is read once, left
 //! out of the channels, and subtracted from each channel in nm
 //! ([`reference`](super::reference)); volt channels kept in volts are left as they are.
 //!
@@ -175,13 +178,24 @@ pub fn read_channels(
     }
     let mut out: Vec<Trace> = Vec::with_capacity(list.len());
     let mut total = 0u64;
+    // A volt channel without a scale is kept in volts rather than refusing the file.
+    let read_one = |mut o: ReadOptions| match super::read_file(path, format, &o) {
+        Err(TraceError::MissingScale { .. }) => {
+            o.volts_unscaled = true;
+            super::read_file(path, format, &o)
+        }
+        other => other,
+    };
     for channel in &list {
         let mut o = plain.clone();
         o.column = channel.selector.clone();
-        let mut trace = match super::read_file(path, format, &o) {
-            Err(TraceError::MissingScale { .. }) => {
-                o.volts_unscaled = true;
-                super::read_file(path, format, &o)?
+        let mut trace = match read_one(o.clone()) {
+            // The options' unit is the chosen channel's (read, and checked, on its own); a
+            // further channel whose file states another unit keeps the file's.
+            Err(TraceError::MetadataConflict { field: "unit", .. }) => {
+                o.unit = None;
+                o.scale_nm_per_v = None;
+                read_one(o)?
             }
             other => other?,
         };

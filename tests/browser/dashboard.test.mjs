@@ -1157,6 +1157,33 @@ test('dashboard end to end', { timeout: 600000 }, async (t) => {
       assert.equal((await apiJson(base, 'DELETE', `/v1/traces/${tr.json.id}`)).status, 204);
     });
 
+    await t.test('instrument files through the form: a TDMS and a Bluelake HDF5 file keep every channel', async () => {
+      // The npTDMS and h5py fixtures (tests/data/formats, scripts/reference/formats.py); the
+      // rate comes from each file, the column from the form or the default rule.
+      const cases = [
+        { file: 'qpd.tdms', column: '', format: 'tdms', channels: ['QPD/x', 'QPD/y', 'QPD/sum', 'Reference/x'], sections: ['QPD/x', 'QPD/y', 'Reference/x'] },
+        { file: 'bluelake.h5', column: 'Force 1x', format: 'hdf5', channels: ['Force HF/Force 1x', 'Force HF/Force 1y', 'Force HF/Force 2x'], sections: ['Force HF/Force 1x', 'Force HF/Force 1y', 'Force HF/Force 2x'] },
+      ];
+      for (const c of cases) {
+        const old = await page.evaluate(() => document.body.dataset.resultsReady || '');
+        await page.goto(base + '/#/', { waitUntil: 'networkidle' });
+        await page.setInputFiles('#file', path.join(ROOT, 'tests', 'data', 'formats', c.file));
+        await page.fill('#f-column', c.column);
+        await page.fill('#f-rate', '');
+        await page.click('#upload-submit');
+        await page.waitForFunction((o) => document.body.dataset.resultsReady && document.body.dataset.resultsReady !== o, old, { timeout: 120000 });
+        const id = await page.evaluate(() => document.body.dataset.resultsReady);
+        const job = (await apiJson(base, 'GET', `/v1/jobs/${id}`)).json;
+        const trace = (await apiJson(base, 'GET', `/v1/traces/${job.trace_id}`)).json;
+        assert.equal(trace.format, c.format, c.file);
+        assert.deepEqual(trace.channels.map((x) => x.name), c.channels, c.file);
+        const report = (await apiJson(base, 'GET', `/v1/jobs/${id}/result`)).json;
+        assert.deepEqual((report.channels || []).map((x) => x.name), c.sections, c.file);
+        // The switcher is there exactly when the report has several sections.
+        assert.equal(await page.isVisible('#channel-pick'), c.sections.length > 1, c.file);
+      }
+    });
+
     await t.test('a two-channel trace: the channel switcher shows each channel\'s section, trace and download', async () => {
       // Two AR(1) columns from a seeded generator, the second ten times the first's scale,
       // in a CSV with a header: one stored trace of two position channels.

@@ -475,3 +475,44 @@ fn the_cli_analyses_several_channels() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test]
+async fn the_unit_given_applies_to_the_chosen_channel_and_a_stated_one_is_kept() {
+    // The dashboard always sends a unit: `nm` for the positions of qpd.tdms, whose `QPD/sum`
+    // says V in its own `unit_string`.
+    let srv = TestServer::start().await;
+    let info = upload(&srv, "?unit=nm", "application/x-tdms", fixture("qpd.tdms")).await;
+    let units: Vec<(String, String)> = info["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            (
+                c["name"].as_str().unwrap().to_string(),
+                c["unit"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let sum = units.iter().find(|(n, _)| n == "QPD/sum").expect("QPD/sum");
+    assert_eq!(sum.1, "V", "{units:?}");
+    let x = units.iter().find(|(n, _)| n == "QPD/x").expect("QPD/x");
+    assert_eq!(x.1, "nm", "{units:?}");
+    // Kept in volts: the same samples as the file's.
+    let id = info["id"].as_str().unwrap();
+    assert_bits(
+        &channel_samples(&srv, id, "QPD/sum").await,
+        &npy_f64("qpd__QPD__sum.npy"),
+        "QPD/sum in volts",
+    );
+    // For the chosen channel the file and the options must still agree.
+    let resp = srv
+        .client
+        .post(srv.url("/v1/traces?unit=nm&column=QPD/sum"))
+        .header("content-type", "application/x-tdms")
+        .body(fixture("qpd.tdms"))
+        .send()
+        .await
+        .expect("upload");
+    assert_problem(resp, 422, &["unit conflict", "QPD/sum"]).await;
+    srv.stop().await;
+}
