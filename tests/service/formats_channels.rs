@@ -11,24 +11,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-use super::service_support::{TestServer, assert_problem, parse_f64};
-
-fn fixture(name: &str) -> Vec<u8> {
-    std::fs::read(format!("tests/data/formats/{name}")).expect("fixture")
-}
-
-/// The `<f8` data of a NumPy 1.0 `.npy` file (header parsed from its own length field).
-fn npy_f64(name: &str) -> Vec<f64> {
-    let raw = fixture(name);
-    assert_eq!(&raw[..8], b"\x93NUMPY\x01\x00");
-    let len = u16::from_le_bytes([raw[8], raw[9]]) as usize;
-    assert!(
-        std::str::from_utf8(&raw[10..10 + len])
-            .unwrap()
-            .contains("'<f8'")
-    );
-    parse_f64(&raw[10 + len..])
-}
+use super::service_support::{TestServer, assert_problem, fixture, npy_f64, parse_f64, post_trace};
 
 fn assert_bits(got: &[f64], want: &[f64], what: &str) {
     assert_eq!(got.len(), want.len(), "{what}: length");
@@ -38,14 +21,7 @@ fn assert_bits(got: &[f64], want: &[f64], what: &str) {
 }
 
 async fn upload(srv: &TestServer, query: &str, content_type: &str, body: Vec<u8>) -> Value {
-    let resp = srv
-        .client
-        .post(srv.url(&format!("/v1/traces{query}")))
-        .header("content-type", content_type)
-        .body(body)
-        .send()
-        .await
-        .expect("upload");
+    let resp = post_trace(srv, query, content_type, body).await;
     assert_eq!(resp.status(), 201, "{:?}", resp.text().await);
     resp.json().await.expect("json")
 }
@@ -210,14 +186,13 @@ async fn hdf5_csv_and_single_channel_uploads() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn channels_at_different_rates_are_a_422() {
     let srv = TestServer::start().await;
-    let resp = srv
-        .client
-        .post(srv.url("/v1/traces?column=QPD/x"))
-        .header("content-type", "application/x-tdms")
-        .body(fixture("mixed_rates.tdms"))
-        .send()
-        .await
-        .expect("upload");
+    let resp = post_trace(
+        &srv,
+        "?column=QPD/x",
+        "application/x-tdms",
+        fixture("mixed_rates.tdms"),
+    )
+    .await;
     let p = assert_problem(resp, 422, &["mixed rates", "QPD/y"]).await;
     assert_eq!(p["reason"], "mixed-rates", "{p}");
     srv.stop().await;
@@ -505,14 +480,13 @@ async fn the_unit_given_applies_to_the_chosen_channel_and_a_stated_one_is_kept()
         "QPD/sum in volts",
     );
     // For the chosen channel the file and the options must still agree.
-    let resp = srv
-        .client
-        .post(srv.url("/v1/traces?unit=nm&column=QPD/sum"))
-        .header("content-type", "application/x-tdms")
-        .body(fixture("qpd.tdms"))
-        .send()
-        .await
-        .expect("upload");
+    let resp = post_trace(
+        &srv,
+        "?unit=nm&column=QPD/sum",
+        "application/x-tdms",
+        fixture("qpd.tdms"),
+    )
+    .await;
     assert_problem(resp, 422, &["unit conflict", "QPD/sum"]).await;
     srv.stop().await;
 }

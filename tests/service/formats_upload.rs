@@ -8,39 +8,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-use super::service_support::{TestServer, assert_problem, parse_f64};
-
-fn fixture(name: &str) -> Vec<u8> {
-    std::fs::read(format!("tests/data/formats/{name}")).expect("fixture")
-}
-
-/// The `<f8` data of a NumPy 1.0 `.npy` file (header parsed from its own length field).
-fn npy_f64(name: &str) -> Vec<f64> {
-    let raw = fixture(name);
-    assert_eq!(&raw[..8], b"\x93NUMPY\x01\x00");
-    let len = u16::from_le_bytes([raw[8], raw[9]]) as usize;
-    assert!(
-        std::str::from_utf8(&raw[10..10 + len])
-            .unwrap()
-            .contains("'<f8'")
-    );
-    parse_f64(&raw[10 + len..])
-}
-
-async fn post(
-    srv: &TestServer,
-    query: &str,
-    content_type: &str,
-    body: Vec<u8>,
-) -> reqwest::Response {
-    srv.client
-        .post(srv.url(&format!("/v1/traces{query}")))
-        .header("content-type", content_type)
-        .body(body)
-        .send()
-        .await
-        .expect("upload")
-}
+use super::service_support::{TestServer, assert_problem, fixture, npy_f64, parse_f64, post_trace};
 
 async fn stored_samples(srv: &TestServer, id: &str) -> Vec<f64> {
     let resp = srv
@@ -61,7 +29,7 @@ fn same_bits(got: &[f64], want: &[f64]) -> bool {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_tdms_upload_stores_the_chosen_channel() {
     let srv = TestServer::start().await;
-    let resp = post(
+    let resp = post_trace(
         &srv,
         "?column=QPD/y",
         "application/x-tdms",
@@ -78,7 +46,7 @@ async fn a_tdms_upload_stores_the_chosen_channel() {
     assert!(same_bits(&got, &npy_f64("qpd__QPD__y.npy")));
 
     // With the reference bead subtracted, by query parameter.
-    let resp = post(
+    let resp = post_trace(
         &srv,
         "?column=QPD/x&reference_column=Reference/x",
         "application/x-tdms",
@@ -123,7 +91,7 @@ async fn an_hdf5_form_upload_stores_the_chosen_dataset() {
         &npy_f64("bluelake_chunked__Force HF__Force 1y.npy")
     ));
 
-    let resp = post(
+    let resp = post_trace(
         &srv,
         "?column=Force%201x",
         "application/x-hdf5",
@@ -138,7 +106,7 @@ async fn an_hdf5_form_upload_stores_the_chosen_dataset() {
 async fn bad_instrument_files_are_422_problems() {
     let srv = TestServer::start().await;
     let tdms = fixture("qpd.tdms");
-    let resp = post(
+    let resp = post_trace(
         &srv,
         "?column=QPD/x",
         "application/x-tdms",
@@ -151,14 +119,14 @@ async fn bad_instrument_files_are_422_problems() {
     // A lead-in claiming an exabyte of data after it.
     let mut hostile = tdms[..28].to_vec();
     hostile[12..20].copy_from_slice(&(1u64 << 60).to_le_bytes());
-    let resp = post(&srv, "", "application/x-tdms", hostile).await;
+    let resp = post_trace(&srv, "", "application/x-tdms", hostile).await;
     assert_problem(resp, 422, &["truncated"]).await;
 
-    let resp = post(&srv, "?column=QPD/z", "application/x-tdms", tdms.clone()).await;
+    let resp = post_trace(&srv, "?column=QPD/z", "application/x-tdms", tdms.clone()).await;
     assert_problem(resp, 422, &["QPD/x, QPD/y, QPD/sum, Reference/x"]).await;
 
     let h5 = fixture("bluelake.h5");
-    let resp = post(
+    let resp = post_trace(
         &srv,
         "?column=Force%201x",
         "application/x-hdf5",
@@ -166,7 +134,7 @@ async fn bad_instrument_files_are_422_problems() {
     )
     .await;
     assert_problem(resp, 422, &["hdf5"]).await;
-    let resp = post(
+    let resp = post_trace(
         &srv,
         "?column=Force%201x",
         "application/x-hdf5",

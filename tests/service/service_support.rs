@@ -557,3 +557,38 @@ impl Drop for Spawned {
         let _ = std::fs::remove_file(&self.stderr_log);
     }
 }
+
+/// A committed format fixture (`tests/data/formats/`, written by
+/// `scripts/reference/formats.py`).
+pub fn fixture(name: &str) -> Vec<u8> {
+    std::fs::read(format!("tests/data/formats/{name}")).expect("fixture")
+}
+
+/// The `<f8` data of a NumPy 1.0 `.npy` fixture (header parsed from its own length field).
+pub fn npy_f64(name: &str) -> Vec<f64> {
+    let raw = fixture(name);
+    assert_eq!(&raw[..8], b"\x93NUMPY\x01\x00");
+    let len = u16::from_le_bytes([raw[8], raw[9]]) as usize;
+    assert!(
+        std::str::from_utf8(&raw[10..10 + len])
+            .unwrap()
+            .contains("'<f8'")
+    );
+    parse_f64(&raw[10 + len..])
+}
+
+/// `POST /v1/traces{query}` with `body` as `content_type`.
+pub async fn post_trace(
+    srv: &TestServer,
+    query: &str,
+    content_type: &str,
+    body: Vec<u8>,
+) -> reqwest::Response {
+    srv.client
+        .post(srv.url(&format!("/v1/traces{query}")))
+        .header("content-type", content_type)
+        .body(body)
+        .send()
+        .await
+        .expect("upload")
+}
