@@ -103,16 +103,17 @@ pub fn default_column(
         .map(|s| s.to_string()))
 }
 
-/// Reads every data channel of a spooled upload ([`trace::read_channels`]), at most
-/// `max_total_samples` together.
-pub fn read_channels(
+/// Reads the data channels of a spooled upload besides `primary`, the one already read
+/// ([`trace::read_other_channels`]), at most `max_total_samples` together with it.
+pub fn read_other_channels(
     path: &Path,
     format: Format,
     p: &ReadParams,
     max_total_samples: u64,
+    primary: &Trace,
 ) -> Result<Vec<Trace>, ReadFailure> {
     let opts = options(path, format, p)?;
-    trace::read_channels(path, format, &opts, max_total_samples).map_err(failure)
+    trace::read_other_channels(path, format, &opts, max_total_samples, primary).map_err(failure)
 }
 
 /// Encodes samples (in `unit`: nm, or V for a volt trace stored without a scale) in a

@@ -642,19 +642,11 @@ fn read_upload(
     if !several || primary.samples.len() as u64 > max {
         return Ok((primary, Vec::new()));
     }
-    let all = match trace_io::read_channels(path, format, &read, max) {
+    let extra = match trace_io::read_other_channels(path, format, &read, max, &primary) {
         Err(f) if f.kind == "too-many-channels" => return Ok((primary, Vec::new())),
         other => other?,
     };
     let mut primary = primary;
-    let mut extra = Vec::with_capacity(all.len().saturating_sub(1));
-    for t in all {
-        // The primary channel is in the listing too; its own read is the one kept.
-        if t.source.column == primary.source.column && t.samples.len() == primary.samples.len() {
-            continue;
-        }
-        extra.push(t);
-    }
     if primary.source.name.is_none() {
         primary.source.name = read.name.clone();
     }

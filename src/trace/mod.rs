@@ -43,7 +43,10 @@ pub use limits::{
     MAX_ABS_SAMPLE_NM, MAX_CHANNELS, MAX_COLUMNS, MAX_DETAIL_BYTES, MAX_LINE_BYTES, MAX_NAME_CHARS,
     MAX_RATE_HZ, MIN_RATE_HZ, check_name, check_rate,
 };
-pub use multi::{ChannelRef, default_primary, is_position_channel, list_channels, read_channels};
+pub use multi::{
+    ChannelRef, default_primary, is_position_channel, list_channels, read_channels,
+    read_other_channels,
+};
 pub use options::{ColumnSelector, DEFAULT_MIN_SAMPLES, ReadOptions, WriteOptions};
 pub use write::{write, write_csv_channels, write_path};
 

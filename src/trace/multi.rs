@@ -145,6 +145,29 @@ pub fn read_channels(
     opts: &ReadOptions,
     max_total_samples: u64,
 ) -> Result<Vec<Trace>, TraceError> {
+    read_channels_besides(path, format, opts, max_total_samples, None)
+}
+
+/// [`read_channels`] without the channel `read` the caller has already (a single read of
+/// the chosen column, whose samples count towards `max_total_samples` and whose rate and
+/// length the others must share): the other channels, in file order.
+pub fn read_other_channels(
+    path: &Path,
+    format: Format,
+    opts: &ReadOptions,
+    max_total_samples: u64,
+    read: &Trace,
+) -> Result<Vec<Trace>, TraceError> {
+    read_channels_besides(path, format, opts, max_total_samples, Some(read))
+}
+
+fn read_channels_besides(
+    path: &Path,
+    format: Format,
+    opts: &ReadOptions,
+    max_total_samples: u64,
+    known: Option<&Trace>,
+) -> Result<Vec<Trace>, TraceError> {
     let mut plain = opts.clone();
     plain.reference_column = None;
     plain.column = None;
@@ -176,8 +199,9 @@ pub fn read_channels(
             limit: MAX_CHANNELS,
         });
     }
+    let known_name = known.and_then(|t| t.source.column.as_deref());
     let mut out: Vec<Trace> = Vec::with_capacity(list.len());
-    let mut total = 0u64;
+    let mut total = known.map_or(0, |t| t.samples.len() as u64);
     // A volt channel without a scale is kept in volts rather than refusing the file.
     let read_one = |mut o: ReadOptions| match super::read_file(path, format, &o) {
         Err(TraceError::MissingScale { .. }) => {
@@ -187,6 +211,15 @@ pub fn read_channels(
         other => other,
     };
     for channel in &list {
+        // The caller's read names its channel as a read of it does: with a reference,
+        // `signal - reference`.
+        let is_known = known_name.is_some_and(|k| {
+            k == channel.name
+                || (reference.is_some() && k == format!("{} - {reference_name}", channel.name))
+        });
+        if is_known {
+            continue;
+        }
         let mut o = plain.clone();
         o.column = channel.selector.clone();
         let mut trace = match read_one(o.clone()) {
@@ -210,7 +243,7 @@ pub fn read_channels(
                 limit: max_total_samples,
             });
         }
-        if let Some(first) = out.first() {
+        if let Some(first) = known.or(out.first()) {
             check_same_base(first, &trace, &channel.name)?;
         }
         out.push(trace);

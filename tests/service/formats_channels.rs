@@ -346,6 +346,12 @@ async fn a_job_reports_every_chosen_channel() {
         fixture("qpd.tdms"),
     )
     .await;
+    // Each channel once, the chosen one first; the reference itself is not kept, and the
+    // volt sum channel is left as it is.
+    assert_eq!(
+        channel_names(&diff),
+        ["QPD/x - Reference/x", "QPD/y - Reference/x", "QPD/sum"]
+    );
     let (diff_job, diff) = report_of(
         &srv,
         serde_json::json!({ "trace_id": diff["id"], "options": { "channels": ["0"] } }),
