@@ -203,14 +203,21 @@ impl Problem<'_> {
     }
 
     /// Observed information (Hessian of the negative log-likelihood) in `(ln s2, ln tc)`.
+    /// `ln h` of point `p` at `ln tc` and its first and second derivatives in `ln tc`
+    /// (central differences).
+    fn ln_h_derivatives(&self, p: &FitPoint, ln_tc: f64) -> (f64, f64, f64) {
+        let l0 = self.h(p, ln_tc).ln();
+        let lp = self.h(p, ln_tc + LN_STEP).ln();
+        let lm = self.h(p, ln_tc - LN_STEP).ln();
+        let d1 = (lp - lm) / (2.0 * LN_STEP);
+        let d2 = (lp - 2.0 * l0 + lm) / (LN_STEP * LN_STEP);
+        (l0, d1, d2)
+    }
+
     fn information(&self, ln_s2: f64, ln_tc: f64) -> Matrix2<f64> {
         let mut info = Matrix2::zeros();
         for p in self.points {
-            let l0 = self.h(p, ln_tc).ln();
-            let lp = self.h(p, ln_tc + LN_STEP).ln();
-            let lm = self.h(p, ln_tc - LN_STEP).ln();
-            let d1 = (lp - lm) / (2.0 * LN_STEP);
-            let d2 = (lp - 2.0 * l0 + lm) / (LN_STEP * LN_STEP);
+            let (l0, d1, d2) = self.ln_h_derivatives(p, ln_tc);
             let r = p.variance_nm2 * (-(ln_s2 + l0)).exp();
             let k = self.shape(p);
             // d ln mu / d(ln s2, ln tc) = (1, d1); the only second derivative is d2.
@@ -241,11 +248,8 @@ impl Problem<'_> {
             .points
             .iter()
             .map(|p| {
-                let l0 = self.h(p, ln_tc);
-                let lp = self.h(p, ln_tc + LN_STEP).ln();
-                let lm = self.h(p, ln_tc - LN_STEP).ln();
-                let d1 = (lp - lm) / (2.0 * LN_STEP);
-                let mu = ln_s2.exp() * l0;
+                let (l0, d1, _) = self.ln_h_derivatives(p, ln_tc);
+                let mu = (ln_s2 + l0).exp();
                 Vector2::new(1.0, d1) * (self.shape(p) / mu)
             })
             .collect();

@@ -81,11 +81,7 @@ pub fn calibrate_trace(
 ) -> Result<(Calibration, Option<Trace>), AnalysisError> {
     match (trace.unit, trace.scale_nm_per_v) {
         (Unit::V, Some(scale)) => {
-            let mut volts = Vec::with_capacity(trace.samples.len());
-            for chunk in trace.samples.chunks(POLL_STRIDE) {
-                interrupt.check()?;
-                volts.extend(chunk.iter().map(|x| x / scale));
-            }
+            let volts = map_polled(&trace.samples, |x| x / scale, interrupt)?;
             let mut c =
                 calibration::calibrate_polled(&volts, trace.rate_hz, false, options, interrupt)?;
             c.scale_source = Some("trace".into());
@@ -107,11 +103,7 @@ pub fn calibrate_trace(
                     reason: "the displacement sensitivity is not a positive number".into(),
                 })?;
             c.scale_source = Some("calibration".into());
-            let mut samples = Vec::with_capacity(trace.samples.len());
-            for chunk in trace.samples.chunks(POLL_STRIDE) {
-                interrupt.check()?;
-                samples.extend(chunk.iter().map(|x| x * nm_per_v));
-            }
+            let samples = map_polled(&trace.samples, |x| x * nm_per_v, interrupt)?;
             let scaled = Trace {
                 samples,
                 scale_nm_per_v: Some(nm_per_v),
@@ -131,4 +123,18 @@ pub fn calibrate_trace(
             Ok((c, None))
         }
     }
+}
+
+/// `samples` mapped by `f` into a new vector, polling `interrupt` every [`POLL_STRIDE`].
+fn map_polled(
+    samples: &[f64],
+    f: impl Fn(f64) -> f64,
+    interrupt: Interrupt,
+) -> Result<Vec<f64>, AnalysisError> {
+    let mut out = Vec::with_capacity(samples.len());
+    for chunk in samples.chunks(POLL_STRIDE) {
+        interrupt.check()?;
+        out.extend(chunk.iter().map(|&x| f(x)));
+    }
+    Ok(out)
 }
